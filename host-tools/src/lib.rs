@@ -1,0 +1,5 @@
+//! Workstation side of Foresight: data, the built-in task, training, metrics and the CLI.
+
+pub mod data;
+pub mod sim;
+pub mod train;

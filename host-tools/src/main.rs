@@ -1,0 +1,3 @@
+fn main() {
+    println!("foresight: CLI under construction");
+}
