@@ -1,1 +1,72 @@
-//! (placeholder)
+//! Deployment data in memory, and its robomimic HDF5 form.
+//!
+//! The in-memory types here are what the trainer, the metrics and the CLI share; `hdf5` (this
+//! module's children) reads and writes them.
+
+use foresight_export::float_model::ObsKey;
+
+/// Per-step class, Sirius conventions (SPEC.md "Labels").
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum StepClass {
+    /// Demo or robot rollout step.
+    Normal = 0,
+    /// Up to 15 non-human steps before an intervention starts (the human judged the state bad).
+    PreIntervention = 1,
+    /// A human-controlled step.
+    Intervention = 2,
+}
+
+/// `action_modes` values.
+pub mod action_mode {
+    pub const DEMO: i8 = -1;
+    pub const ROBOT: i8 = 0;
+    pub const HUMAN: i8 = 1;
+    pub const FULL_ROLLOUT: i8 = 2;
+}
+
+/// One episode (`data/demo_N`), observations concatenated in the dataset's key order.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Episode {
+    /// The group name, e.g. `demo_3`.
+    pub name: String,
+    /// `[steps x obs_dim]`, row-major.
+    pub obs: Vec<f32>,
+    /// `[steps x action_dim]`, row-major.
+    pub actions: Vec<f32>,
+    /// Per-step `action_modes`.
+    pub action_modes: Vec<i8>,
+    /// Per-step three-class label.
+    pub classes: Vec<StepClass>,
+    /// Per-step reward.
+    pub rewards: Vec<f32>,
+    /// Whether the episode ended in task success.
+    pub success: bool,
+}
+
+impl Episode {
+    pub fn len(&self) -> usize {
+        self.action_modes.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.action_modes.is_empty()
+    }
+}
+
+/// A set of episodes sharing one observation layout.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Dataset {
+    /// Observation keys in concatenation order.
+    pub obs_keys: Vec<ObsKey>,
+    pub action_dim: usize,
+    pub episodes: Vec<Episode>,
+    /// `data.env_args` (JSON).
+    pub env_args: String,
+}
+
+impl Dataset {
+    pub fn obs_dim(&self) -> usize {
+        self.obs_keys.iter().map(|k| k.width).sum()
+    }
+}
