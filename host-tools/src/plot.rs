@@ -1,0 +1,224 @@
+//! PNG plots: one episode's scores and alarms against the supervisor's labels, and per-round
+//! system metrics.
+//!
+//! Rendering uses plotters' bitmap backend with a font compiled into the binary (DejaVu Sans,
+//! `assets/`), so plotting needs no system font library and gives the same picture everywhere.
+
+use std::path::Path;
+use std::sync::Once;
+
+use anyhow::{Context, Result, anyhow};
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+
+static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+static REGISTER: Once = Once::new();
+
+fn register_font() {
+    REGISTER.call_once(|| {
+        // The bytes are a valid TrueType font compiled in; failure would be a build defect.
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+    });
+}
+
+/// One episode as the monitor saw it, step by step (all vectors have the episode's length).
+#[derive(Clone, Debug, Default)]
+pub struct EpisodeTimeline {
+    pub title: String,
+    /// Smoothed OOD score per step (`None` while warming up or on untrusted input).
+    pub ood_score: Vec<Option<f32>>,
+    pub ood_threshold: f32,
+    /// Failure score (fraction of futures classified as failure) per step.
+    pub failure_score: Vec<Option<f32>>,
+    pub failure_threshold: f32,
+    /// The monitor asked for help.
+    pub alarms: Vec<bool>,
+    /// The supervisor's pre-intervention (failure) labels.
+    pub human_failure: Vec<bool>,
+    /// The supervisor was in control.
+    pub human_control: Vec<bool>,
+    /// Optional second alarm row (e.g. the float monitor or a baseline), with its label.
+    pub other_alarms: Option<(String, Vec<bool>)>,
+}
+
+fn err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
+    anyhow!("plot: {e:?}")
+}
+
+/// Writes a three-panel PNG: OOD score with its threshold, failure score with its threshold, and
+/// event rows (alarms, human failure labels, human control) on one time axis.
+pub fn plot_episode(path: &Path, t: &EpisodeTimeline) -> Result<()> {
+    register_font();
+    let steps = t.alarms.len().max(1);
+    let root = BitMapBackend::new(path, (1200, 720)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let root = root.titled(&t.title, ("sans-serif", 22)).map_err(err)?;
+    let panels = root.split_evenly((3, 1));
+
+    let score_panel = |area: &DrawingArea<BitMapBackend, _>,
+                       name: &str,
+                       values: &[Option<f32>],
+                       threshold: f32,
+                       colour: RGBColor|
+     -> Result<()> {
+        let top = values.iter().flatten().fold(threshold * 1.5, |m, v| m.max(*v)).max(1e-3);
+        let mut chart = ChartBuilder::on(area)
+            .margin(8)
+            .x_label_area_size(24)
+            .y_label_area_size(56)
+            .caption(name, ("sans-serif", 16))
+            .build_cartesian_2d(0..steps, 0f32..top * 1.05)
+            .map_err(err)?;
+        chart.configure_mesh().x_desc("step").light_line_style(WHITE.mix(0.0)).draw().map_err(err)?;
+        // Draw each contiguous run of scored steps as its own line (gaps where no score).
+        let mut run: Vec<(usize, f32)> = Vec::new();
+        for (i, v) in values.iter().enumerate() {
+            match v {
+                Some(v) => run.push((i, *v)),
+                None if !run.is_empty() => {
+                    chart.draw_series(LineSeries::new(run.drain(..), colour.stroke_width(2))).map_err(err)?;
+                }
+                None => {}
+            }
+        }
+        if !run.is_empty() {
+            chart.draw_series(LineSeries::new(run, colour.stroke_width(2))).map_err(err)?;
+        }
+        chart
+            .draw_series(LineSeries::new([(0, threshold), (steps, threshold)], BLACK.mix(0.6).stroke_width(1)))
+            .map_err(err)?
+            .label(format!("threshold {threshold}"))
+            .legend(|(x, y)| PathElement::new([(x, y), (x + 16, y)], BLACK));
+        chart.configure_series_labels().border_style(BLACK).background_style(WHITE.mix(0.8)).draw().map_err(err)?;
+        Ok(())
+    };
+    score_panel(&panels[0], "OOD score (kNN to demo latents)", &t.ood_score, t.ood_threshold, BLUE)?;
+    score_panel(&panels[1], "failure score (fraction of futures)", &t.failure_score, t.failure_threshold, RED)?;
+
+    let mut rows: Vec<(&str, &[bool], RGBColor)> = vec![
+        ("monitor asks for help", &t.alarms, RED),
+        ("human: failure (pre-intervention)", &t.human_failure, RGBColor(230, 140, 0)),
+        ("human in control", &t.human_control, RGBColor(0, 140, 0)),
+    ];
+    if let Some((name, alarms)) = &t.other_alarms {
+        rows.insert(1, (name.as_str(), alarms.as_slice(), BLUE));
+    }
+    let n = rows.len();
+    let mut chart = ChartBuilder::on(&panels[2])
+        .margin(8)
+        .x_label_area_size(24)
+        .y_label_area_size(56)
+        .caption("events", ("sans-serif", 16))
+        .build_cartesian_2d(0..steps, 0f32..n as f32)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .disable_y_mesh()
+        .disable_y_axis()
+        .x_desc("step")
+        .light_line_style(WHITE.mix(0.0))
+        .draw()
+        .map_err(err)?;
+    for (r, (name, flags, colour)) in rows.iter().enumerate() {
+        let y0 = (n - 1 - r) as f32 + 0.15;
+        let y1 = y0 + 0.7;
+        chart
+            .draw_series(
+                flags
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, f)| **f)
+                    .map(|(i, _)| Rectangle::new([(i, y0), (i + 1, y1)], colour.filled())),
+            )
+            .map_err(err)?
+            .label(*name)
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 16, y + 5)], colour.filled()));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .border_style(BLACK)
+        .background_style(WHITE.mix(0.8))
+        .draw()
+        .map_err(err)?;
+    root.present().with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+/// One method's value per deployment round.
+#[derive(Clone, Debug)]
+pub struct RoundSeries {
+    pub method: String,
+    /// `(round, value)`.
+    pub points: Vec<(usize, f32)>,
+}
+
+/// Writes a line chart of a per-round metric (success rate, Normalized ROHE) for several methods.
+pub fn plot_rounds(path: &Path, title: &str, y_label: &str, series: &[RoundSeries]) -> Result<()> {
+    register_font();
+    let rounds = series.iter().flat_map(|s| s.points.iter().map(|p| p.0)).max().unwrap_or(1).max(1);
+    let top = series.iter().flat_map(|s| s.points.iter().map(|p| p.1)).fold(0.0f32, f32::max).max(1e-3);
+    let root = BitMapBackend::new(path, (800, 500)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let mut chart = ChartBuilder::on(&root)
+        .margin(12)
+        .caption(title, ("sans-serif", 20))
+        .x_label_area_size(36)
+        .y_label_area_size(56)
+        .build_cartesian_2d(0..rounds, 0f32..top * 1.1)
+        .map_err(err)?;
+    chart.configure_mesh().x_desc("round").y_desc(y_label).x_labels(rounds + 1).draw().map_err(err)?;
+    for (i, s) in series.iter().enumerate() {
+        let colour = Palette99::pick(i).to_rgba();
+        chart
+            .draw_series(LineSeries::new(s.points.iter().copied(), colour.stroke_width(2)))
+            .map_err(err)?
+            .label(s.method.clone())
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], colour.stroke_width(2)));
+        chart
+            .draw_series(s.points.iter().map(|p| Circle::new(*p, 4, colour.filled())))
+            .map_err(err)?;
+    }
+    chart.configure_series_labels().border_style(BLACK).background_style(WHITE.mix(0.8)).draw().map_err(err)?;
+    root.present().with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn png_size(path: &Path) -> (u32, u32) {
+        let bytes = std::fs::read(path).unwrap();
+        assert_eq!(&bytes[1..4], b"PNG");
+        let w = u32::from_be_bytes(bytes[16..20].try_into().unwrap());
+        let h = u32::from_be_bytes(bytes[20..24].try_into().unwrap());
+        (w, h)
+    }
+
+    #[test]
+    fn episode_plot_writes_a_png() {
+        let dir = std::env::temp_dir().join(format!("foresight-plot-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let n = 120;
+        let t = EpisodeTimeline {
+            title: "episode".into(),
+            ood_score: (0..n).map(|i| (i > 10).then_some(i as f32 / 1000.0)).collect(),
+            ood_threshold: 0.06,
+            failure_score: (0..n).map(|i| (i > 10).then_some((i % 40) as f32 / 40.0)).collect(),
+            failure_threshold: 0.6,
+            alarms: (0..n).map(|i| (60..80).contains(&i)).collect(),
+            human_failure: (0..n).map(|i| (65..80).contains(&i)).collect(),
+            human_control: (0..n).map(|i| (80..100).contains(&i)).collect(),
+            other_alarms: Some(("OOD only".into(), (0..n).map(|i| i > 100).collect())),
+        };
+        let path = dir.join("episode.png");
+        plot_episode(&path, &t).unwrap();
+        assert_eq!(png_size(&path), (1200, 720));
+        let path = dir.join("rounds.png");
+        let s = RoundSeries { method: "ours".into(), points: vec![(0, 0.4), (1, 0.6), (2, 0.8)] };
+        plot_rounds(&path, "success", "rate", &[s]).unwrap();
+        assert_eq!(png_size(&path), (800, 500));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
