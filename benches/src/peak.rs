@@ -1,0 +1,213 @@
+//! This machine's single-core int8 multiply-accumulate ceiling, per instruction-set path.
+//!
+//! Each probe runs a loop of `CHAINS` independent accumulator chains of the best int8 MAC sequence
+//! the path has, on register operands only (no loads), so the only limit is the multiply ports'
+//! throughput. Twelve chains cover the 4-5 cycle `vpdpbusd` latency on two ports with room to
+//! spare. The sequences are written in inline asm so the compiler cannot reorder, fuse or drop them.
+
+use std::arch::asm;
+use crate::clock::cpu_time_of;
+
+/// Independent accumulator chains per loop iteration.
+pub const CHAINS: u64 = 12;
+
+/// One instruction-set path whose int8 ceiling can be probed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PeakPath {
+    /// AVX-512 VNNI `vpdpbusd zmm` (64 u8 x s8 MACs per instruction).
+    Avx512Vnni,
+    /// AVX-VNNI `{vex} vpdpbusd ymm` (32 MACs per instruction).
+    AvxVnni,
+    /// AVX2 `vpmaddubsw` + `vpmaddwd` (by ones) + `vpaddd` (32 MACs per three instructions).
+    Avx2,
+}
+
+impl PeakPath {
+    pub const ALL: [Self; 3] = [Self::Avx512Vnni, Self::AvxVnni, Self::Avx2];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Avx512Vnni => "avx512-vnni",
+            Self::AvxVnni => "avx-vnni-256",
+            Self::Avx2 => "avx2",
+        }
+    }
+
+    /// The sequence measured, for the report.
+    pub fn sequence(self) -> &'static str {
+        match self {
+            Self::Avx512Vnni => "vpdpbusd zmm x12 chains",
+            Self::AvxVnni => "{vex} vpdpbusd ymm x12 chains",
+            Self::Avx2 => "vpmaddubsw+vpmaddwd+vpaddd ymm x12 chains",
+        }
+    }
+
+    /// Whether this CPU (and OS) can run the path.
+    pub fn available(self) -> bool {
+        match self {
+            Self::Avx512Vnni => {
+                std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx512vnni")
+            }
+            Self::AvxVnni => std::is_x86_feature_detected!("avxvnni"),
+            Self::Avx2 => std::is_x86_feature_detected!("avx2"),
+        }
+    }
+
+    /// int8 MACs done by one loop iteration.
+    fn macs_per_iteration(self) -> u64 {
+        match self {
+            Self::Avx512Vnni => CHAINS * 64,
+            Self::AvxVnni | Self::Avx2 => CHAINS * 32,
+        }
+    }
+
+    /// Runs `iterations` loop iterations; returns nothing useful, only burns the ports.
+    fn run(self, iterations: u64) {
+        assert!(self.available(), "{} is not available on this CPU", self.name());
+        // SAFETY: the features each probe needs were detected just above.
+        unsafe {
+            match self {
+                Self::Avx512Vnni => avx512_vnni(iterations),
+                Self::AvxVnni => avx_vnni(iterations),
+                Self::Avx2 => avx2(iterations),
+            }
+        }
+    }
+}
+
+/// A measured ceiling.
+#[derive(Clone, Copy, Debug)]
+pub struct Peak {
+    pub path: PeakPath,
+    /// Best of the repeats, in int8 GMAC/s.
+    pub gmacs: f64,
+}
+
+/// Measures `path`'s ceiling: `repeats` runs of about `run_ms` of thread CPU time each, the best
+/// one reported (the run least disturbed by the other tenants of this machine).
+pub fn measure(path: PeakPath, run_ms: u64, repeats: u32) -> Option<Peak> {
+    if !path.available() {
+        return None;
+    }
+    // Calibrate the iteration count so one run lasts about `run_ms`.
+    let mut iterations: u64 = 1 << 16;
+    loop {
+        let elapsed = cpu_time_of(|| path.run(iterations)).as_secs_f64();
+        if elapsed * 1e3 >= run_ms as f64 / 4.0 {
+            iterations = ((iterations as f64) * (run_ms as f64 / 1e3) / elapsed).max(1.0) as u64;
+            break;
+        }
+        iterations *= 4;
+    }
+    let mut best = 0.0f64;
+    for _ in 0..repeats.max(1) {
+        let secs = cpu_time_of(|| path.run(iterations)).as_secs_f64();
+        best = best.max((iterations * path.macs_per_iteration()) as f64 / secs / 1e9);
+    }
+    Some(Peak { path, gmacs: best })
+}
+
+/// Measures every available path.
+pub fn measure_all(run_ms: u64, repeats: u32) -> Vec<Peak> {
+    PeakPath::ALL.iter().filter_map(|&p| measure(p, run_ms, repeats)).collect()
+}
+
+#[target_feature(enable = "avx512f,avx512vnni")]
+unsafe fn avx512_vnni(iterations: u64) {
+    // SAFETY: register-only arithmetic; every register written is declared clobbered.
+    unsafe {
+        asm!(
+            "vpternlogd zmm12, zmm12, zmm12, 0xff",
+            "vpabsb zmm13, zmm12",
+            "2:",
+            "vpdpbusd zmm0, zmm12, zmm13",
+            "vpdpbusd zmm1, zmm12, zmm13",
+            "vpdpbusd zmm2, zmm12, zmm13",
+            "vpdpbusd zmm3, zmm12, zmm13",
+            "vpdpbusd zmm4, zmm12, zmm13",
+            "vpdpbusd zmm5, zmm12, zmm13",
+            "vpdpbusd zmm6, zmm12, zmm13",
+            "vpdpbusd zmm7, zmm12, zmm13",
+            "vpdpbusd zmm8, zmm12, zmm13",
+            "vpdpbusd zmm9, zmm12, zmm13",
+            "vpdpbusd zmm10, zmm12, zmm13",
+            "vpdpbusd zmm11, zmm12, zmm13",
+            "dec {n}",
+            "jnz 2b",
+            n = inout(reg) iterations => _,
+            out("zmm0") _, out("zmm1") _, out("zmm2") _, out("zmm3") _,
+            out("zmm4") _, out("zmm5") _, out("zmm6") _, out("zmm7") _,
+            out("zmm8") _, out("zmm9") _, out("zmm10") _, out("zmm11") _,
+            out("zmm12") _, out("zmm13") _,
+            options(nostack, nomem),
+        );
+    }
+}
+
+#[target_feature(enable = "avx2,avxvnni")]
+unsafe fn avx_vnni(iterations: u64) {
+    // SAFETY: register-only arithmetic; every register written is declared clobbered.
+    unsafe {
+        asm!(
+            "vpcmpeqb ymm12, ymm12, ymm12",
+            "vpabsb ymm13, ymm12",
+            "2:",
+            "{{vex}} vpdpbusd ymm0, ymm12, ymm13",
+            "{{vex}} vpdpbusd ymm1, ymm12, ymm13",
+            "{{vex}} vpdpbusd ymm2, ymm12, ymm13",
+            "{{vex}} vpdpbusd ymm3, ymm12, ymm13",
+            "{{vex}} vpdpbusd ymm4, ymm12, ymm13",
+            "{{vex}} vpdpbusd ymm5, ymm12, ymm13",
+            "{{vex}} vpdpbusd ymm6, ymm12, ymm13",
+            "{{vex}} vpdpbusd ymm7, ymm12, ymm13",
+            "{{vex}} vpdpbusd ymm8, ymm12, ymm13",
+            "{{vex}} vpdpbusd ymm9, ymm12, ymm13",
+            "{{vex}} vpdpbusd ymm10, ymm12, ymm13",
+            "{{vex}} vpdpbusd ymm11, ymm12, ymm13",
+            "dec {n}",
+            "jnz 2b",
+            n = inout(reg) iterations => _,
+            out("ymm0") _, out("ymm1") _, out("ymm2") _, out("ymm3") _,
+            out("ymm4") _, out("ymm5") _, out("ymm6") _, out("ymm7") _,
+            out("ymm8") _, out("ymm9") _, out("ymm10") _, out("ymm11") _,
+            out("ymm12") _, out("ymm13") _,
+            options(nostack, nomem),
+        );
+    }
+}
+
+#[target_feature(enable = "avx2")]
+unsafe fn avx2(iterations: u64) {
+    // Twelve accumulators (ymm0-11) need all but four of the sixteen AVX2 registers: ymm12/13 are
+    // the operands, ymm14 the i16 ones, ymm15 the one temporary that register renaming turns into
+    // independent chains.
+    // SAFETY: register-only arithmetic; every register written is declared clobbered.
+    unsafe {
+        asm!(
+            "vpcmpeqb ymm12, ymm12, ymm12",
+            "vpabsb ymm13, ymm12",
+            "vpabsw ymm14, ymm12",
+            "2:",
+            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm0, ymm0, ymm15",
+            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm1, ymm1, ymm15",
+            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm2, ymm2, ymm15",
+            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm3, ymm3, ymm15",
+            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm4, ymm4, ymm15",
+            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm5, ymm5, ymm15",
+            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm6, ymm6, ymm15",
+            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm7, ymm7, ymm15",
+            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm8, ymm8, ymm15",
+            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm9, ymm9, ymm15",
+            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm10, ymm10, ymm15",
+            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm11, ymm11, ymm15",
+            "dec {n}",
+            "jnz 2b",
+            n = inout(reg) iterations => _,
+            out("ymm0") _, out("ymm1") _, out("ymm2") _, out("ymm3") _,
+            out("ymm4") _, out("ymm5") _, out("ymm6") _, out("ymm7") _,
+            out("ymm8") _, out("ymm9") _, out("ymm10") _, out("ymm11") _,
+            out("ymm12") _, out("ymm13") _, out("ymm14") _, out("ymm15") _,
+            options(nostack, nomem),
+        );
+    }
+}
