@@ -1,0 +1,141 @@
+//! LayerNorm over i16 rows (the residual sum `x + r` of two int8 tensors at one scale), int8 out.
+//!
+//! Per row of width `n`: `S = sum x`, `d_i = n x_i - S` (exact), `V = sum d_i^2` (exact),
+//! `z'_i = d_i / sqrt(V + eps_term)` in Q24 with an integer inverse square root (deterministic,
+//! no libm). Since `(x_i - mean) / sqrt(var + eps) = sqrt(n) z'_i` when
+//! `eps_term = n^3 eps / s_in^2`, the per-channel `gamma_c sqrt(n) / (2^24 s_out)` is one
+//! requantization multiplier and `beta_c / s_out` an output bias:
+//! `y = clamp(requantize(z'_q24, m_c, shift_c) + bias_c, lo, hi)`.
+//! [`layer_norm_fold`] computes these from float parameters.
+
+use super::isqrt::isqrt_u64;
+use super::requantize::{quantize_multiplier, requantize, rounding_shift};
+
+/// One LayerNorm.
+#[derive(Clone, Copy, Debug)]
+pub struct LayerNormParams<'a> {
+    /// Row width `n`.
+    pub dim: usize,
+    /// Per-channel multiplier (sign of gamma included; 0 for gamma = 0), `dim`.
+    pub multiplier: &'a [i32],
+    /// Per-channel shift in `[-30, 31]`, `dim`.
+    pub shift: &'a [i8],
+    /// Per-channel output bias `round(beta / s_out)`, `dim`.
+    pub bias: &'a [i32],
+    /// `round(n^3 * eps / s_in^2)`, in the units of `sum d^2`.
+    pub eps_term: u64,
+    /// Output clamp, within `[-128, 127]`.
+    pub lo: i32,
+    /// Upper output clamp.
+    pub hi: i32,
+}
+
+impl LayerNormParams<'_> {
+    /// Slice lengths match `dim`, shifts in range, clamp an int8 range (for the loader).
+    pub fn is_consistent(&self) -> bool {
+        self.dim > 0
+            && self.multiplier.len() == self.dim
+            && self.shift.len() == self.dim
+            && self.bias.len() == self.dim
+            && self.shift.iter().all(|s| (-30..=31).contains(s))
+            && -128 <= self.lo
+            && self.lo <= self.hi
+            && self.hi <= 127
+    }
+}
+
+/// Scale of the normalised value `z'` the multipliers apply to: `2^-24`.
+pub const NORMALIZED_SHIFT: u32 = 24;
+
+/// `output[b] = LayerNorm(input[b])` for `b < batch` (`batch x dim` both). Inputs are meant to be
+/// residual sums (`|x| <= 256`); larger values saturate to garbage but never panic. Cost per row:
+/// two passes of a few integer ops per element, one 32-step integer square root, one division.
+pub fn layer_norm_s16(p: &LayerNormParams<'_>, input: &[i16], batch: usize, output: &mut [i8]) {
+    let n = p.dim;
+    if n == 0 {
+        return;
+    }
+    for (x, y) in input
+        .chunks_exact(n)
+        .zip(output.chunks_exact_mut(n))
+        .take(batch)
+    {
+        let s: i64 = x.iter().map(|&v| v as i64).sum();
+        let nn = n as i64;
+        let v: u64 = x.iter().fold(0u64, |acc, &xi| {
+            let d = nn.wrapping_mul(xi as i64).wrapping_sub(s);
+            acc.saturating_add(d.unsigned_abs().saturating_mul(d.unsigned_abs()))
+        });
+        let q = v.saturating_add(p.eps_term).min((1u64 << 62) - 1);
+        // Normalise q << 2a into [2^60, 2^62): sqrt in [2^30, 2^31), inverse in (2^31, 2^32].
+        let (inv, a) = if q == 0 {
+            (0u64, 0u32)
+        } else {
+            let a = q.leading_zeros().saturating_sub(2) / 2;
+            let r = isqrt_u64(q << (2 * a)).max(1);
+            ((1u64 << 62) / r, a)
+        };
+        let sh = 62 - NORMALIZED_SHIFT - a;
+        for (((((yo, &xi), &m), &shift), &b), _) in y
+            .iter_mut()
+            .zip(x)
+            .zip(p.multiplier)
+            .zip(p.shift)
+            .zip(p.bias)
+            .zip(0..n)
+        {
+            let d = nn.wrapping_mul(xi as i64).wrapping_sub(s);
+            let z = rounding_shift(d.wrapping_mul(inv as i64), sh)
+                .clamp(i32::MIN as i64, i32::MAX as i64) as i32;
+            let r = requantize(z, m, shift, i32::MIN, i32::MAX).saturating_add(b);
+            *yo = r.max(p.lo).min(p.hi) as i8;
+        }
+    }
+}
+
+/// Host side: folds float LayerNorm parameters into integer ones. Writes `multiplier`, `shift`,
+/// `bias` (each `gamma.len()`) and returns `eps_term`; `None` if a slice length differs, a scale
+/// is not positive and finite, or `eps` is negative. A `|gamma|` too small to represent becomes
+/// multiplier 0 (its contribution would be below `2^-8` output units).
+pub fn layer_norm_fold(
+    gamma: &[f32],
+    beta: &[f32],
+    eps: f32,
+    in_scale: f32,
+    out_scale: f32,
+    multiplier: &mut [i32],
+    shift: &mut [i8],
+    bias: &mut [i32],
+) -> Option<u64> {
+    let n = gamma.len();
+    let ok_scale = |s: f32| s.is_finite() && s > 0.0;
+    if beta.len() != n || multiplier.len() != n || shift.len() != n || bias.len() != n || n == 0 {
+        return None;
+    }
+    if !(ok_scale(in_scale) && ok_scale(out_scale) && eps.is_finite() && eps >= 0.0) {
+        return None;
+    }
+    let nf = n as f64;
+    let unit = libm::sqrt(nf) / (out_scale as f64 * (1u64 << NORMALIZED_SHIFT) as f64);
+    for ((((g, b), m), s), o) in gamma
+        .iter()
+        .zip(beta)
+        .zip(multiplier.iter_mut())
+        .zip(shift.iter_mut())
+        .zip(bias.iter_mut())
+    {
+        let real = *g as f64 * unit;
+        let (mm, ss) = quantize_multiplier(real.abs()).unwrap_or((0, 0));
+        *m = if real < 0.0 { -mm } else { mm };
+        *s = ss;
+        *o = libm::round(*b as f64 / out_scale as f64).clamp(i32::MIN as f64, i32::MAX as f64)
+            as i32;
+    }
+    let is = in_scale as f64;
+    let e = libm::round(nf * nf * nf * eps as f64 / (is * is));
+    Some(if e >= u64::MAX as f64 {
+        u64::MAX
+    } else {
+        e as u64
+    })
+}

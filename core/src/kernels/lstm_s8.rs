@@ -1,0 +1,118 @@
+//! One LSTM time step for a batch, int8 in and out (PyTorch gate order `i, f, g, o`).
+//!
+//! The four gates are one dense layer over the concatenated `[x, h]` (`4H x (in + H)`, rows
+//! `i` then `f`, `g`, `o`), requantized to int8 at [`GATE_SCALE`](super::GATE_SCALE) (1/16). Then, per unit:
+//! `i, f, o = sigmoid` and `g = tanh` from 256-entry Q15 tables; `c' = f*c + i*g` in Q30, rounded
+//! once to the i16 Q11 cell state (saturating, range +-16); `h' = round(127 * o * tanh(c'))`
+//! with `tanh(c')` from the interpolated Q11 table, int8 at [`HIDDEN_SCALE`](super::HIDDEN_SCALE) (1/127).
+//!
+//! The exporter folds the scales of `x` and of `h` (1/127) into the gate weights' columns and
+//! `GATE_SCALE` into the gate multipliers (DESIGN.md's one quantization rule).
+
+use super::dense_s8::{DenseParams, dense_s8};
+use super::requantize::rounding_shift;
+use super::tables::{sigmoid_q15, tanh_q11_to_q15, tanh_q15};
+
+/// One LSTM layer (one direction).
+#[derive(Clone, Copy, Debug)]
+pub struct LstmParams<'a> {
+    /// Input width `in`.
+    pub input_dim: usize,
+    /// Hidden width `H`.
+    pub hidden: usize,
+    /// The gate layer: `out_dim = 4H`, `in_dim = in + H`, output clamp `[-128, 127]`.
+    pub gates: DenseParams<'a>,
+}
+
+impl LstmParams<'_> {
+    /// Shapes agree with each other and the gate layer is consistent (for the loader, once).
+    pub fn is_consistent(&self) -> bool {
+        self.gates.out_dim == 4 * self.hidden
+            && self.gates.in_dim == self.input_dim + self.hidden
+            && self.hidden > 0
+            && self.gates.is_consistent()
+    }
+}
+
+/// Scratch bytes [`lstm_step_s8`] needs: `batch * ((in + H) + 4H)`.
+pub const fn lstm_scratch_len(batch: usize, input_dim: usize, hidden: usize) -> usize {
+    batch.saturating_mul(
+        input_dim
+            .saturating_add(hidden)
+            .saturating_add(hidden.saturating_mul(4)),
+    )
+}
+
+/// One step: reads `x` (`batch x in`), updates `h` (`batch x H`, int8 1/127) and `c`
+/// (`batch x H`, i16 Q11) in place. `scratch` needs [`lstm_scratch_len`] bytes; with less the call
+/// does nothing. Cost: the gate layer (`batch * 4H * (in + H)` MACs) plus a few table loads per
+/// unit. Never allocates or panics.
+pub fn lstm_step_s8(
+    p: &LstmParams<'_>,
+    x: &[i8],
+    batch: usize,
+    h: &mut [i8],
+    c: &mut [i16],
+    scratch: &mut [i8],
+) {
+    let (n_in, hd) = (p.input_dim, p.hidden);
+    let cat_w = n_in + hd;
+    if hd == 0 || scratch.len() < lstm_scratch_len(batch, n_in, hd) {
+        return;
+    }
+    let (cat, rest) = scratch.split_at_mut(batch * cat_w);
+    let gates = rest.get_mut(..batch * 4 * hd).unwrap_or(&mut []);
+    // [x, h] per row.
+    for ((row, xr), hr) in cat
+        .chunks_exact_mut(cat_w)
+        .zip(x.chunks(n_in.max(1)))
+        .zip(h.chunks_exact(hd))
+    {
+        let (a, b) = row.split_at_mut(n_in.min(row.len()));
+        a.iter_mut().zip(xr).for_each(|(d, s)| *d = *s);
+        b.iter_mut().zip(hr).for_each(|(d, s)| *d = *s);
+    }
+    dense_s8(&p.gates, cat, batch, gates);
+    for ((g, hr), cr) in gates
+        .chunks_exact(4 * hd)
+        .zip(h.chunks_exact_mut(hd))
+        .zip(c.chunks_exact_mut(hd))
+    {
+        let mut parts = g.chunks_exact(hd);
+        let (Some(gi), Some(gf), Some(gg), Some(go)) =
+            (parts.next(), parts.next(), parts.next(), parts.next())
+        else {
+            return;
+        };
+        for (((((hv, cv), &i), &f), &gc), &o) in hr
+            .iter_mut()
+            .zip(cr.iter_mut())
+            .zip(gi)
+            .zip(gf)
+            .zip(gg)
+            .zip(go)
+        {
+            let (nc, nh) = lstm_cell(i, f, gc, o, *cv);
+            *cv = nc;
+            *hv = nh;
+        }
+    }
+}
+
+/// The element-wise LSTM cell on int8 gate pre-activations (scale 1/16) and the Q11 cell state:
+/// returns `(c', h')`. Exposed so the float reference and tests can check it in isolation.
+#[inline(always)]
+pub fn lstm_cell(i: i8, f: i8, g: i8, o: i8, c: i16) -> (i16, i8) {
+    let (i, f, g, o) = (
+        sigmoid_q15(i) as i64,
+        sigmoid_q15(f) as i64,
+        tanh_q15(g) as i64,
+        sigmoid_q15(o) as i64,
+    );
+    // f (Q15) * c (Q11) is Q26; i * g is Q30: sum in Q30, round once to Q11.
+    let q30 = ((f * c as i64) << 4) + i * g;
+    let nc = rounding_shift(q30, 19).clamp(i16::MIN as i64, i16::MAX as i64) as i16;
+    let t = tanh_q11_to_q15(nc) as i64;
+    let nh = rounding_shift(o * t * 127, 30).clamp(-127, 127) as i8;
+    (nc, nh)
+}
