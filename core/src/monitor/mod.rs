@@ -1,0 +1,536 @@
+//! The monitor tick of `docs/DESIGN.md` ("One tick") over a validated [`Bundle`], in caller
+//! memory.
+//!
+//! - [`Monitor::scratch_bytes`] says how much memory a bundle needs; [`Monitor::new`] carves it
+//!   from a caller `&mut [u8]` (any alignment). No heap, ever.
+//! - [`Monitor::step`] runs one whole tick; [`Monitor::begin`] + [`Monitor::advance`] run the same
+//!   tick in bounded slices for a fast control loop, bit for bit the same verdict (every draw is a
+//!   pure function of `(seed, tick, future, step, purpose)` and all network arithmetic is integer,
+//!   so the order and batching of the work cannot change a result).
+//! - Nothing on these paths can fail or panic: every fact they rely on was checked by
+//!   [`Bundle::load`]. An input that cannot be trusted gives [`Reason::UntrustedInput`].
+//!
+//! ## Work units of [`Monitor::advance`]
+//! One unit is one of: one future advanced one imagination step (action embedding, prior, `z`,
+//! decoder, policy), one future's kNN distance to the bank, or one future through the classifier
+//! (both directions of every layer over the window, and the head). The tick is
+//! `N * l + N + N` units, done in that order; [`Monitor::unit_macs`] gives the multiply-adds of
+//! each kind so a caller can size `max_work` for its time slice.
+
+mod gate;
+mod rollout;
+mod score;
+mod verdict;
+
+pub use gate::{GATE_CAPACITY, Gate, SMOOTHING_CAPACITY, Smoothing};
+pub use verdict::{Reason, Untrusted, VERDICT_BYTES, Verdict};
+
+use crate::bundle::{Bundle, Shape, dense};
+use crate::format::ArchivedInputQuant;
+use crate::kernels::{dense_s8, seed_key, weights_len};
+
+/// Element types the scratch arena hands out: plain integers, valid for every bit pattern.
+trait Plain: Copy {}
+impl Plain for i8 {}
+impl Plain for i16 {}
+impl Plain for u32 {}
+
+/// Region sizes (in elements) of the scratch arena, from a [`Shape`], in carving order (widest
+/// alignment first, so an aligned base needs no padding between regions).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct ScratchLayout {
+    u32s: [usize; 2],
+    i16s: [usize; 3],
+    i8s: [usize; 21],
+    /// Bytes [`Monitor::scratch_bytes`] reports (includes up to 3 bytes of base alignment).
+    pub total: usize,
+}
+
+impl ScratchLayout {
+    /// `None` if a size overflows `usize` (the loader rejects such bundles).
+    pub(crate) fn new(s: &Shape) -> Option<Self> {
+        let n = s.futures;
+        let m = |a: usize, b: usize| a.checked_mul(b);
+        let pair = s.latent.checked_add(s.action)?;
+        let seq = if s.cls_layers > 1 { m(m(s.window, n)?, m(2, s.cls_hidden_max)?)? } else { 0 };
+        let u32s = [s.z, n];
+        let i16s = [m(n, s.dec_hidden)?, m(n, s.policy_hidden_sum)?, m(n, s.cls_hidden_max)?];
+        let i8s = [
+            m(s.history_capacity, s.latent)?, // history latents
+            m(s.history_capacity, s.action)?, // history actions
+            s.obs,                            // quantized observation
+            s.action,                         // quantized action
+            m(n, s.cond)?,                    // per-future condition [window | embed]
+            m(n, s.dec_in)?,                  // per-future decoder input [condition | z]
+            m(n, s.action)?,                  // per-future conditioning action
+            m(n, s.tmp_width)?,               // temporaries
+            m(n, s.tmp_width)?,
+            m(n, s.tmp_width)?,
+            m(n, s.policy_hidden_sum)?, // policy h
+            s.lstm_scratch,             // LSTM gate scratch
+            m(n, s.latent)?,            // e_{t+l} per future (OOD queries)
+            m(m(s.lookahead, n)?, pair)?, // imagined classifier pairs, time-major
+            m(n, pair)?,                // broadcast real pairs
+            seq,                        // classifier layer outputs (ping)
+            seq,                        // (pong)
+            m(n, s.cls_hidden_max)?,    // classifier h
+            m(n, s.feature)?,           // classifier features
+            0,
+            0,
+        ];
+        let mut total = 3usize;
+        for v in u32s {
+            total = total.checked_add(m(v, 4)?)?;
+        }
+        for v in i16s {
+            total = total.checked_add(m(v, 2)?)?;
+        }
+        for v in i8s {
+            total = total.checked_add(v)?;
+        }
+        // Every index the tick computes is below `total`; keep it comfortably inside `isize`.
+        if total > isize::MAX as usize / 2 {
+            return None;
+        }
+        Some(Self { u32s, i16s, i8s, total })
+    }
+}
+
+struct Arena<'s> {
+    rest: &'s mut [u8],
+}
+
+impl<'s> Arena<'s> {
+    fn take<T: Plain>(&mut self, n: usize) -> &'s mut [T] {
+        let rest = core::mem::take(&mut self.rest);
+        let pad = rest.as_ptr().align_offset(core::mem::align_of::<T>());
+        let bytes = n.saturating_mul(core::mem::size_of::<T>());
+        let Some((_, rest)) = rest.split_at_mut_checked(pad) else { return &mut [] };
+        let Some((region, rest)) = rest.split_at_mut_checked(bytes) else { return &mut [] };
+        self.rest = rest;
+        // SAFETY: `region` is `n * size_of::<T>()` bytes at an address aligned for `T` (we skipped
+        // `pad` bytes to it), exclusively borrowed for `'s`, and `T` is a plain integer for which
+        // every bit pattern is a valid value.
+        unsafe { core::slice::from_raw_parts_mut(region.as_mut_ptr().cast::<T>(), n) }
+    }
+}
+
+/// The carved scratch regions (see [`ScratchLayout::new`] for what each holds).
+pub(crate) struct Scratch<'s> {
+    pub zdraws: &'s mut [u32],
+    pub knn: &'s mut [u32],
+    pub resid: &'s mut [i16],
+    pub pol_c: &'s mut [i16],
+    pub cls_c: &'s mut [i16],
+    pub hist_e: &'s mut [i8],
+    pub hist_a: &'s mut [i8],
+    pub obs_q: &'s mut [i8],
+    pub act_q: &'s mut [i8],
+    pub cond: &'s mut [i8],
+    pub dec_in: &'s mut [i8],
+    pub a_cond: &'s mut [i8],
+    pub tmp0: &'s mut [i8],
+    pub tmp1: &'s mut [i8],
+    pub tmp2: &'s mut [i8],
+    pub pol_h: &'s mut [i8],
+    pub lstm: &'s mut [i8],
+    pub e_last: &'s mut [i8],
+    pub x_imag: &'s mut [i8],
+    pub real_rows: &'s mut [i8],
+    pub seq_a: &'s mut [i8],
+    pub seq_b: &'s mut [i8],
+    pub cls_h: &'s mut [i8],
+    pub feature: &'s mut [i8],
+}
+
+impl<'s> Scratch<'s> {
+    fn carve(l: &ScratchLayout, mem: &'s mut [u8]) -> Self {
+        let mut a = Arena { rest: mem };
+        let [z, k] = l.u32s;
+        let [r, pc, cc] = l.i16s;
+        let [he, ha, oq, aq, co, di, ac, t0, t1, t2, ph, ls, el, xi, rr, sa, sb, ch, fe, _, _] = l.i8s;
+        Self {
+            zdraws: a.take(z),
+            knn: a.take(k),
+            resid: a.take(r),
+            pol_c: a.take(pc),
+            cls_c: a.take(cc),
+            hist_e: a.take(he),
+            hist_a: a.take(ha),
+            obs_q: a.take(oq),
+            act_q: a.take(aq),
+            cond: a.take(co),
+            dec_in: a.take(di),
+            a_cond: a.take(ac),
+            tmp0: a.take(t0),
+            tmp1: a.take(t1),
+            tmp2: a.take(t2),
+            pol_h: a.take(ph),
+            lstm: a.take(ls),
+            e_last: a.take(el),
+            x_imag: a.take(xi),
+            real_rows: a.take(rr),
+            seq_a: a.take(sa),
+            seq_b: a.take(sb),
+            cls_h: a.take(ch),
+            feature: a.take(fe),
+        }
+    }
+}
+
+/// Why [`Monitor::new`] refused the memory.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum MonitorError {
+    /// The scratch slice is shorter than [`Monitor::scratch_bytes`].
+    ScratchTooSmall { needed: usize, found: usize },
+}
+
+/// Where an incremental tick is.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Phase {
+    /// No tick in progress.
+    Idle,
+    /// The verdict is known (untrusted input, warming up, or finished), not yet returned.
+    Ready(Verdict),
+    /// Imagination step `step` (1-based), futures below `next` done.
+    Imagine { step: usize, next: usize },
+    /// OOD distances, futures below `next` done.
+    Ood { next: usize },
+    /// Classifier, futures below `next` done.
+    Classify { next: usize },
+}
+
+/// Multiply-adds of one work unit of each kind (see the module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct UnitMacs {
+    pub imagine: u64,
+    pub ood: u64,
+    pub classify: u64,
+}
+
+/// The runtime monitor: a validated bundle, caller scratch, the real history, the gate and the
+/// OOD smoothing.
+pub struct Monitor<'a, 's> {
+    pub(crate) bundle: Bundle<'a>,
+    pub(crate) sh: Shape,
+    pub(crate) key: [u32; 2],
+    pub(crate) s: Scratch<'s>,
+    /// Next history slot to write, and how many pairs the history holds.
+    pub(crate) hist_next: usize,
+    pub(crate) hist_len: usize,
+    /// Index of the next accepted sample (the PRNG's tick counter).
+    next_tick: u64,
+    /// Index of the tick in progress.
+    pub(crate) tick: u64,
+    gate: Gate,
+    smoothing: Smoothing,
+    /// `ood` iff the smoothed sum over `c` ticks exceeds `ood_thresholds[c - 1]`.
+    ood_thresholds: [i64; SMOOTHING_CAPACITY],
+    /// Failure tick iff at least this many futures vote failure.
+    failure_min_votes: u32,
+    phase: Phase,
+    /// This tick's sum of OOD distances (Q16) and failure votes so far.
+    pub(crate) ood_acc: u64,
+    pub(crate) votes: u32,
+}
+
+impl<'a, 's> Monitor<'a, 's> {
+    /// Bytes of scratch memory [`Monitor::new`] needs for `bundle` (any alignment). The sum of
+    /// the regions listed in the source (history `max(H, W - C) (E + A)`; per future the
+    /// condition `(H+1)E`, the decoder input `(H+1)E + Z`, the action, three temporaries of the
+    /// widest layer, the policy LSTM state (3 bytes per unit), `e_{t+l}`, `C` imagined pairs and
+    /// a real pair, the classifier state and features; the LSTM gate scratch; with more than one
+    /// classifier layer two `W x N x 2 Hc` sequences) plus 3 bytes of alignment slack.
+    pub fn scratch_bytes(bundle: &Bundle<'_>) -> usize {
+        ScratchLayout::new(bundle.shape()).map(|l| l.total).unwrap_or(usize::MAX)
+    }
+
+    /// A monitor over `bundle` in `scratch` (at least [`Monitor::scratch_bytes`] bytes, any
+    /// alignment; the contents are ignored). O(scratch carving); never allocates.
+    pub fn new(bundle: &Bundle<'a>, scratch: &'s mut [u8]) -> Result<Self, MonitorError> {
+        let sh = *bundle.shape();
+        let layout = ScratchLayout::new(&sh);
+        let needed = layout.map(|l| l.total).unwrap_or(usize::MAX);
+        let Some(layout) = layout.filter(|l| scratch.len() >= l.total) else {
+            return Err(MonitorError::ScratchTooSmall { needed, found: scratch.len() });
+        };
+        let cfg = bundle.config();
+        let n = sh.futures as f64;
+        // Exact in f64: alpha has 24 significant bits, c N < 2^17, 2^16 is a power of two.
+        let mut ood_thresholds = [i64::MAX; SMOOTHING_CAPACITY];
+        for (c, t) in ood_thresholds.iter_mut().enumerate() {
+            let real = cfg.ood_threshold as f64 * ((c + 1) as f64 * n) * 65536.0;
+            *t = if !(real >= 0.0) {
+                -1
+            } else if real >= 9.0e18 {
+                i64::MAX
+            } else {
+                libm::floor(real) as i64
+            };
+        }
+        // votes / N >= beta  <=>  votes >= ceil(beta N) (beta N exact in f64).
+        let real = cfg.failure_threshold as f64 * n;
+        let failure_min_votes = if !(real > 0.0) {
+            0
+        } else if real > n {
+            sh.futures as u32 + 1
+        } else {
+            libm::ceil(real) as u32
+        };
+        Ok(Self {
+            bundle: *bundle,
+            sh,
+            key: seed_key(cfg.seed),
+            s: Scratch::carve(&layout, scratch),
+            hist_next: 0,
+            hist_len: 0,
+            next_tick: 0,
+            tick: 0,
+            gate: Gate::new(sh.gate_count, sh.gate_window),
+            smoothing: Smoothing::new(sh.smoothing),
+            ood_thresholds,
+            failure_min_votes,
+            phase: Phase::Idle,
+            ood_acc: 0,
+            votes: 0,
+        })
+    }
+
+    /// The bundle this monitor runs.
+    pub fn bundle(&self) -> &Bundle<'a> {
+        &self.bundle
+    }
+
+    /// Forgets the episode: history, gate, smoothing, tick counter, any tick in progress. O(1).
+    pub fn reset(&mut self) {
+        self.hist_next = 0;
+        self.hist_len = 0;
+        self.next_tick = 0;
+        self.gate.reset();
+        self.smoothing.reset();
+        self.phase = Phase::Idle;
+    }
+
+    /// Work units of one full tick: `N * l + 2 N`.
+    pub fn tick_units(&self) -> u32 {
+        (self.sh.futures * (self.sh.horizon + 2)) as u32
+    }
+
+    /// Multiply-adds of one unit of each kind.
+    pub fn unit_macs(&self) -> UnitMacs {
+        let m = self.bundle.model();
+        let macs = |d: &crate::format::ArchivedDense<'_>| {
+            weights_len(d.out_dim.to_native() as usize, d.in_dim.to_native() as usize) as u64
+        };
+        let dy = &m.dynamics;
+        let mut imagine = macs(&dy.action_embed) + macs(&dy.prior_head) + macs(&dy.decoder_in) + macs(&dy.decoder_out);
+        imagine += dy.prior.iter().map(macs).sum::<u64>();
+        imagine += dy.decoder_blocks.iter().map(|b| macs(&b.first) + macs(&b.second)).sum::<u64>();
+        imagine += m.policy.lstm.iter().map(|l| macs(&l.gates)).sum::<u64>() + macs(&m.policy.head);
+        let ood = weights_len(self.sh.bank, self.sh.latent) as u64;
+        let c = &m.classifier;
+        let lstm = c.forward.iter().chain(c.backward.iter()).map(|l| macs(&l.gates)).sum::<u64>();
+        let classify = lstm * self.sh.window as u64 + c.head.iter().map(macs).sum::<u64>();
+        UnitMacs { imagine, ood, classify }
+    }
+
+    /// One whole tick (DESIGN.md "One tick"): trust check, encode, history, `N` futures of `l`
+    /// steps batched over the futures, OOD, classifier, gate, verdict. Equal bit for bit to
+    /// [`Monitor::begin`] followed by [`Monitor::advance`] calls. Cost: the encoder plus
+    /// [`Monitor::tick_units`] units ([`Monitor::unit_macs`]); constant for a given bundle
+    /// whatever the input values (no data-dependent early exits). Never panics or allocates.
+    pub fn step(&mut self, observation: &[f32], action: &[f32]) -> Verdict {
+        self.begin(observation, action);
+        loop {
+            // One call does the whole tick: the budget exceeds `tick_units`.
+            if let Some(v) = self.advance(u32::MAX) {
+                return v;
+            }
+        }
+    }
+
+    /// Starts a tick: checks the inputs, encodes the observation and pushes the pair into the
+    /// history (an untrusted input changes nothing). Cost: `D + A` float conversions and the
+    /// encoder for one vector. A tick in progress is abandoned (its sample stays in the history,
+    /// but it scores nothing and does not enter the gate or the smoothing).
+    pub fn begin(&mut self, observation: &[f32], action: &[f32]) {
+        let sh = self.sh;
+        let untrusted = if observation.len() != sh.obs {
+            Untrusted::ObservationLength
+        } else if action.len() != sh.action {
+            Untrusted::ActionLength
+        } else if let Err(i) = quantize(&self.bundle.model().observation, observation, self.s.obs_q) {
+            Untrusted::Observation(i)
+        } else if let Err(i) = quantize(&self.bundle.model().action, action, self.s.act_q) {
+            Untrusted::Action(i)
+        } else {
+            Untrusted::None
+        };
+        if untrusted != Untrusted::None {
+            self.phase = Phase::Ready(Verdict::quiet(Reason::UntrustedInput, self.next_tick, untrusted));
+            return;
+        }
+        self.tick = self.next_tick;
+        self.next_tick = self.next_tick.wrapping_add(1);
+        self.encode_and_push();
+        let warm = self.hist_len >= sh.history && self.hist_len >= sh.window - sh.lookahead;
+        self.phase = if warm {
+            self.ood_acc = 0;
+            self.votes = 0;
+            Phase::Imagine { step: 1, next: 0 }
+        } else {
+            Phase::Ready(Verdict::quiet(Reason::WarmingUp, self.tick, Untrusted::None))
+        };
+    }
+
+    /// Continues the tick started by [`Monitor::begin`] with at most `max_work` units (see the
+    /// module docs); returns the verdict from the call that finishes it (once), `None` before
+    /// and when no tick is in progress. A verdict known at `begin` (untrusted input, warming up)
+    /// is returned even for `max_work = 0`. Futures are batched up to the budget. Never panics.
+    pub fn advance(&mut self, max_work: u32) -> Option<Verdict> {
+        let n = self.sh.futures;
+        let mut budget = max_work as usize;
+        loop {
+            match self.phase {
+                Phase::Idle => return None,
+                Phase::Ready(v) => {
+                    self.phase = Phase::Idle;
+                    return Some(v);
+                }
+                _ if budget == 0 => return None,
+                Phase::Imagine { step, next } => {
+                    let b = budget.min(n - next);
+                    self.imagine(step, next, b);
+                    budget -= b;
+                    self.phase = match (next + b == n, step == self.sh.horizon) {
+                        (false, _) => Phase::Imagine { step, next: next + b },
+                        (true, false) => Phase::Imagine { step: step + 1, next: 0 },
+                        (true, true) => Phase::Ood { next: 0 },
+                    };
+                }
+                Phase::Ood { next } => {
+                    let b = budget.min(n - next);
+                    self.ood(next, b);
+                    budget -= b;
+                    self.phase = if next + b == n { Phase::Classify { next: 0 } } else { Phase::Ood { next: next + b } };
+                }
+                Phase::Classify { next } => {
+                    let b = budget.min(n - next);
+                    self.classify(next, b);
+                    budget -= b;
+                    if next + b == n {
+                        self.phase = Phase::Ready(self.finish());
+                    } else {
+                        self.phase = Phase::Classify { next: next + b };
+                    }
+                }
+            }
+        }
+    }
+
+    /// Gate, smoothing and verdict from the accumulated scores. O(smoothing window).
+    fn finish(&mut self) -> Verdict {
+        let n = self.sh.futures as u32;
+        let (sum, count) = self.smoothing.push(self.ood_acc);
+        let thr = self.ood_thresholds.get(count.saturating_sub(1)).copied().unwrap_or(i64::MAX);
+        let ood = (sum.min(i64::MAX as u64) as i64) > thr;
+        let failure_tick = self.votes >= self.failure_min_votes;
+        self.gate.push(failure_tick);
+        let gated = self.gate.gated();
+        let terms = n.saturating_mul(count as u32);
+        let reason = match (ood, gated) {
+            (true, true) => Reason::Both,
+            (true, false) => Reason::Ood,
+            (false, true) => Reason::Failure,
+            (false, false) => Reason::None,
+        };
+        Verdict {
+            ask_for_help: ood || gated,
+            reason,
+            ood_score: verdict::ood_score_f32(sum, terms),
+            failure_score: if n == 0 { 0.0 } else { self.votes as f32 / n as f32 },
+            ood_tick_sum: self.ood_acc,
+            ood_sum: sum,
+            ood_terms: terms,
+            failure_votes: self.votes,
+            ood,
+            failure_tick,
+            gate_count: self.gate.failures(),
+            tick: self.tick,
+            untrusted: Untrusted::None,
+        }
+    }
+
+    /// `e_t = E(o_t)` into the next history slot, with `a_t`. Cost: the encoder for one vector.
+    fn encode_and_push(&mut self) {
+        let (e, a) = (self.sh.latent, self.sh.action);
+        let layers = &self.bundle.model().encoder.layers;
+        let last = layers.len().saturating_sub(1);
+        let s = &mut self.s;
+        let mut in_a = false; // where the current activations are: obs_q, then tmp0 / tmp1
+        for (i, d) in layers.iter().enumerate() {
+            let p = dense(d, i < last);
+            if i == 0 {
+                dense_s8(&p, s.obs_q, 1, s.tmp0);
+                in_a = true;
+            } else if in_a {
+                dense_s8(&p, s.tmp0, 1, s.tmp1);
+                in_a = false;
+            } else {
+                dense_s8(&p, s.tmp1, 1, s.tmp0);
+                in_a = true;
+            }
+        }
+        let out: &[i8] = if in_a { s.tmp0 } else { s.tmp1 };
+        let slot = self.hist_next;
+        copy(rows_mut(s.hist_e, slot, 1, e), rows(out, 0, 1, e));
+        copy(rows_mut(s.hist_a, slot, 1, a), rows(s.act_q, 0, 1, a));
+        self.hist_next = if slot + 1 >= self.sh.history_capacity { 0 } else { slot + 1 };
+        self.hist_len = (self.hist_len + 1).min(self.sh.history_capacity);
+    }
+
+    /// History slot of the `i`-th (oldest first) of the last `n` pairs (`n <= len`).
+    pub(crate) fn hist_slot(&self, n: usize, i: usize) -> usize {
+        let cap = self.sh.history_capacity;
+        let j = self.hist_next + cap - n + i;
+        if j >= cap { j - cap } else { j }
+    }
+}
+
+/// Checks and quantizes `x` with `q` into `out`: `Err(i)` for the first feature that is NaN,
+/// infinite or outside `[lo, hi]` (then `out` is partly written, which is scratch, not state).
+/// Per element: two comparisons, a subtraction, a multiplication, `floor(v + 0.5)`.
+fn quantize(q: &[ArchivedInputQuant], x: &[f32], out: &mut [i8]) -> Result<(), u16> {
+    for (i, ((f, &v), o)) in q.iter().zip(x).zip(out.iter_mut()).enumerate() {
+        // `!(lo <= v && v <= hi)` is also true for NaN.
+        if !(v.is_finite() && f.lo.to_native() <= v && v <= f.hi.to_native()) {
+            return Err(i as u16);
+        }
+        let scaled = (v - f.centre.to_native()) * f.inv_scale.to_native();
+        *o = libm::floorf(scaled + 0.5).max(-127.0).min(127.0) as i8;
+    }
+    Ok(())
+}
+
+/// Rows `first .. first + n` of a `width`-wide row-major buffer (empty if out of range, which a
+/// validated bundle never produces).
+#[inline(always)]
+pub(crate) fn rows<T>(s: &[T], first: usize, n: usize, width: usize) -> &[T] {
+    let a = first.wrapping_mul(width);
+    s.get(a..a.wrapping_add(n.wrapping_mul(width))).unwrap_or(&[])
+}
+
+/// Mutable [`rows`].
+#[inline(always)]
+pub(crate) fn rows_mut<T>(s: &mut [T], first: usize, n: usize, width: usize) -> &mut [T] {
+    let a = first.wrapping_mul(width);
+    s.get_mut(a..a.wrapping_add(n.wrapping_mul(width))).unwrap_or(&mut [])
+}
+
+/// Copies `min(len)` elements.
+#[inline(always)]
+pub(crate) fn copy<T: Copy>(dst: &mut [T], src: &[T]) {
+    dst.iter_mut().zip(src).for_each(|(d, s)| *d = *s);
+}
