@@ -1,0 +1,300 @@
+//! `Bundle::load`: every corrupt, truncated, misaligned or inconsistent bundle is rejected with
+//! the precise error, never a panic.
+
+mod common;
+
+use common::{TestDims, aligned, test_config, tiny, OwnedModel};
+use foresight_core::bundle::{Bundle, Limits, LoadError, Part, Problem, Tensor};
+use foresight_core::format::{FORMAT_VERSION, MAGIC, MAX_HEADER_LEN, crc32, encode_header, payload_offset};
+use foresight_core::monitor::Monitor;
+
+#[test]
+fn valid_bundles_load_and_report_their_header() {
+    for (dims, seed) in [(TestDims::TINY, 1), (TestDims::DEEP, 2)] {
+        let m = OwnedModel::random(&dims, test_config(seed), seed);
+        let bytes = m.bundle();
+        let b = Bundle::load(&bytes).unwrap();
+        assert_eq!(b.header().dims, m.dims);
+        assert_eq!(b.config(), &m.config);
+        assert_eq!(b.header().payload_len as usize, m.payload().len());
+        let keys: Vec<_> = b.obs_keys().collect();
+        assert_eq!(keys, vec![("robot0_eef_pos", 3), ("object", dims.obs as u32 - 3)]);
+        assert!(Monitor::scratch_bytes(&b) > 0);
+    }
+}
+
+#[test]
+fn every_truncation_is_rejected() {
+    let bytes = tiny(3).bundle();
+    for len in 0..bytes.len() {
+        // Copy so the prefix is 16-aligned: the failure must come from the length, not alignment.
+        let prefix = aligned(&bytes[..len]);
+        let err = Bundle::load(&prefix).expect_err("truncated bundle accepted");
+        assert!(matches!(err, LoadError::Truncated { .. }), "truncated to {len}: {err:?}");
+    }
+}
+
+#[test]
+fn every_single_byte_corruption_is_rejected() {
+    let bytes = tiny(4).bundle();
+    let mut copy = aligned(&bytes);
+    for i in 0..bytes.len() {
+        // Alternate a low and a high bit so both kinds of flips occur everywhere.
+        let bit = if i % 2 == 0 { 0x01 } else { 0x80 };
+        copy[i] ^= bit;
+        assert!(Bundle::load(&copy).is_err(), "flip at byte {i} was accepted");
+        copy[i] ^= bit;
+    }
+    assert!(Bundle::load(&copy).is_ok());
+}
+
+#[test]
+fn wrong_magic_version_and_crcs() {
+    let m = tiny(5);
+    let bytes = m.bundle();
+
+    let mut bad = aligned(&bytes);
+    bad[0] = b'X';
+    assert_eq!(Bundle::load(&bad).unwrap_err(), LoadError::BadMagic);
+
+    // Another version with a correct header CRC: a precise version error.
+    let mut v2 = m.clone();
+    v2.format_version = FORMAT_VERSION + 1;
+    assert_eq!(
+        Bundle::load(&v2.bundle()).unwrap_err(),
+        LoadError::Version { found: FORMAT_VERSION + 1, expected: FORMAT_VERSION }
+    );
+
+    // Header CRC.
+    let hlen = u32::from_le_bytes(bytes[4..8].try_into().unwrap()) as usize;
+    let mut bad = aligned(&bytes);
+    bad[8 + hlen] ^= 0xFF;
+    assert!(matches!(Bundle::load(&bad).unwrap_err(), LoadError::HeaderCrc { .. }));
+
+    // Payload CRC.
+    let mut bad = aligned(&bytes);
+    let last = bad.len() - 1;
+    bad[last] ^= 0x10;
+    assert!(matches!(Bundle::load(&bad).unwrap_err(), LoadError::PayloadCrc { .. }));
+
+    // A header length beyond the maximum.
+    let mut bad = aligned(&bytes);
+    bad[4..8].copy_from_slice(&(MAX_HEADER_LEN as u32 + 1).to_le_bytes());
+    assert!(matches!(Bundle::load(&bad).unwrap_err(), LoadError::HeaderTooLong { .. }));
+
+    // Trailing bytes.
+    let mut long = bytes.to_vec();
+    long.push(0);
+    assert!(matches!(Bundle::load(&aligned(&long)).unwrap_err(), LoadError::TrailingBytes { .. }));
+
+    // Non-zero padding (rewritten without touching the CRCs).
+    let start = payload_offset(hlen);
+    if start > 12 + hlen {
+        let mut bad = aligned(&bytes);
+        bad[start - 1] = 1;
+        assert_eq!(Bundle::load(&bad).unwrap_err(), LoadError::Padding);
+    }
+    assert_eq!(&bytes[..4], &MAGIC);
+}
+
+#[test]
+fn a_header_that_is_not_a_header_is_a_decode_error() {
+    // Valid magic, length and CRC around bytes that are only a version number.
+    let mut buf = [0u8; 64];
+    let body = [FORMAT_VERSION as u8];
+    buf[..4].copy_from_slice(&MAGIC);
+    buf[4..8].copy_from_slice(&1u32.to_le_bytes());
+    buf[8] = body[0];
+    buf[9..13].copy_from_slice(&crc32(&body).to_le_bytes());
+    let bytes = aligned(&buf[..payload_offset(1)]);
+    assert_eq!(Bundle::load(&bytes).unwrap_err(), LoadError::HeaderDecode);
+    // And the encoder refuses nothing valid.
+    let mut out = [0u8; MAX_HEADER_LEN];
+    assert!(encode_header(&tiny(1).header(), &mut out).unwrap() < 100);
+}
+
+#[test]
+fn misaligned_bytes_are_an_error_not_ub() {
+    let bytes = tiny(6).bundle();
+    let mut shifted = aligned(&[0u8; 1]);
+    shifted.extend_from_slice(&bytes);
+    for off in [1usize] {
+        let err = Bundle::load(&shifted[off..]).unwrap_err();
+        assert_eq!(err, LoadError::Misaligned { offset: off as u8 });
+    }
+    let mut shifted = aligned(&[0u8; 8]);
+    shifted.extend_from_slice(&bytes);
+    assert_eq!(Bundle::load(&shifted[8..]).unwrap_err(), LoadError::Misaligned { offset: 8 });
+}
+
+#[test]
+fn a_random_payload_with_a_correct_crc_fails_rkyv_validation() {
+    let m = tiny(7);
+    let bytes = m.bundle();
+    let hlen = u32::from_le_bytes(bytes[4..8].try_into().unwrap()) as usize;
+    let start = payload_offset(hlen);
+    let mut payload = bytes[start..].to_vec();
+    // Point the root's relative offsets nowhere: overwrite the tail (where rkyv puts the root).
+    let n = payload.len();
+    for b in &mut payload[n - 32..] {
+        *b = 0xA5;
+    }
+    let mut header = m.header();
+    header.payload_len = payload.len() as u32;
+    let mut out = vec![0u8; bytes.len()];
+    foresight_core::format::write_bundle(&header, &payload, &mut out).unwrap();
+    assert_eq!(Bundle::load(&aligned(&out)).unwrap_err(), LoadError::Archive);
+}
+
+/// Loads a mutated tiny model and returns the error.
+fn load_err(edit: impl FnOnce(&mut OwnedModel)) -> LoadError {
+    let mut m = tiny(11);
+    edit(&mut m);
+    let bytes = m.bundle();
+    Bundle::load(&bytes).expect_err("inconsistent bundle accepted")
+}
+
+fn inv(part: Part, index: u32, problem: Problem) -> LoadError {
+    LoadError::Invalid { part, index, problem }
+}
+
+#[test]
+fn semantic_errors_name_the_part_and_the_problem() {
+    // A layer whose input width does not match the previous layer's output.
+    let e = load_err(|m| m.decoder_out.in_dim += 1);
+    assert_eq!(e, inv(Part::DecoderOut, 0, Problem::InDim { expected: 16, found: 17 }));
+    // Encoder output != latent width.
+    let e = load_err(|m| {
+        let l = &mut m.encoder[1];
+        *l = common::OwnedDense::random(&mut common::Rng(1), 16, 9);
+    });
+    assert_eq!(e, inv(Part::Encoder, 1, Problem::OutDim { expected: 8, found: 9 }));
+    // Weight slice shorter than the packed layout.
+    let e = load_err(|m| {
+        m.prior_head.weights.truncate(10);
+    });
+    assert!(matches!(e, LoadError::Invalid { part: Part::PriorHead, problem: Problem::Len { tensor: Tensor::Weights, .. }, .. }));
+    // Zero multiplier.
+    let e = load_err(|m| m.policy_head.multiplier[2] = 0);
+    assert_eq!(e, inv(Part::PolicyHead, 0, Problem::Multiplier { channel: 2 }));
+    // Shift out of range.
+    let e = load_err(|m| m.cls_head[1].shift[0] = 40);
+    assert_eq!(e, inv(Part::ClassifierHead, 1, Problem::Shift { channel: 0 }));
+    // A -128 weight, and row sums that do not match the weights.
+    let e = load_err(|m| {
+        m.action_embed.weights[0] = i8::MIN;
+        m.action_embed.refold();
+    });
+    assert_eq!(e, inv(Part::ActionEmbed, 0, Problem::WeightValue { index: 0 }));
+    let e = load_err(|m| m.decoder_in.weight_sums[3] += 1);
+    assert_eq!(e, inv(Part::DecoderIn, 0, Problem::WeightSums));
+    // Non-zero padding in the packed weights (row 3 of a 3-output head is padding).
+    let e = load_err(|m| {
+        let w = &mut m.cls_head[1].weights;
+        w[3 * 4] = 1; // panel 0, group 0, row 3 (>= out_dim 3)
+        m.cls_head[1].refold();
+    });
+    assert_eq!(e, inv(Part::ClassifierHead, 1, Problem::Padding));
+    // LSTM gate layer of the wrong height.
+    let e = load_err(|m| {
+        m.policy_lstm[0].hidden = 15;
+    });
+    assert!(matches!(e, LoadError::Invalid { part: Part::PolicyLstm, index: 0, problem: Problem::InDim { .. } | Problem::OutDim { .. } }), "{e:?}");
+    // Forward / backward classifier widths differ.
+    let e = load_err(|m| {
+        m.cls_backward.pop();
+    });
+    assert_eq!(e, inv(Part::ClassifierBackward, 0, Problem::Mismatch));
+    // LayerNorm of the wrong width.
+    let e = load_err(|m| m.blocks[0].norm.dim = 15);
+    assert_eq!(e, inv(Part::DecoderBlockNorm, 0, Problem::InDim { expected: 16, found: 15 }));
+    // Mode table of the wrong length.
+    let e = load_err(|m| {
+        m.prior_mode_table.pop();
+    });
+    assert_eq!(e, inv(Part::PriorModeTable, 0, Problem::Len { tensor: Tensor::Table, expected: 256, found: 255 }));
+    // Bad z requantization.
+    let e = load_err(|m| m.z_multiplier = 5);
+    assert_eq!(e, inv(Part::PriorZ, 0, Problem::Multiplier { channel: 0 }));
+    // Observation quantization: a zero / NaN scale, an inverted range; action centre not 0.
+    let e = load_err(|m| m.observation[4].inv_scale = 0.0);
+    assert_eq!(e, inv(Part::Observation, 4, Problem::NotFinite { index: 4 }));
+    let e = load_err(|m| m.observation[2].lo = f32::NAN);
+    assert_eq!(e, inv(Part::Observation, 2, Problem::NotFinite { index: 2 }));
+    let e = load_err(|m| m.observation[1].lo = 5.0);
+    assert_eq!(e, inv(Part::Observation, 1, Problem::Range { index: 1 }));
+    let e = load_err(|m| m.action[0].centre = 0.5);
+    assert_eq!(e, inv(Part::Action, 0, Problem::Range { index: 0 }));
+    let e = load_err(|m| {
+        m.observation.pop();
+    });
+    assert_eq!(e, inv(Part::Observation, 0, Problem::Len { tensor: Tensor::Entries, expected: 6, found: 5 }));
+    let e = load_err(|m| m.latent_scale = 0.0);
+    assert_eq!(e, inv(Part::LatentScale, 0, Problem::NotFinite { index: 0 }));
+    // Observation keys that do not add up to the observation width.
+    let e = load_err(|m| m.obs_keys[1].1 = 2);
+    assert_eq!(e, inv(Part::ObsKeys, 0, Problem::OutDim { expected: 6, found: 5 }));
+}
+
+#[test]
+fn config_and_bank_errors() {
+    // k larger than the bank.
+    let e = load_err(|m| {
+        m.config.knn_k = 30;
+    });
+    assert_eq!(e, inv(Part::KnnK, 0, Problem::TooLarge { value: 30, max: 16 }));
+    let e = load_err(|m| {
+        m.bank_count = 2;
+        m.header_bank_size = 2;
+        m.bank_vectors.truncate(foresight_core::kernels::weights_len(2, 8));
+        m.bank_sums.truncate(2);
+        m.bank_inv_norm.truncate(2);
+    });
+    assert_eq!(e, inv(Part::KnnK, 0, Problem::TooLarge { value: 3, max: 2 }));
+    // Header bank size != payload bank.
+    let e = load_err(|m| m.header_bank_size = 23);
+    assert_eq!(e, inv(Part::Bank, 0, Problem::Len { tensor: Tensor::Entries, expected: 23, found: 24 }));
+    let e = load_err(|m| m.bank_inv_norm.push(1));
+    assert_eq!(e, inv(Part::Bank, 0, Problem::Len { tensor: Tensor::InvNorm, expected: 24, found: 25 }));
+    // Gate: K > P, P beyond capacity.
+    let e = load_err(|m| m.config.gate_count = 4);
+    assert_eq!(e, inv(Part::Gate, 0, Problem::TooLarge { value: 4, max: 3 }));
+    let e = load_err(|m| m.config.gate_window = 65);
+    assert_eq!(e, inv(Part::Gate, 0, Problem::TooLarge { value: 65, max: 64 }));
+    let e = load_err(|m| m.config.gate_count = 0);
+    assert_eq!(e, inv(Part::Gate, 0, Problem::TooSmall { value: 0, min: 1 }));
+    // Look-ahead beyond the horizon or the window, zero futures, zero horizon.
+    let e = load_err(|m| m.config.classifier_lookahead = 5);
+    assert_eq!(e, inv(Part::Lookahead, 0, Problem::TooLarge { value: 5, max: 4 }));
+    let e = load_err(|m| m.config.futures = 0);
+    assert_eq!(e, inv(Part::Futures, 0, Problem::TooSmall { value: 0, min: 1 }));
+    let e = load_err(|m| m.config.horizon = 0);
+    assert_eq!(e, inv(Part::Horizon, 0, Problem::TooSmall { value: 0, min: 1 }));
+    let e = load_err(|m| m.config.ood_smoothing = 17);
+    assert_eq!(e, inv(Part::Smoothing, 0, Problem::TooLarge { value: 17, max: 16 }));
+    let e = load_err(|m| m.config.failure_threshold = f32::NAN);
+    assert_eq!(e, inv(Part::Thresholds, 0, Problem::NotFinite { index: 0 }));
+    // Header dims that disagree with the payload.
+    let e = load_err(|m| m.dims.latent = 9);
+    assert!(matches!(e, LoadError::Invalid { part: Part::Encoder, .. }), "{e:?}");
+}
+
+#[test]
+fn caller_limits_are_enforced() {
+    let bytes = tiny(12).bundle();
+    let few = Limits { max_futures: 4, ..Limits::HOST };
+    assert_eq!(
+        Bundle::load_with_limits(&bytes, &few).unwrap_err(),
+        inv(Part::Futures, 0, Problem::TooLarge { value: 5, max: 4 })
+    );
+    let narrow = Limits { max_width: 8, ..Limits::HOST };
+    assert!(matches!(Bundle::load_with_limits(&bytes, &narrow).unwrap_err(), LoadError::Invalid { problem: Problem::TooLarge { .. }, .. }));
+    let b = Bundle::load(&bytes).unwrap();
+    let need = Monitor::scratch_bytes(&b);
+    let small = Limits { max_scratch_bytes: need - 1, ..Limits::HOST };
+    assert!(matches!(
+        Bundle::load_with_limits(&bytes, &small).unwrap_err(),
+        LoadError::Invalid { part: Part::Scratch, .. }
+    ));
+    assert!(Bundle::load_with_limits(&bytes, &Limits { max_scratch_bytes: need, ..Limits::HOST }).is_ok());
+}
