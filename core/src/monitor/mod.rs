@@ -226,10 +226,10 @@ pub struct Monitor<'a, 's> {
     pub(crate) tick: u64,
     gate: Gate,
     smoothing: Smoothing,
-    /// `ood` iff the smoothed sum over `c` ticks exceeds `ood_thresholds[c - 1]`.
-    ood_thresholds: [i64; SMOOTHING_CAPACITY],
-    /// Failure tick iff at least this many futures vote failure.
-    failure_min_votes: u32,
+    /// OOD threshold (alpha) on the smoothed score.
+    alpha: f32,
+    /// Failure-tick threshold (beta) on the fraction of futures voting failure.
+    beta: f32,
     phase: Phase,
     /// This tick's sum of OOD distances (Q16) and failure votes so far.
     pub(crate) ood_acc: u64,
@@ -257,28 +257,6 @@ impl<'a, 's> Monitor<'a, 's> {
             return Err(MonitorError::ScratchTooSmall { needed, found: scratch.len() });
         };
         let cfg = bundle.config();
-        let n = sh.futures as f64;
-        // Exact in f64: alpha has 24 significant bits, c N < 2^17, 2^16 is a power of two.
-        let mut ood_thresholds = [i64::MAX; SMOOTHING_CAPACITY];
-        for (c, t) in ood_thresholds.iter_mut().enumerate() {
-            let real = cfg.ood_threshold as f64 * ((c + 1) as f64 * n) * 65536.0;
-            *t = if !(real >= 0.0) {
-                -1
-            } else if real >= 9.0e18 {
-                i64::MAX
-            } else {
-                libm::floor(real) as i64
-            };
-        }
-        // votes / N >= beta  <=>  votes >= ceil(beta N) (beta N exact in f64).
-        let real = cfg.failure_threshold as f64 * n;
-        let failure_min_votes = if !(real > 0.0) {
-            0
-        } else if real > n {
-            sh.futures as u32 + 1
-        } else {
-            libm::ceil(real) as u32
-        };
         Ok(Self {
             bundle: *bundle,
             sh,
@@ -290,8 +268,8 @@ impl<'a, 's> Monitor<'a, 's> {
             tick: 0,
             gate: Gate::new(sh.gate_count, sh.gate_window),
             smoothing: Smoothing::new(sh.smoothing),
-            ood_thresholds,
-            failure_min_votes,
+            alpha: cfg.ood_threshold,
+            beta: cfg.failure_threshold,
             phase: Phase::Idle,
             ood_acc: 0,
             votes: 0,
@@ -434,12 +412,16 @@ impl<'a, 's> Monitor<'a, 's> {
     fn finish(&mut self) -> Verdict {
         let n = self.sh.futures as u32;
         let (sum, count) = self.smoothing.push(self.ood_acc);
-        let thr = self.ood_thresholds.get(count.saturating_sub(1)).copied().unwrap_or(i64::MAX);
-        let ood = (sum.min(i64::MAX as u64) as i64) > thr;
-        let failure_tick = self.votes >= self.failure_min_votes;
+        let terms = n.saturating_mul(count as u32);
+        // The decisions are made on the displayed scores, each a fixed sequence of IEEE
+        // operations on exact integers (the same on every target): the verdict is self-consistent
+        // and a float reference that computes `votes / N` in f32 decides identically.
+        let ood_score = verdict::ood_score_f32(sum, terms);
+        let failure_score = if n == 0 { 0.0 } else { self.votes as f32 / n as f32 };
+        let ood = ood_score > self.alpha;
+        let failure_tick = failure_score >= self.beta;
         self.gate.push(failure_tick);
         let gated = self.gate.gated();
-        let terms = n.saturating_mul(count as u32);
         let reason = match (ood, gated) {
             (true, true) => Reason::Both,
             (true, false) => Reason::Ood,
@@ -449,8 +431,8 @@ impl<'a, 's> Monitor<'a, 's> {
         Verdict {
             ask_for_help: ood || gated,
             reason,
-            ood_score: verdict::ood_score_f32(sum, terms),
-            failure_score: if n == 0 { 0.0 } else { self.votes as f32 / n as f32 },
+            ood_score,
+            failure_score,
             ood_tick_sum: self.ood_acc,
             ood_sum: sum,
             ood_terms: terms,

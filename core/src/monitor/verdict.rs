@@ -38,9 +38,9 @@ pub enum Untrusted {
     Action(u16),
 }
 
-/// The verdict of one tick. The `f32` scores are for display: the decisions are made on the exact
-/// fixed-point fields (`ood_sum`, `failure_votes`) against thresholds computed once at
-/// [`crate::monitor::Monitor::new`].
+/// The verdict of one tick. The scores are computed exactly in fixed point (`ood_sum`,
+/// `failure_votes`); the `f32` scores are one fixed sequence of IEEE operations on them (the same
+/// bits on every target), and the decisions are `ood_score > alpha`, `failure_score >= beta`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Verdict {
@@ -60,9 +60,9 @@ pub struct Verdict {
     pub ood_terms: u32,
     /// Futures whose classifier argmax is class 1 (failure).
     pub failure_votes: u32,
-    /// `ood_score > alpha` (decided exactly on `ood_sum`).
+    /// `ood_score > alpha`.
     pub ood: bool,
-    /// `failure_score >= beta` (decided exactly on `failure_votes`).
+    /// `failure_score >= beta`.
     pub failure_tick: bool,
     /// Failure ticks among the last P (after this tick).
     pub gate_count: u32,
@@ -131,7 +131,8 @@ impl Verdict {
     }
 }
 
-/// The smoothed OOD score as an `f32` (one f64 division, then rounding to f32).
+/// The smoothed OOD score as an `f32`: `sum / (terms * 2^16)` as one f64 division (both operands
+/// exact in f64), rounded to f32.
 pub(crate) fn ood_score_f32(sum: u64, terms: u32) -> f32 {
     if terms == 0 {
         return 0.0;
