@@ -1,1 +1,288 @@
-fn main() {}
+//! The last bench of `cargo bench -p foresight-benches`: the whole-tick comparison across
+//! instruction-set paths, the int8 peak, the per-kernel breakdown, and one short table.
+//!
+//! The core chooses its kernels at compile time, so this bench builds the `tick-probe` binary once
+//! per path (`paths::ALL`, each with its own `-C target-feature` and target directory under this
+//! target directory's `foresight-bench/`), runs each for wall-clock (thread CPU time) and, where
+//! valgrind can decode the build, under callgrind for the instruction count of one tick with three
+//! different inputs. Per-kernel times come from the `kernels` bench's criterion estimates (run
+//! before this one by `cargo bench`).
+//!
+//! Environment: `FORESIGHT_BENCH_QUICK=1` (fewer ticks and repeats, instruction counts for the
+//! AVX2 build only), `FORESIGHT_BENCH_PATHS=avx2,avx512-vnni` (a subset of paths).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use foresight_benches::paths::{self, BuildPath};
+use foresight_benches::report::Report;
+use foresight_benches::{callgrind, clock, fixture, peak, workload};
+
+/// Inputs (seeds of the observation/action streams) whose tick instruction counts must agree.
+const COUNT_INPUTS: [u64; 3] = [1, 2, 3];
+
+struct PathResult {
+    path: BuildPath,
+    time: Result<Report, String>,
+    counts: Result<Vec<u64>, String>,
+}
+
+fn main() {
+    let quick = std::env::var_os("FORESIGHT_BENCH_QUICK").is_some();
+    let only: Option<Vec<String>> =
+        std::env::var("FORESIGHT_BENCH_PATHS").ok().map(|s| s.split(',').map(|p| p.trim().to_string()).collect());
+    let target = target_dir();
+    let work = target.join("foresight-bench");
+    std::fs::create_dir_all(&work).expect("create the bench work directory");
+
+    eprintln!("[summary] measuring the int8 peak ...");
+    let peaks = if quick { peak::measure_all(100, 3) } else { peak::measure_all(300, 7) };
+    let best_peak = peaks.iter().map(|p| p.gmacs).fold(0.0, f64::max);
+
+    eprintln!("[summary] exporting the controller-scale bundle ...");
+    let bundle = fixture::controller_bundle();
+    let bundle_file = work.join("controller.bundle");
+    std::fs::write(&bundle_file, &bundle).expect("write the bundle");
+    let calls = workload::tick_calls(&fixture::DIMS, &fixture::config(), fixture::BANK);
+    let tick_macs = workload::tick_macs(&calls);
+
+    let valgrind = callgrind::valgrind_version();
+    let mut results = Vec::new();
+    for path in paths::ALL {
+        if only.as_ref().is_some_and(|o| !o.iter().any(|n| n == path.name)) {
+            continue;
+        }
+        if !path.runs_here() {
+            results.push(PathResult { path, time: Err("CPU lacks it".into()), counts: Err("-".into()) });
+            continue;
+        }
+        eprintln!("[summary] {}: building the tick probe ...", path.name);
+        let exe = match build_probe(path, &work) {
+            Ok(exe) => exe,
+            Err(e) => {
+                results.push(PathResult { path, time: Err(e), counts: Err("-".into()) });
+                continue;
+            }
+        };
+        eprintln!("[summary] {}: timing ticks ...", path.name);
+        let ticks = if quick { 10 } else { 50 };
+        let time = run_probe(&exe, &["time".into(), bundle_file.display().to_string(), ticks.to_string()]);
+        let counts = match (&valgrind, path.name) {
+            (None, _) => Err("valgrind not installed".into()),
+            (Some(_), "avx-vnni-256" | "avx512-vnni") => Err(format!("{} cannot decode it", valgrind.as_deref().unwrap_or("valgrind"))),
+            (Some(_), "scalar") if quick => Err("skipped (quick)".into()),
+            (Some(_), _) => {
+                eprintln!("[summary] {}: counting instructions of one tick for {} inputs ...", path.name, COUNT_INPUTS.len());
+                count_ticks(&exe, &bundle_file, &work.join(path.name))
+            }
+        };
+        results.push(PathResult { path, time, counts });
+    }
+
+    let kernel_times = kernel_estimates(&target);
+    print_tables(&peaks, best_peak, bundle.len(), tick_macs, &calls, &results, &kernel_times);
+}
+
+/// The target directory this bench runs from (`<target>/release/deps/summary-<hash>`).
+fn target_dir() -> PathBuf {
+    if let Some(dir) = std::env::var_os("CARGO_TARGET_DIR") {
+        return PathBuf::from(dir);
+    }
+    let exe = std::env::current_exe().expect("current exe");
+    exe.ancestors().nth(3).expect("bench exe lives in <target>/<profile>/deps").to_path_buf()
+}
+
+/// `cargo build --release` of the tick probe for `path`, in its own target directory.
+fn build_probe(path: BuildPath, work: &Path) -> Result<PathBuf, String> {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let target = work.join("paths").join(path.name);
+    let manifest = Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.toml");
+    let status = Command::new(cargo)
+        .args(["build", "--release", "--quiet", "--bin", "tick-probe", "--manifest-path"])
+        .arg(&manifest)
+        .env("CARGO_TARGET_DIR", &target)
+        .env("RUSTFLAGS", path.rustflags())
+        .env_remove("CARGO_ENCODED_RUSTFLAGS")
+        .status()
+        .map_err(|e| format!("cannot run cargo: {e}"))?;
+    if !status.success() {
+        return Err(format!("build failed ({status})"));
+    }
+    Ok(target.join("release").join("tick-probe"))
+}
+
+fn run_probe(exe: &Path, args: &[String]) -> Result<Report, String> {
+    let out = Command::new(exe).args(args).output().map_err(|e| format!("cannot run the probe: {e}"))?;
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    if !out.status.success() {
+        return Err(format!("probe failed: {}", String::from_utf8_lossy(&out.stderr).trim()));
+    }
+    Report::parse(&stdout).ok_or_else(|| "probe printed no report".into())
+}
+
+/// Ir of one full tick for each of `COUNT_INPUTS`; asserts they are identical.
+fn count_ticks(exe: &Path, bundle: &Path, dir: &Path) -> Result<Vec<u64>, String> {
+    std::fs::create_dir_all(dir).map_err(|e| e.to_string())?;
+    let mut counts = Vec::new();
+    for seed in COUNT_INPUTS {
+        let args = ["count".to_string(), bundle.display().to_string(), seed.to_string()];
+        let out = dir.join(format!("callgrind.tick.input{seed}.out"));
+        let (ir, _) = callgrind::count(exe, &args, fixture::MEASURED_TICK_SYMBOL, &out)?;
+        counts.push(ir);
+    }
+    Ok(counts)
+}
+
+/// Median CPU ns per call of each kernel bench, keyed by (bench id, path name), from criterion's
+/// `estimates.json` files under `<target>/criterion/`.
+fn kernel_estimates(target: &Path) -> Vec<(String, String, f64)> {
+    let root = target.join("criterion");
+    let mut out = Vec::new();
+    let Ok(groups) = std::fs::read_dir(&root) else { return out };
+    for group in groups.flatten() {
+        let Ok(functions) = std::fs::read_dir(group.path()) else { continue };
+        for f in functions.flatten() {
+            let file = f.path().join("new").join("estimates.json");
+            let Ok(text) = std::fs::read_to_string(&file) else { continue };
+            let Ok(json) = serde_json::from_str::<serde_json::Value>(&text) else { continue };
+            if let Some(ns) = json["median"]["point_estimate"].as_f64() {
+                let g = group.file_name().to_string_lossy().to_string();
+                out.push((g, f.file_name().to_string_lossy().to_string(), ns));
+            }
+        }
+    }
+    out
+}
+
+fn print_tables(
+    peaks: &[peak::Peak],
+    best_peak: f64,
+    bundle_bytes: usize,
+    tick_macs: u64,
+    calls: &[workload::KernelCall],
+    results: &[PathResult],
+    kernel_times: &[(String, String, f64)],
+) {
+    let lookup = |id: &str, path: &str| {
+        kernel_times.iter().find(|(g, p, _)| g == id && p == path).map(|(_, _, ns)| *ns)
+    };
+    let timed: Vec<&PathResult> = results.iter().filter(|r| r.time.is_ok()).collect();
+
+    // Per-kernel breakdown: time per tick each kernel would take at its tick shape and call count.
+    println!();
+    println!("Per-kernel cost of one tick (criterion medians of the `kernels` bench x calls per tick; ms of thread CPU time)");
+    print!("{:<26} {:>16} {:>7} {:>9}", "kernel @ tick shape", "site(s)", "calls", "MMAC/tick");
+    for r in &timed {
+        print!(" {:>13}", r.path.name);
+    }
+    println!();
+    let mut seen: Vec<String> = Vec::new();
+    let mut totals = vec![0.0f64; timed.len()];
+    for c in calls {
+        let id = c.bench_id();
+        if seen.contains(&id) {
+            continue;
+        }
+        seen.push(id.clone());
+        let same: Vec<&workload::KernelCall> = calls.iter().filter(|d| d.bench_id() == id).collect();
+        let n_calls: usize = same.iter().map(|d| d.calls).sum();
+        let macs: u64 = same.iter().map(|d| d.macs_per_tick()).sum();
+        let sites = if same.len() == 1 { same[0].site.clone() } else { format!("{} sites", same.len()) };
+        print!("{:<26} {:>16} {:>7} {:>9.1}", format!("{} x{}", c.op.label(), c.batch), short(&sites, 16), n_calls, macs as f64 / 1e6);
+        for (i, r) in timed.iter().enumerate() {
+            match lookup(&id, r.path.name) {
+                Some(ns) => {
+                    let ms = ns * n_calls as f64 / 1e6;
+                    totals[i] += ms;
+                    let gmacs = if macs > 0 { format!("{:.0}", macs as f64 / (ms * 1e6)) } else { "-".into() };
+                    print!(" {:>7.3} {:>5}", ms, gmacs);
+                }
+                None => print!(" {:>13}", "-"),
+            }
+        }
+        println!();
+    }
+    print!("{:<26} {:>16} {:>7} {:>9.1}", "sum of kernels", "", "", tick_macs as f64 / 1e6);
+    for t in &totals {
+        print!(" {:>7.3} {:>5}", t, if *t > 0.0 { format!("{:.0}", tick_macs as f64 / (t * 1e6)) } else { "-".into() });
+    }
+    println!();
+    print!("{:<26} {:>16} {:>7} {:>9}", "measured tick", "", "", "");
+    for r in &timed {
+        let ms = r.time.as_ref().ok().and_then(|t| t.num("median_ns")).map_or(f64::NAN, |ns| ns / 1e6);
+        print!(" {:>7.3} {:>5}", ms, "");
+    }
+    println!();
+    println!("(columns per path: ms per tick, GMAC/s; the gap between the sum and the measured tick is the glue:");
+    println!(" PRNG draws, mode picks, z sampling, window shifts, residual adds, copies)");
+
+    // The one short table.
+    println!();
+    println!("Foresight tick benchmark: {}", fixture::describe());
+    let scratch = timed.iter().find_map(|r| r.time.as_ref().ok().and_then(|t| t.get("scratch_bytes").map(str::to_string)));
+    println!(
+        "bundle {} B, scratch {} B, {:.3} GMAC per tick (nominal), load average {:.1}",
+        bundle_bytes,
+        scratch.as_deref().unwrap_or("?"),
+        tick_macs as f64 / 1e9,
+        clock::load_average().unwrap_or(f64::NAN)
+    );
+    let peak_line: Vec<String> = peaks.iter().map(|p| format!("{} {:.1}", p.path.name(), p.gmacs)).collect();
+    println!("int8 peak, one core (GMAC/s, best of repeats, {} chains): {}", peak::CHAINS, peak_line.join(" | "));
+    println!();
+    println!(
+        "{:<13} {:>10} {:>10} {:>8} {:>10} {:>11}  {:<36} {}",
+        "path", "tick ms", "min ms", "GMAC/s", "% of peak", "% own peak", "Ir per tick (inputs 1,2,3)", "verdicts"
+    );
+    let mut best: Option<(f64, &str)> = None;
+    for r in results {
+        let (ms, min_ms, gmacs, frac, own, digest) = match &r.time {
+            Ok(t) => {
+                let ms = t.num("median_ns").unwrap_or(f64::NAN) / 1e6;
+                let min_ms = t.num("min_ns").unwrap_or(f64::NAN) / 1e6;
+                let gmacs = tick_macs as f64 / (ms * 1e6);
+                if best.is_none_or(|(b, _)| gmacs > b) {
+                    best = Some((gmacs, r.path.name));
+                }
+                let own = peaks.iter().find(|p| p.path.name() == r.path.name).map(|p| gmacs / p.gmacs * 100.0);
+                (
+                    format!("{ms:.3}"),
+                    format!("{min_ms:.3}"),
+                    format!("{gmacs:.1}"),
+                    format!("{:.1}%", gmacs / best_peak * 100.0),
+                    own.map_or("-".to_string(), |o| format!("{o:.1}%")),
+                    t.get("digest").unwrap_or("?").to_string(),
+                )
+            }
+            Err(e) => (short(e, 10), String::new(), String::new(), String::new(), String::new(), String::new()),
+        };
+        let ir = match &r.counts {
+            Ok(c) if c.windows(2).all(|w| w[0] == w[1]) => format!("{} (all {} equal)", c[0], c.len()),
+            Ok(c) => format!("DIFFER: {c:?}"),
+            Err(e) => e.clone(),
+        };
+        println!("{:<13} {:>10} {:>10} {:>8} {:>10} {:>11}  {:<36} {}", r.path.name, ms, min_ms, gmacs, frac, own, short(&ir, 36), digest);
+    }
+    if let Some((gmacs, name)) = best {
+        let frac = gmacs / best_peak;
+        let target_ms = tick_macs as f64 / (0.5 * best_peak * 1e6);
+        println!(
+            "best: {name} at {:.1}% of the {:.1} GMAC/s peak; target >= 50% (<= {:.2} ms per tick here): {}",
+            frac * 100.0,
+            best_peak,
+            target_ms,
+            if frac >= 0.5 { "MET" } else { "NOT MET" }
+        );
+    }
+    let digests: Vec<&str> = results.iter().filter_map(|r| r.time.as_ref().ok()?.get("digest")).collect();
+    if digests.len() > 1 {
+        let same = digests.windows(2).all(|w| w[0] == w[1]);
+        println!("verdict bytes across paths: {}", if same { "identical" } else { "DIFFER (determinism bug)" });
+    }
+    let differ = results.iter().any(|r| matches!(&r.counts, Ok(c) if c.windows(2).any(|w| w[0] != w[1])));
+    assert!(!differ, "the instruction count of a tick depends on its input (see the table)");
+}
+
+fn short(s: &str, n: usize) -> String {
+    if s.chars().count() <= n { s.to_string() } else { s.chars().take(n - 1).collect::<String>() + "~" }
+}

@@ -6,6 +6,7 @@
 
 pub mod callgrind;
 pub mod clock;
+pub mod fixture;
 pub mod paths;
 pub mod peak;
 pub mod report;

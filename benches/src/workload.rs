@@ -27,8 +27,11 @@ pub struct KernelCall {
 pub enum Op {
     /// `dense_s8`: `out x in` weights; `relu` selects the clamp.
     Dense { in_dim: usize, out_dim: usize, relu: bool },
-    /// One `lstm_step_s8` (input and recurrent products plus the cell).
-    LstmStep { in_dim: usize, hidden: usize },
+    /// The cell half of `lstm_step_s8` (`lstm_cell` per unit: table sigmoids/tanh, c and h
+    /// updates); its gate half is a `Dense { in + H -> 4H }` listed separately.
+    LstmCell { hidden: usize },
+    /// `add_s8_to_s16`, the residual sum before a LayerNorm (no MACs).
+    ResidualAdd { dim: usize },
     /// `layer_norm_s16` over `dim` (no MACs counted: a few integer ops per element).
     LayerNorm { dim: usize },
     /// `knn_distance_s8`: every query against a `bank x dim` bank, `k` nearest kept.
@@ -40,9 +43,21 @@ impl Op {
     pub fn macs_per_row(self) -> u64 {
         match self {
             Op::Dense { in_dim, out_dim, .. } => (in_dim * out_dim) as u64,
-            Op::LstmStep { in_dim, hidden } => ((in_dim + hidden) * 4 * hidden) as u64,
-            Op::LayerNorm { .. } => 0,
+            Op::LstmCell { .. } | Op::ResidualAdd { .. } | Op::LayerNorm { .. } => 0,
             Op::Knn { bank, dim, .. } => (bank * dim) as u64,
+        }
+    }
+
+    /// Directory-safe identifier, shared by the `kernels` bench and the summary.
+    pub fn id(self) -> String {
+        match self {
+            Op::Dense { in_dim, out_dim, relu } => {
+                format!("dense-{in_dim}x{out_dim}{}", if relu { "-relu" } else { "" })
+            }
+            Op::LstmCell { hidden } => format!("lstm-cell-{hidden}"),
+            Op::ResidualAdd { dim } => format!("residual-add-{dim}"),
+            Op::LayerNorm { dim } => format!("layernorm-{dim}"),
+            Op::Knn { bank, dim, k } => format!("knn-{bank}x{dim}-k{k}"),
         }
     }
 
@@ -50,7 +65,8 @@ impl Op {
     pub fn label(self) -> String {
         match self {
             Op::Dense { in_dim, out_dim, .. } => format!("dense {in_dim}->{out_dim}"),
-            Op::LstmStep { in_dim, hidden } => format!("lstm {in_dim}->{hidden}"),
+            Op::LstmCell { hidden } => format!("lstm cell {hidden}"),
+            Op::ResidualAdd { dim } => format!("residual add {dim}"),
             Op::LayerNorm { dim } => format!("layernorm {dim}"),
             Op::Knn { bank, dim, k } => format!("knn {bank}x{dim} k{k}"),
         }
@@ -61,6 +77,11 @@ impl KernelCall {
     /// MACs of one call.
     pub fn macs_per_call(&self) -> u64 {
         self.op.macs_per_row() * self.batch as u64
+    }
+
+    /// The criterion benchmark group of this call's kernel at this batch.
+    pub fn bench_id(&self) -> String {
+        format!("{}-b{}", self.op.id(), self.batch)
     }
 
     /// MACs per tick.
@@ -108,13 +129,17 @@ pub fn tick_calls(dims: &ModelDims, cfg: &MonitorConfig, bank: usize) -> Vec<Ker
     for b in 0..dims.decoder_blocks {
         push(&format!("dynamics.block{b}.l1"), Op::Dense { in_dim: h, out_dim: h, relu: true }, n, l);
         push(&format!("dynamics.block{b}.l2"), Op::Dense { in_dim: h, out_dim: h, relu: true }, n, l);
+        push(&format!("dynamics.block{b}.add"), Op::ResidualAdd { dim: h }, n, l);
         push(&format!("dynamics.block{b}.norm"), Op::LayerNorm { dim: h }, n, l);
     }
     push("dynamics.decoder_out", Op::Dense { in_dim: h, out_dim: e, relu: false }, n, l);
+    let hp = dims.policy_hidden;
     let mut width = e;
     for i in 0..dims.policy_layers.max(1) {
-        push(&format!("policy.lstm{i}"), Op::LstmStep { in_dim: width, hidden: dims.policy_hidden }, n, policy_steps);
-        width = dims.policy_hidden;
+        let gates = Op::Dense { in_dim: width + hp, out_dim: 4 * hp, relu: false };
+        push(&format!("policy.lstm{i}.gates"), gates, n, policy_steps);
+        push(&format!("policy.lstm{i}.cell"), Op::LstmCell { hidden: hp }, n, policy_steps);
+        width = hp;
     }
     let head_out = dims.policy_modes * (2 * a + 1);
     push("policy.head", Op::Dense { in_dim: dims.policy_hidden, out_dim: head_out, relu: false }, n, policy_steps);
@@ -124,7 +149,9 @@ pub fn tick_calls(dims: &ModelDims, cfg: &MonitorConfig, bank: usize) -> Vec<Ker
     let mut width = e + a;
     for i in 0..dims.classifier_layers.max(1) {
         // Forward and backward directions: one step each per window position.
-        push(&format!("classifier.lstm{i}"), Op::LstmStep { in_dim: width, hidden: hc }, n, 2 * w);
+        let gates = Op::Dense { in_dim: width + hc, out_dim: 4 * hc, relu: false };
+        push(&format!("classifier.lstm{i}.gates"), gates, n, 2 * w);
+        push(&format!("classifier.lstm{i}.cell"), Op::LstmCell { hidden: hc }, n, 2 * w);
         width = 2 * hc;
     }
     push(
