@@ -150,7 +150,7 @@ impl Monitor<'_, '_> {
             let lp = lstm(l);
             let hd = lp.hidden;
             // Input: e_{t+k} for layer 0, else the previous layer's new h.
-            let (before, this) = s.pol_h.split_at_mut(off * sh.futures);
+            let (before, this) = s.pol_h.split_at_mut_checked(off * sh.futures).unwrap_or((&mut [], &mut []));
             let h_rows = rows_mut(this, f0, b, hd);
             let c_rows = rows_mut(s.pol_c.get_mut(off * sh.futures..).unwrap_or(&mut []), f0, b, hd);
             let x: &[i8] = if li == 0 {

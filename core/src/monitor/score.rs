@@ -47,6 +47,9 @@ impl Monitor<'_, '_> {
             let (Some(fwd), Some(bwd)) = (c.forward.get().get(li), c.backward.get().get(li)) else { return };
             let (fp, bp) = (lstm(fwd), lstm(bwd));
             let hc = fp.hidden;
+            if hc == 0 {
+                return; // never after validation; keeps chunk sizes provably non-zero
+            }
             let in_w = fp.input_dim;
             let last = li + 1 == layers;
             // Sequences of this chunk, time-major `[W][b][width]`: layer li reads `src`, writes `dst`.
