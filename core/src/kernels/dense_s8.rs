@@ -161,12 +161,11 @@ fn for_each_row_sum(packed: &[i8], out_dim: usize, in_dim: usize, mut f: impl Fn
 pub(crate) fn panel_dot(panel: &[i8], x: &[i8]) -> [i32; PANEL_ROWS] {
     let mut acc = [0i32; PANEL_ROWS];
     for (group, xs) in panel.chunks_exact(GROUP_BYTES).zip(x.chunks(K_GROUP)) {
+        // Fixed-size operands (the tail group zero-padded) so the 16 lanes vectorise.
+        let mut x4 = [0i32; K_GROUP];
+        x4.iter_mut().zip(xs).for_each(|(d, &v)| *d = v as i32);
         for (lane, a) in group.chunks_exact(K_GROUP).zip(acc.iter_mut()) {
-            let d: i32 = lane
-                .iter()
-                .zip(xs)
-                .map(|(&w, &v)| w as i32 * v as i32)
-                .sum();
+            let d: i32 = lane.iter().zip(x4).map(|(&w, v)| w as i32 * v).sum();
             *a = a.wrapping_add(d);
         }
     }
@@ -234,6 +233,22 @@ pub fn dense_s8_acc_scalar(p: &DenseParams<'_>, input: &[i8], batch: usize, acc:
 /// bit-identical to [`dense_s8_scalar`].
 #[inline]
 pub fn dense_s8(p: &DenseParams<'_>, input: &[i8], batch: usize, output: &mut [i8]) {
+    #[cfg(all(
+        target_arch = "x86_64",
+        target_feature = "avx512vnni",
+        target_feature = "avx512bw",
+        target_feature = "avx512vl"
+    ))]
+    // SAFETY: the features were enabled at compile time.
+    unsafe {
+        super::dense_s8_avx512vnni(p, input, batch, output)
+    }
+    #[cfg(not(all(
+        target_arch = "x86_64",
+        target_feature = "avx512vnni",
+        target_feature = "avx512bw",
+        target_feature = "avx512vl"
+    )))]
     dense_s8_scalar(p, input, batch, output)
 }
 
@@ -241,5 +256,48 @@ pub fn dense_s8(p: &DenseParams<'_>, input: &[i8], batch: usize, output: &mut [i
 /// bit-identical to [`dense_s8_acc_scalar`].
 #[inline]
 pub fn dense_s8_acc(p: &DenseParams<'_>, input: &[i8], batch: usize, acc: &mut [i32]) {
+    #[cfg(all(
+        target_arch = "x86_64",
+        target_feature = "avx512vnni",
+        target_feature = "avx512bw",
+        target_feature = "avx512vl"
+    ))]
+    // SAFETY: the features were enabled at compile time.
+    unsafe {
+        super::dense_s8_acc_avx512vnni(p, input, batch, acc)
+    }
+    #[cfg(not(all(
+        target_arch = "x86_64",
+        target_feature = "avx512vnni",
+        target_feature = "avx512bw",
+        target_feature = "avx512vl"
+    )))]
     dense_s8_acc_scalar(p, input, batch, acc)
+}
+
+/// Whether every slice is long enough for `batch` rows of this layer and the requantization
+/// parameters are in their documented ranges: the precondition of the SIMD paths' unchecked
+/// loads. They run the scalar reference otherwise (same results, still never out of bounds).
+#[allow(dead_code)] // used only by the SIMD paths compiled in
+pub(crate) fn simd_shapes_ok(
+    p: &DenseParams<'_>,
+    input_len: usize,
+    batch: usize,
+    output_len: usize,
+    acc: bool,
+) -> bool {
+    let (o, k) = (p.out_dim, p.in_dim);
+    let per_channel = acc
+        || (p.multiplier.len() >= o
+            && p.shift.len() >= o
+            && -128 <= p.lo
+            && p.lo <= p.hi
+            && p.hi <= 127);
+    o > 0
+        && k > 0
+        && p.weights.len() >= weights_len(o, k)
+        && p.bias.len() >= o
+        && per_channel
+        && batch.checked_mul(k).is_some_and(|n| n <= input_len)
+        && batch.checked_mul(o).is_some_and(|n| n <= output_len)
 }

@@ -1,0 +1,154 @@
+//! Every SIMD path equals the scalar reference bit for bit, on random shapes (tails in rows,
+//! channels and inputs) and values including the saturation edges. Paths the CPU lacks are
+//! skipped (and say so).
+
+#![cfg(target_arch = "x86_64")]
+
+use foresight_core::kernels::*;
+use proptest::prelude::*;
+use proptest::strategy::ValueTree;
+
+#[derive(Debug)]
+struct Layer {
+    in_dim: usize,
+    out_dim: usize,
+    packed: Vec<i8>,
+    bias: Vec<i32>,
+    sums: Vec<i32>,
+    mult: Vec<i32>,
+    shift: Vec<i8>,
+    lo: i32,
+    hi: i32,
+}
+
+impl Layer {
+    fn params(&self) -> DenseParams<'_> {
+        DenseParams {
+            in_dim: self.in_dim,
+            out_dim: self.out_dim,
+            weights: &self.packed,
+            bias: &self.bias,
+            weight_sums: &self.sums,
+            multiplier: &self.mult,
+            shift: &self.shift,
+            lo: self.lo,
+            hi: self.hi,
+        }
+    }
+}
+
+/// Values biased towards the edges: -128, -127, 127, 0 appear often.
+fn edgy_i8() -> impl Strategy<Value = i8> {
+    prop_oneof![4 => any::<i8>(), 1 => Just(-128i8), 1 => Just(127i8), 1 => Just(-127i8), 1 => Just(0i8)]
+}
+
+fn layer() -> impl Strategy<Value = (Layer, usize, Vec<i8>)> {
+    (1usize..70, 1usize..90, 1usize..30, any::<bool>()).prop_flat_map(
+        |(out_dim, in_dim, batch, relu)| {
+            (
+                proptest::collection::vec(edgy_i8(), out_dim * in_dim),
+                proptest::collection::vec(
+                    prop_oneof![
+                        any::<i32>(),
+                        -50_000i32..50_000,
+                        Just(i32::MAX),
+                        Just(i32::MIN)
+                    ],
+                    out_dim,
+                ),
+                proptest::collection::vec((1i32 << 30)..=i32::MAX, out_dim),
+                proptest::collection::vec(-30i8..=31, out_dim),
+                proptest::collection::vec(edgy_i8(), batch * in_dim),
+            )
+                .prop_map(move |(w, bias, mult, shift, x)| {
+                    let mut packed = vec![0; weights_len(out_dim, in_dim)];
+                    pack_weights(&w, out_dim, in_dim, &mut packed);
+                    let mut sums = vec![0; out_dim];
+                    fold_weight_sums(&packed, out_dim, in_dim, &mut sums);
+                    let lo = if relu { 0 } else { -128 };
+                    (
+                        Layer {
+                            in_dim,
+                            out_dim,
+                            packed,
+                            bias,
+                            sums,
+                            mult,
+                            shift,
+                            lo,
+                            hi: 127,
+                        },
+                        batch,
+                        x,
+                    )
+                })
+        },
+    )
+}
+
+fn check_dense(l: &Layer, batch: usize, x: &[i8]) -> Result<(), TestCaseError> {
+    let p = l.params();
+    let mut want = vec![0i8; batch * l.out_dim];
+    dense_s8_scalar(&p, x, batch, &mut want);
+    let mut want_acc = vec![0i32; batch * l.out_dim];
+    dense_s8_acc_scalar(&p, x, batch, &mut want_acc);
+    if std::is_x86_feature_detected!("avx512vnni")
+        && std::is_x86_feature_detected!("avx512bw")
+        && std::is_x86_feature_detected!("avx512vl")
+    {
+        let mut got = vec![0i8; batch * l.out_dim];
+        unsafe { dense_s8_avx512vnni(&p, x, batch, &mut got) };
+        prop_assert_eq!(&got, &want, "avx512vnni");
+        let mut acc = vec![0i32; batch * l.out_dim];
+        unsafe { dense_s8_acc_avx512vnni(&p, x, batch, &mut acc) };
+        prop_assert_eq!(&acc, &want_acc, "avx512vnni acc");
+    } else {
+        eprintln!("skipping avx512vnni: not supported here");
+    }
+    let mut got = vec![0i8; batch * l.out_dim];
+    dense_s8(&p, x, batch, &mut got);
+    prop_assert_eq!(&got, &want, "dispatch");
+    Ok(())
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    #[test]
+    fn dense_paths_are_bit_identical((l, batch, x) in layer()) {
+        check_dense(&l, batch, &x)?;
+    }
+}
+
+/// A large batch crosses the row-chunk boundary of the SIMD paths.
+#[test]
+fn dense_paths_large_batch() {
+    let mut runner = proptest::test_runner::TestRunner::deterministic();
+    let strat = (1usize..40, 1usize..40).prop_flat_map(|(o, i)| {
+        (
+            Just(o),
+            Just(i),
+            proptest::collection::vec(edgy_i8(), o * i),
+            proptest::collection::vec(edgy_i8(), 203 * i),
+        )
+    });
+    for _ in 0..3 {
+        let (o, i, w, x) = strat.new_tree(&mut runner).unwrap().current();
+        let mut packed = vec![0; weights_len(o, i)];
+        pack_weights(&w, o, i, &mut packed);
+        let mut sums = vec![0; o];
+        fold_weight_sums(&packed, o, i, &mut sums);
+        let l = Layer {
+            in_dim: i,
+            out_dim: o,
+            packed,
+            bias: (0..o as i32).map(|v| v * 977 - 3000).collect(),
+            sums,
+            mult: (0..o as i32).map(|v| (1 << 30) + v * 12345).collect(),
+            shift: (0..o).map(|v| (v % 8) as i8 - 2).collect(),
+            lo: -128,
+            hi: 127,
+        };
+        check_dense(&l, 203, &x).unwrap();
+    }
+}
