@@ -92,18 +92,42 @@ fn check_dense(l: &Layer, batch: usize, x: &[i8]) -> Result<(), TestCaseError> {
     dense_s8_scalar(&p, x, batch, &mut want);
     let mut want_acc = vec![0i32; batch * l.out_dim];
     dense_s8_acc_scalar(&p, x, batch, &mut want_acc);
-    if std::is_x86_feature_detected!("avx512vnni")
-        && std::is_x86_feature_detected!("avx512bw")
-        && std::is_x86_feature_detected!("avx512vl")
-    {
+    type Path = unsafe fn(&DenseParams<'_>, &[i8], usize, &mut [i8]);
+    type AccPath = unsafe fn(&DenseParams<'_>, &[i8], usize, &mut [i32]);
+    let paths: [(&str, bool, Path, AccPath); 3] = [
+        (
+            "avx2",
+            std::is_x86_feature_detected!("avx2"),
+            dense_s8_avx2,
+            dense_s8_acc_avx2,
+        ),
+        (
+            "avxvnni",
+            std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("avxvnni"),
+            dense_s8_avxvnni,
+            dense_s8_acc_avxvnni,
+        ),
+        (
+            "avx512vnni",
+            std::is_x86_feature_detected!("avx512vnni")
+                && std::is_x86_feature_detected!("avx512bw")
+                && std::is_x86_feature_detected!("avx512vl"),
+            dense_s8_avx512vnni,
+            dense_s8_acc_avx512vnni,
+        ),
+    ];
+    for (name, supported, path, acc_path) in paths {
+        if !supported {
+            eprintln!("skipping {name}: not supported here");
+            continue;
+        }
         let mut got = vec![0i8; batch * l.out_dim];
-        unsafe { dense_s8_avx512vnni(&p, x, batch, &mut got) };
-        prop_assert_eq!(&got, &want, "avx512vnni");
+        // SAFETY: the CPU supports the path's features (checked above).
+        unsafe { path(&p, x, batch, &mut got) };
+        prop_assert_eq!(&got, &want, "{}", name);
         let mut acc = vec![0i32; batch * l.out_dim];
-        unsafe { dense_s8_acc_avx512vnni(&p, x, batch, &mut acc) };
-        prop_assert_eq!(&acc, &want_acc, "avx512vnni acc");
-    } else {
-        eprintln!("skipping avx512vnni: not supported here");
+        unsafe { acc_path(&p, x, batch, &mut acc) };
+        prop_assert_eq!(&acc, &want_acc, "{} acc", name);
     }
     let mut got = vec![0i8; batch * l.out_dim];
     dense_s8(&p, x, batch, &mut got);

@@ -34,6 +34,8 @@ mod add_s8_to_s16;
 mod argmax_s8;
 mod dense_s8;
 #[cfg(target_arch = "x86_64")]
+mod dense_s8_avx2;
+#[cfg(target_arch = "x86_64")]
 mod dense_s8_avx512vnni;
 mod gmm;
 mod isqrt;
@@ -50,6 +52,8 @@ pub use dense_s8::{
     DenseParams, GROUP_BYTES, K_GROUP, PANEL_ROWS, dense_s8, dense_s8_acc, dense_s8_acc_scalar,
     dense_s8_scalar, fold_weight_sums, pack_weights, weights_len,
 };
+#[cfg(target_arch = "x86_64")]
+pub use dense_s8_avx2::{dense_s8_acc_avx2, dense_s8_acc_avxvnni, dense_s8_avx2, dense_s8_avxvnni};
 #[cfg(target_arch = "x86_64")]
 pub use dense_s8_avx512vnni::{dense_s8_acc_avx512vnni, dense_s8_avx512vnni};
 pub use gmm::{
