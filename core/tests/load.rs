@@ -298,3 +298,46 @@ fn caller_limits_are_enforced() {
     ));
     assert!(Bundle::load_with_limits(&bytes, &Limits { max_scratch_bytes: need, ..Limits::HOST }).is_ok());
 }
+
+/// Random payload corruption behind a *correct* CRC (the CRC protects against accidents, not
+/// against a wrong exporter): load must return, never panic, and whatever it accepts must run.
+#[test]
+fn corrupted_payloads_with_valid_crcs_never_panic() {
+    use foresight_core::format::write_bundle;
+    let m = tiny(13);
+    let bytes = m.bundle();
+    let hlen = u32::from_le_bytes(bytes[4..8].try_into().unwrap()) as usize;
+    let start = payload_offset(hlen);
+    let payload = bytes[start..].to_vec();
+    let header = m.header();
+    let d = m.dims;
+    let mut rng = common::Rng(99);
+    let (mut accepted, mut rejected) = (0, 0);
+    for iter in 0..600 {
+        let mut p = payload.clone();
+        let flips = if iter % 3 == 0 { 1 + rng.int(0, 6) as usize } else { 1 };
+        for _ in 0..flips {
+            let i = rng.int(0, p.len() as i64 - 1) as usize;
+            p[i] = rng.int(0, 255) as u8;
+        }
+        let mut out = vec![0u8; bytes.len()];
+        write_bundle(&header, &p, &mut out).unwrap();
+        let out = aligned(&out);
+        match Bundle::load(&out) {
+            // Running the tick on every accepted bundle is slow in debug: every fourth.
+            Ok(_) if iter % 4 != 0 => accepted += 1,
+            Ok(b) => {
+                accepted += 1;
+                let mut mem = vec![0u8; Monitor::scratch_bytes(&b)];
+                let mut mon = Monitor::new(&b, &mut mem).unwrap();
+                for t in 0..5 {
+                    let (o, a) = common::inputs(&d, t, 0.0);
+                    let _ = mon.step(&o, &a);
+                }
+            }
+            Err(_) => rejected += 1,
+        }
+    }
+    // Most single-byte changes hit weights (still valid); the rest must be caught.
+    assert!(accepted > 50 && rejected > 50, "accepted {accepted}, rejected {rejected}");
+}

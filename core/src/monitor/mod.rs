@@ -296,7 +296,8 @@ impl<'a, 's> Monitor<'a, 's> {
         (self.sh.futures * (self.sh.horizon + 2)) as u32
     }
 
-    /// Multiply-adds of one unit of each kind.
+    /// Multiply-adds of one unit of each kind, counted over the packed (padded: rows to 16, inputs
+    /// to 4) weights the kernels actually multiply.
     pub fn unit_macs(&self) -> UnitMacs {
         let m = self.bundle.model();
         let macs = |d: &crate::format::ArchivedDense<'_>| {
