@@ -234,14 +234,23 @@ pub fn dense_s8_acc_scalar(p: &DenseParams<'_>, input: &[i8], batch: usize, acc:
 /// [`dense_s8_scalar`].
 #[inline]
 pub fn dense_s8(p: &DenseParams<'_>, input: &[i8], batch: usize, output: &mut [i8]) {
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx512vnni", target_feature = "avx512bw", target_feature = "avx512vl"))]
+    #[cfg(all(
+        target_arch = "x86_64",
+        target_feature = "avx512vnni",
+        target_feature = "avx512bw",
+        target_feature = "avx512vl"
+    ))]
     // SAFETY: the features were enabled at compile time.
     unsafe {
         super::dense_s8_avx512vnni(p, input, batch, output)
     }
     #[cfg(all(
         target_arch = "x86_64",
-        not(all(target_feature = "avx512vnni", target_feature = "avx512bw", target_feature = "avx512vl")),
+        not(all(
+            target_feature = "avx512vnni",
+            target_feature = "avx512bw",
+            target_feature = "avx512vl"
+        )),
         target_feature = "avx2",
         target_feature = "avxvnni"
     ))]
@@ -251,7 +260,11 @@ pub fn dense_s8(p: &DenseParams<'_>, input: &[i8], batch: usize, output: &mut [i
     }
     #[cfg(all(
         target_arch = "x86_64",
-        not(all(target_feature = "avx512vnni", target_feature = "avx512bw", target_feature = "avx512vl")),
+        not(all(
+            target_feature = "avx512vnni",
+            target_feature = "avx512bw",
+            target_feature = "avx512vl"
+        )),
         not(target_feature = "avxvnni"),
         target_feature = "avx2"
     ))]
@@ -267,14 +280,23 @@ pub fn dense_s8(p: &DenseParams<'_>, input: &[i8], batch: usize, output: &mut [i
 /// [`dense_s8`]), bit-identical to [`dense_s8_acc_scalar`].
 #[inline]
 pub fn dense_s8_acc(p: &DenseParams<'_>, input: &[i8], batch: usize, acc: &mut [i32]) {
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx512vnni", target_feature = "avx512bw", target_feature = "avx512vl"))]
+    #[cfg(all(
+        target_arch = "x86_64",
+        target_feature = "avx512vnni",
+        target_feature = "avx512bw",
+        target_feature = "avx512vl"
+    ))]
     // SAFETY: the features were enabled at compile time.
     unsafe {
         super::dense_s8_acc_avx512vnni(p, input, batch, acc)
     }
     #[cfg(all(
         target_arch = "x86_64",
-        not(all(target_feature = "avx512vnni", target_feature = "avx512bw", target_feature = "avx512vl")),
+        not(all(
+            target_feature = "avx512vnni",
+            target_feature = "avx512bw",
+            target_feature = "avx512vl"
+        )),
         target_feature = "avx2",
         target_feature = "avxvnni"
     ))]
@@ -284,7 +306,11 @@ pub fn dense_s8_acc(p: &DenseParams<'_>, input: &[i8], batch: usize, acc: &mut [
     }
     #[cfg(all(
         target_arch = "x86_64",
-        not(all(target_feature = "avx512vnni", target_feature = "avx512bw", target_feature = "avx512vl")),
+        not(all(
+            target_feature = "avx512vnni",
+            target_feature = "avx512bw",
+            target_feature = "avx512vl"
+        )),
         not(target_feature = "avxvnni"),
         target_feature = "avx2"
     ))]
@@ -305,7 +331,11 @@ pub const DENSE_PATH: &str = if cfg!(all(
     target_feature = "avx512vl"
 )) {
     "avx512vnni"
-} else if cfg!(all(target_arch = "x86_64", target_feature = "avx2", target_feature = "avxvnni")) {
+} else if cfg!(all(
+    target_arch = "x86_64",
+    target_feature = "avx2",
+    target_feature = "avxvnni"
+)) {
     "avxvnni"
 } else if cfg!(all(target_arch = "x86_64", target_feature = "avx2")) {
     "avx2"

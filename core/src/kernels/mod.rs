@@ -49,8 +49,8 @@ pub mod tables;
 pub use add_s8_to_s16::add_s8_to_s16;
 pub use argmax_s8::argmax_s8;
 pub use dense_s8::{
-    DENSE_PATH, DenseParams, GROUP_BYTES, K_GROUP, PANEL_ROWS, dense_s8, dense_s8_acc, dense_s8_acc_scalar,
-    dense_s8_scalar, fold_weight_sums, pack_weights, weights_len,
+    DENSE_PATH, DenseParams, GROUP_BYTES, K_GROUP, PANEL_ROWS, dense_s8, dense_s8_acc,
+    dense_s8_acc_scalar, dense_s8_scalar, fold_weight_sums, pack_weights, weights_len,
 };
 #[cfg(target_arch = "x86_64")]
 pub use dense_s8_avx2::{dense_s8_acc_avx2, dense_s8_acc_avxvnni, dense_s8_avx2, dense_s8_avxvnni};
