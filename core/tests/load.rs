@@ -116,15 +116,13 @@ fn a_header_that_is_not_a_header_is_a_decode_error() {
 #[test]
 fn misaligned_bytes_are_an_error_not_ub() {
     let bytes = tiny(6).bundle();
-    let mut shifted = aligned(&[0u8; 1]);
-    shifted.extend_from_slice(&bytes);
-    for off in [1usize] {
+    for off in [1usize, 4, 8, 15] {
+        let mut shifted = aligned(&vec![0u8; off]);
+        shifted.extend_from_slice(&bytes);
         let err = Bundle::load(&shifted[off..]).unwrap_err();
         assert_eq!(err, LoadError::Misaligned { offset: off as u8 });
     }
-    let mut shifted = aligned(&[0u8; 8]);
-    shifted.extend_from_slice(&bytes);
-    assert_eq!(Bundle::load(&shifted[8..]).unwrap_err(), LoadError::Misaligned { offset: 8 });
+
 }
 
 #[test]

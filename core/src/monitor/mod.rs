@@ -492,7 +492,10 @@ fn quantize(q: &[ArchivedInputQuant], x: &[f32], out: &mut [i8]) -> Result<(), u
             return Err(i as u16);
         }
         let scaled = (v - f.centre.to_native()) * f.inv_scale.to_native();
-        *o = libm::floorf(scaled + 0.5).max(-127.0).min(127.0) as i8;
+        // max/min rather than clamp: no assertion to reason about, and NaN cannot reach here.
+        #[allow(clippy::manual_clamp)]
+        let q = libm::floorf(scaled + 0.5).max(-127.0).min(127.0);
+        *o = q as i8;
     }
     Ok(())
 }
