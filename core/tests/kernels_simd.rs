@@ -176,3 +176,53 @@ fn dense_paths_large_batch() {
         check_dense(&l, 203, &x).unwrap();
     }
 }
+
+fn knn_case() -> impl Strategy<Value = (usize, usize, usize, Vec<f32>, Vec<i8>)> {
+    (1usize..300, 1usize..80, 1usize..40, 1usize..=16).prop_flat_map(|(count, dim, batch, k)| {
+        (
+            Just(count),
+            Just(dim),
+            Just(k),
+            proptest::collection::vec(-1.0f32..1.0, count * dim),
+            proptest::collection::vec(edgy_i8(), batch * dim),
+        )
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(24))]
+
+    #[test]
+    fn knn_paths_are_bit_identical((count, dim, k, v, queries) in knn_case()) {
+        let mut rows = vec![0i8; count * dim];
+        let inv: Vec<u32> = v.chunks(dim).zip(rows.chunks_mut(dim)).map(|(v, r)| bank_vector(v, r)).collect();
+        let mut packed = vec![0; weights_len(count, dim)];
+        pack_weights(&rows, count, dim, &mut packed);
+        let mut sums = vec![0; count];
+        fold_weight_sums(&packed, count, dim, &mut sums);
+        let bank = KnnBank { count, dim, vectors: &packed, sums: &sums, inv_norm: &inv };
+        prop_assert!(bank.is_consistent());
+        let batch = queries.len() / dim;
+        let mut want = vec![0u32; batch];
+        knn_distance_s8_scalar(&bank, &queries, batch, k, &mut want);
+        type Path = unsafe fn(&KnnBank<'_>, &[i8], usize, usize, &mut [u32]);
+        let paths: [(&str, bool, Path); 3] = [
+            ("avx2", std::is_x86_feature_detected!("avx2"), knn_distance_s8_avx2),
+            ("avxvnni", std::is_x86_feature_detected!("avxvnni"), knn_distance_s8_avxvnni),
+            ("avx512vnni", std::is_x86_feature_detected!("avx512vnni") && std::is_x86_feature_detected!("avx512bw") && std::is_x86_feature_detected!("avx512vl"), knn_distance_s8_avx512vnni),
+        ];
+        for (name, supported, path) in paths {
+            if !supported {
+                eprintln!("skipping {name}: not supported here");
+                continue;
+            }
+            let mut got = vec![0u32; batch];
+            // SAFETY: the CPU supports the path's features (checked above).
+            unsafe { path(&bank, &queries, batch, k, &mut got) };
+            prop_assert_eq!(&got, &want, "{}", name);
+        }
+        let mut got = vec![0u32; batch];
+        knn_distance_s8(&bank, &queries, batch, k, &mut got);
+        prop_assert_eq!(&got, &want, "dispatch");
+    }
+}

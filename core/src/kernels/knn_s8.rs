@@ -9,7 +9,10 @@
 //! `cos_j = (e . b_j) * inv_norm_j / (2^31 |e|)`, the ranking uses `(e . b_j) * inv_norm_j` (the
 //! query norm is common), and `|e|` enters once per query through an integer square root.
 
-use super::dense_s8::{PANEL_ROWS, panel_dot, weight_sums_match, weights_len};
+use super::dense_s8::{
+    DenseParams, GROUP_BYTES, K_GROUP, PANEL_ROWS, dense_s8_acc, dense_s8_acc_scalar,
+    weight_sums_match, weights_len,
+};
 use super::isqrt::isqrt_u64;
 
 /// Largest supported `k`.
@@ -66,11 +69,13 @@ pub fn bank_vector(v: &[f32], row: &mut [i8]) -> u32 {
     libm::round(2147483648.0 / libm::sqrt(ss as f64)) as u32
 }
 
-/// The k best scores so far, ascending in `best[KNN_MAX_K - k..]`, fixed capacity.
+/// The k best scores so far, ascending in `best[KNN_MAX_K - k..]`, fixed capacity. Empty slots
+/// hold `i64::MIN` (below any score), so after `k` pushes all `k` are real scores.
 pub(crate) struct TopK {
     best: [i64; KNN_MAX_K],
     k: usize,
-    len: usize,
+    /// The smallest kept score: a push at or below it changes nothing (the fast path).
+    floor: i64,
 }
 
 impl TopK {
@@ -78,22 +83,24 @@ impl TopK {
         Self {
             best: [i64::MIN; KNN_MAX_K],
             k: k.clamp(1, KNN_MAX_K),
-            len: 0,
+            floor: i64::MIN,
         }
     }
 
     #[inline(always)]
     pub(crate) fn push(&mut self, s: i64) {
+        if s > self.floor {
+            self.insert(s);
+        }
+    }
+
+    /// Replaces the minimum and bubbles it up (k <= 16: a few compares).
+    #[inline(never)]
+    fn insert(&mut self, s: i64) {
         let Some(w) = self.best.get_mut(KNN_MAX_K - self.k..) else {
             return;
         };
         let Some(first) = w.first_mut() else { return };
-        if self.len < self.k {
-            self.len += 1;
-        } else if s <= *first {
-            return;
-        }
-        // Replace the minimum and bubble it up (k <= 16: a few compares).
         *first = s;
         for j in 1..w.len() {
             if w[j - 1] > w[j] {
@@ -102,13 +109,14 @@ impl TopK {
                 break;
             }
         }
+        self.floor = w.first().copied().unwrap_or(i64::MIN);
     }
 
-    /// Sum of the kept scores and how many there are.
+    /// Sum of the kept scores and how many there are (`k` once `k` scores were pushed).
     pub(crate) fn sum(&self) -> (i64, usize) {
-        let n = self.len.min(self.k);
-        let top = self.best.get(KNN_MAX_K - n..).unwrap_or(&[]);
-        (top.iter().sum(), n)
+        let top = self.best.get(KNN_MAX_K - self.k..).unwrap_or(&[]);
+        let kept = top.iter().filter(|&&v| v != i64::MIN);
+        (kept.clone().sum(), kept.count())
     }
 }
 
@@ -133,10 +141,76 @@ pub(crate) fn mean_distance(ee: u64, sum: i64, n: usize) -> u32 {
         .clamp(0, 4 * DISTANCE_ONE as i64) as u32
 }
 
+/// Queries per block and bank vectors per chunk of the blocked kNN: the dot products of one
+/// block and chunk (4 KiB of i32) live on the stack.
+const QUERY_BLOCK: usize = 16;
+const BANK_CHUNK: usize = 64;
+static ZERO_BIAS: [i32; BANK_CHUNK] = [0; BANK_CHUNK];
+
+/// The kNN over a dense accumulator kernel (`acc(params, input, batch, out)`): blocks of 16
+/// queries against chunks of 64 bank vectors. Every path uses this with its own dense kernel, so
+/// the paths agree bit for bit exactly when the dense kernels do.
+#[inline(always)]
+fn knn_with(
+    bank: &KnnBank<'_>,
+    queries: &[i8],
+    batch: usize,
+    k: usize,
+    out: &mut [u32],
+    mut acc: impl FnMut(&DenseParams<'_>, &[i8], usize, &mut [i32]),
+) {
+    let dim = bank.dim;
+    if dim == 0 || bank.count == 0 {
+        return;
+    }
+    // Only the first `batch` queries count.
+    let queries = queries.get(..batch.saturating_mul(dim)).unwrap_or(queries);
+    let panel_len = dim.div_ceil(K_GROUP) * GROUP_BYTES;
+    let chunk_bytes = panel_len * (BANK_CHUNK / PANEL_ROWS);
+    let mut dots = [0i32; QUERY_BLOCK * BANK_CHUNK];
+    let blocks = queries
+        .chunks(QUERY_BLOCK * dim)
+        .zip(out.chunks_mut(QUERY_BLOCK));
+    for (qb, ob) in blocks {
+        let nq = (qb.len() / dim).min(ob.len());
+        let mut tops: [TopK; QUERY_BLOCK] = core::array::from_fn(|_| TopK::new(k.min(bank.count)));
+        let chunks = bank
+            .vectors
+            .chunks(chunk_bytes)
+            .zip(bank.inv_norm.chunks(BANK_CHUNK));
+        for ((vectors, inv), first) in chunks.zip((0..).step_by(BANK_CHUNK)) {
+            let nc = inv.len();
+            let view = DenseParams {
+                in_dim: dim,
+                out_dim: nc,
+                weights: vectors,
+                bias: ZERO_BIAS.get(..nc).unwrap_or(&[]),
+                weight_sums: bank.sums.get(first..).unwrap_or(&[]),
+                multiplier: &[],
+                shift: &[],
+                lo: -128,
+                hi: 127,
+            };
+            let d = dots.get_mut(..nq * nc).unwrap_or(&mut []);
+            acc(&view, qb, nq, d);
+            for (row, top) in d.chunks_exact(nc).zip(tops.iter_mut()) {
+                for (&dot, &w) in row.iter().zip(inv) {
+                    top.push(dot as i64 * w as i64);
+                }
+            }
+        }
+        for ((q, o), top) in qb.chunks_exact(dim).zip(ob.iter_mut()).zip(&tops).take(nq) {
+            let ee: u64 = q.iter().map(|&v| (v as i64 * v as i64) as u64).sum();
+            let (sum, n) = top.sum();
+            *o = mean_distance(ee, sum, n);
+        }
+    }
+}
+
 /// Scalar reference: for each of `batch` queries (`batch x dim` int8, any scale), the mean over
 /// its `k` (`1..=16`, at most `count`) nearest bank vectors of `2 - 2 cos`, in Q16 (0 ..= 4.0).
-/// A zero query gets 2.0. Cost: `batch * count * dim` MACs plus a `k`-insertion per bank vector;
-/// no scratch. Never allocates or panics.
+/// A zero query gets 2.0. Cost: `batch * count * dim` MACs plus a `k`-insertion per bank vector
+/// (usually one compare); 7 KiB of stack. Never allocates or panics.
 pub fn knn_distance_s8_scalar(
     bank: &KnnBank<'_>,
     queries: &[i8],
@@ -144,33 +218,11 @@ pub fn knn_distance_s8_scalar(
     k: usize,
     out: &mut [u32],
 ) {
-    if bank.dim == 0 || bank.count == 0 {
-        return;
-    }
-    let panel_len = bank.dim.div_ceil(4) * 64;
-    for (q, o) in queries
-        .chunks_exact(bank.dim)
-        .zip(out.iter_mut())
-        .take(batch)
-    {
-        let mut top = TopK::new(k.min(bank.count));
-        for (panel, inv) in bank
-            .vectors
-            .chunks_exact(panel_len)
-            .zip(bank.inv_norm.chunks(PANEL_ROWS))
-        {
-            let dots = panel_dot(panel, q);
-            for (&dot, &w) in dots.iter().zip(inv) {
-                top.push(dot as i64 * w as i64);
-            }
-        }
-        let ee: u64 = q.iter().map(|&v| (v as i64 * v as i64) as u64).sum();
-        let (sum, n) = top.sum();
-        *o = mean_distance(ee, sum, n);
-    }
+    knn_with(bank, queries, batch, k, out, dense_s8_acc_scalar)
 }
 
-/// kNN distances on the fastest path compiled in, bit-identical to [`knn_distance_s8_scalar`].
+/// kNN distances on the fastest dense path compiled in (see [`dense_s8`]), bit-identical to
+/// [`knn_distance_s8_scalar`].
 #[inline]
 pub fn knn_distance_s8(
     bank: &KnnBank<'_>,
@@ -179,5 +231,62 @@ pub fn knn_distance_s8(
     k: usize,
     out: &mut [u32],
 ) {
-    knn_distance_s8_scalar(bank, queries, batch, k, out)
+    knn_with(bank, queries, batch, k, out, dense_s8_acc)
+}
+
+/// [`knn_distance_s8_scalar`] on AVX-512 VNNI.
+///
+/// # Safety
+/// The CPU must support `avx512f`, `avx512bw`, `avx512vl` and `avx512vnni`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
+pub unsafe fn knn_distance_s8_avx512vnni(
+    bank: &KnnBank<'_>,
+    queries: &[i8],
+    batch: usize,
+    k: usize,
+    out: &mut [u32],
+) {
+    // SAFETY: same features as this function's.
+    knn_with(bank, queries, batch, k, out, |p, x, b, a| unsafe {
+        super::dense_s8_acc_avx512vnni(p, x, b, a)
+    })
+}
+
+/// [`knn_distance_s8_scalar`] on AVX-VNNI (256-bit).
+///
+/// # Safety
+/// The CPU must support `avx2` and `avxvnni`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,avxvnni")]
+pub unsafe fn knn_distance_s8_avxvnni(
+    bank: &KnnBank<'_>,
+    queries: &[i8],
+    batch: usize,
+    k: usize,
+    out: &mut [u32],
+) {
+    // SAFETY: same features as this function's.
+    knn_with(bank, queries, batch, k, out, |p, x, b, a| unsafe {
+        super::dense_s8_acc_avxvnni(p, x, b, a)
+    })
+}
+
+/// [`knn_distance_s8_scalar`] on AVX2.
+///
+/// # Safety
+/// The CPU must support `avx2`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+pub unsafe fn knn_distance_s8_avx2(
+    bank: &KnnBank<'_>,
+    queries: &[i8],
+    batch: usize,
+    k: usize,
+    out: &mut [u32],
+) {
+    // SAFETY: same features as this function's.
+    knn_with(bank, queries, batch, k, out, |p, x, b, a| unsafe {
+        super::dense_s8_acc_avx2(p, x, b, a)
+    })
 }

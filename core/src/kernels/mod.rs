@@ -64,6 +64,8 @@ pub use isqrt::isqrt_u64;
 pub use knn_s8::{
     DISTANCE_ONE, KNN_MAX_K, KnnBank, bank_vector, knn_distance_s8, knn_distance_s8_scalar,
 };
+#[cfg(target_arch = "x86_64")]
+pub use knn_s8::{knn_distance_s8_avx2, knn_distance_s8_avx512vnni, knn_distance_s8_avxvnni};
 pub use layer_norm_s16::{LayerNormParams, NORMALIZED_SHIFT, layer_norm_fold, layer_norm_s16};
 pub use lstm_s8::{LstmParams, lstm_cell, lstm_scratch_len, lstm_step_s8};
 pub use prng::{
