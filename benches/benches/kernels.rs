@@ -13,6 +13,7 @@ use std::time::Duration;
 
 use criterion::{BenchmarkGroup, Criterion, Throughput};
 use foresight_benches::fixture::{self, Lcg};
+use foresight_benches::paths::BuildPath;
 use foresight_benches::workload::{KernelCall, Op};
 use foresight_core::kernels::{self, DenseParams, KnnBank};
 
@@ -71,16 +72,36 @@ impl DenseLayer {
 type DenseFn = fn(&DenseParams<'_>, &[i8], usize, &mut [i8]);
 type KnnFn = fn(&KnnBank<'_>, &[i8], usize, usize, &mut [u32]);
 
-/// The dense paths this CPU runs, by name.
+/// The dense paths this CPU runs, named as in `paths::ALL`.
 fn dense_paths() -> Vec<(&'static str, DenseFn)> {
-    let all: Vec<(&'static str, DenseFn, bool)> = vec![("scalar", kernels::dense_s8_scalar, true)];
-    all.into_iter().filter(|p| p.2).map(|(n, f, _)| (n, f)).collect()
+    let mut v: Vec<(&'static str, DenseFn)> = vec![("scalar", kernels::dense_s8_scalar)];
+    // SAFETY (each closure): only listed when the CPU has the function's target features.
+    if BuildPath::by_name("avx2").is_some_and(BuildPath::runs_here) {
+        v.push(("avx2", |p, x, b, y| unsafe { kernels::dense_s8_avx2(p, x, b, y) }));
+    }
+    if BuildPath::by_name("avx-vnni-256").is_some_and(BuildPath::runs_here) {
+        v.push(("avx-vnni-256", |p, x, b, y| unsafe { kernels::dense_s8_avxvnni(p, x, b, y) }));
+    }
+    if BuildPath::by_name("avx512-vnni").is_some_and(BuildPath::runs_here) {
+        v.push(("avx512-vnni", |p, x, b, y| unsafe { kernels::dense_s8_avx512vnni(p, x, b, y) }));
+    }
+    v
 }
 
-/// The kNN paths this CPU runs, by name.
+/// The kNN paths this CPU runs, named as in `paths::ALL`.
 fn knn_paths() -> Vec<(&'static str, KnnFn)> {
-    let all: Vec<(&'static str, KnnFn, bool)> = vec![("scalar", kernels::knn_distance_s8_scalar, true)];
-    all.into_iter().filter(|p| p.2).map(|(n, f, _)| (n, f)).collect()
+    let mut v: Vec<(&'static str, KnnFn)> = vec![("scalar", kernels::knn_distance_s8_scalar)];
+    // SAFETY (each closure): only listed when the CPU has the function's target features.
+    if BuildPath::by_name("avx2").is_some_and(BuildPath::runs_here) {
+        v.push(("avx2", |b, q, n, k, o| unsafe { kernels::knn_distance_s8_avx2(b, q, n, k, o) }));
+    }
+    if BuildPath::by_name("avx-vnni-256").is_some_and(BuildPath::runs_here) {
+        v.push(("avx-vnni-256", |b, q, n, k, o| unsafe { kernels::knn_distance_s8_avxvnni(b, q, n, k, o) }));
+    }
+    if BuildPath::by_name("avx512-vnni").is_some_and(BuildPath::runs_here) {
+        v.push(("avx512-vnni", |b, q, n, k, o| unsafe { kernels::knn_distance_s8_avx512vnni(b, q, n, k, o) }));
+    }
+    v
 }
 
 fn bench_call(c: &mut Criterion<ThreadCpu>, call: &KernelCall, quick: bool, rng: &mut Lcg) {

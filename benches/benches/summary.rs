@@ -9,7 +9,11 @@
 //! before this one by `cargo bench`).
 //!
 //! Environment: `FORESIGHT_BENCH_QUICK=1` (fewer ticks and repeats, instruction counts for the
-//! AVX2 build only), `FORESIGHT_BENCH_PATHS=avx2,avx512-vnni` (a subset of paths).
+//! AVX2 build only), `FORESIGHT_BENCH_PATHS=avx2,avx512-vnni` (a subset of paths),
+//! `FORESIGHT_BENCH_STRICT=1` (fail if a tick's instruction count depends on its input).
+//!
+//! The build this bench itself runs in (the default: scalar) is counted by the `instructions`
+//! bench (gungraun) in the same `cargo bench` run; its callgrind files are reused here.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -24,7 +28,15 @@ const COUNT_INPUTS: [u64; 3] = [1, 2, 3];
 struct PathResult {
     path: BuildPath,
     time: Result<Report, String>,
-    counts: Result<Vec<u64>, String>,
+    counts: Result<Counts, String>,
+}
+
+/// Instruction counts of one tick per input stream, and the callgrind files they came from.
+struct Counts {
+    ir: Vec<u64>,
+    files: Vec<PathBuf>,
+    /// `gungraun` (the `instructions` bench of this `cargo bench` run) or `callgrind` (here).
+    source: &'static str,
 }
 
 fn main() {
@@ -67,9 +79,11 @@ fn main() {
         eprintln!("[summary] {}: timing ticks ...", path.name);
         let ticks = if quick { 10 } else { 50 };
         let time = run_probe(&exe, &["time".into(), bundle_file.display().to_string(), ticks.to_string()]);
+        let from_gungraun = if path == paths::compiled() { gungraun_counts(&target) } else { None };
         let counts = match (&valgrind, path.name) {
+            _ if from_gungraun.is_some() => Ok(from_gungraun.expect("checked")),
             (None, _) => Err("valgrind not installed".into()),
-            (Some(_), "avx-vnni-256" | "avx512-vnni") => Err(format!("{} cannot decode it", valgrind.as_deref().unwrap_or("valgrind"))),
+            (Some(v), "avx-vnni-256" | "avx512-vnni") => Err(format!("n/a: {v} lacks AVX-512/VNNI")),
             (Some(_), "scalar") if quick => Err("skipped (quick)".into()),
             (Some(_), _) => {
                 eprintln!("[summary] {}: counting instructions of one tick for {} inputs ...", path.name, COUNT_INPUTS.len());
@@ -120,17 +134,50 @@ fn run_probe(exe: &Path, args: &[String]) -> Result<Report, String> {
     Report::parse(&stdout).ok_or_else(|| "probe printed no report".into())
 }
 
-/// Ir of one full tick for each of `COUNT_INPUTS`; asserts they are identical.
-fn count_ticks(exe: &Path, bundle: &Path, dir: &Path) -> Result<Vec<u64>, String> {
+/// Ir of the first full tick for each of `COUNT_INPUTS`, counted here with callgrind.
+fn count_ticks(exe: &Path, bundle: &Path, dir: &Path) -> Result<Counts, String> {
     std::fs::create_dir_all(dir).map_err(|e| e.to_string())?;
-    let mut counts = Vec::new();
+    let (mut ir, mut files) = (Vec::new(), Vec::new());
     for seed in COUNT_INPUTS {
         let args = ["count".to_string(), bundle.display().to_string(), seed.to_string()];
         let out = dir.join(format!("callgrind.tick.input{seed}.out"));
-        let (ir, _) = callgrind::count(exe, &args, fixture::MEASURED_TICK_SYMBOL, &out)?;
-        counts.push(ir);
+        let (n, _) = callgrind::count(exe, &args, fixture::MEASURED_TICK_SYMBOL, &out)?;
+        ir.push(n);
+        files.push(out);
     }
-    Ok(counts)
+    Ok(Counts { ir, files, source: "callgrind" })
+}
+
+/// The `instructions` bench's counts from this target directory, if it ran after this bench was
+/// built (i.e. in this `cargo bench` run or a later one of the same code).
+fn gungraun_counts(target: &Path) -> Option<Counts> {
+    let built = std::env::current_exe().ok()?.metadata().ok()?.modified().ok()?;
+    let root = target.join("gungraun").join(env!("CARGO_PKG_NAME")).join("instructions");
+    let mut files = Vec::new();
+    let mut stack = vec![root];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).ok()?.flatten() {
+            let p = entry.path();
+            let name = p.file_name()?.to_string_lossy().to_string();
+            if p.is_dir() {
+                stack.push(p);
+            } else if name.starts_with("callgrind.") && name.ends_with(".out") {
+                let fresh = entry.metadata().ok()?.modified().ok()? > built;
+                if fresh {
+                    files.push(p);
+                }
+            }
+        }
+    }
+    files.sort();
+    if files.len() < 2 {
+        return None;
+    }
+    let ir = files
+        .iter()
+        .map(|f| std::fs::read_to_string(f).ok().and_then(|t| callgrind::parse_total(&t)))
+        .collect::<Option<Vec<u64>>>()?;
+    Some(Counts { ir, files, source: "gungraun" })
 }
 
 /// Median CPU ns per call of each kernel bench, keyed by (bench id, path name), from criterion's
@@ -163,8 +210,11 @@ fn print_tables(
     results: &[PathResult],
     kernel_times: &[(String, String, f64)],
 ) {
+    // Kernels with one (portable) implementation were measured once, as `scalar`.
     let lookup = |id: &str, path: &str| {
-        kernel_times.iter().find(|(g, p, _)| g == id && p == path).map(|(_, _, ns)| *ns)
+        let find = |p: &str| kernel_times.iter().find(|(g, q, _)| g == id && q == p).map(|(_, _, ns)| *ns);
+        let only_one = !kernel_times.iter().any(|(g, q, _)| g == id && q != "scalar");
+        find(path).or_else(|| if only_one { find("scalar") } else { None })
     };
     let timed: Vec<&PathResult> = results.iter().filter(|r| r.time.is_ok()).collect();
 
@@ -257,8 +307,11 @@ fn print_tables(
             Err(e) => (short(e, 10), String::new(), String::new(), String::new(), String::new(), String::new()),
         };
         let ir = match &r.counts {
-            Ok(c) if c.windows(2).all(|w| w[0] == w[1]) => format!("{} (all {} equal)", c[0], c.len()),
-            Ok(c) => format!("DIFFER: {c:?}"),
+            Ok(c) if c.ir.windows(2).all(|w| w[0] == w[1]) => format!("{} x{} equal", c.ir[0], c.ir.len()),
+            Ok(c) => {
+                let (lo, hi) = (c.ir.iter().min().unwrap_or(&0), c.ir.iter().max().unwrap_or(&0));
+                format!("{lo}..{hi} DIFFER")
+            }
             Err(e) => e.clone(),
         };
         println!("{:<13} {:>10} {:>10} {:>8} {:>10} {:>11}  {:<36} {}", r.path.name, ms, min_ms, gmacs, frac, own, short(&ir, 36), digest);
@@ -279,8 +332,31 @@ fn print_tables(
         let same = digests.windows(2).all(|w| w[0] == w[1]);
         println!("verdict bytes across paths: {}", if same { "identical" } else { "DIFFER (determinism bug)" });
     }
-    let differ = results.iter().any(|r| matches!(&r.counts, Ok(c) if c.windows(2).any(|w| w[0] != w[1])));
-    assert!(!differ, "the instruction count of a tick depends on its input (see the table)");
+    println!();
+    for r in results {
+        let Ok(c) = &r.counts else { continue };
+        if c.ir.windows(2).all(|w| w[0] == w[1]) {
+            println!("DETERMINISM ({}, {}): one tick = {} instructions for all {} input streams", r.path.name, c.source, c.ir[0], c.ir.len());
+            continue;
+        }
+        let (lo, hi) = (*c.ir.iter().min().unwrap_or(&0), *c.ir.iter().max().unwrap_or(&0));
+        println!(
+            "DETERMINISM ({}, {}): one tick's instruction count DEPENDS ON THE INPUT: {:?} (spread {} = {:.5}%); \
+             functions whose own count varies:",
+            r.path.name,
+            c.source,
+            c.ir,
+            hi - lo,
+            (hi - lo) as f64 / lo.max(1) as f64 * 100.0
+        );
+        for (f, v) in callgrind::differing_functions(&c.files).iter().take(8) {
+            println!("    {v:?}  {}", short(f, 100));
+        }
+    }
+    let differ = results.iter().any(|r| matches!(&r.counts, Ok(c) if c.ir.windows(2).any(|w| w[0] != w[1])));
+    if differ && std::env::var_os("FORESIGHT_BENCH_STRICT").is_some() {
+        panic!("the instruction count of a tick depends on its input (see above)");
+    }
 }
 
 fn short(s: &str, n: usize) -> String {

@@ -42,9 +42,52 @@ pub fn count(exe: &Path, args: &[String], toggle: &str, out_file: &Path) -> Resu
 }
 
 /// The `Ir` total of a callgrind output file (`totals:` or `summary:`; Ir is the first event).
-fn parse_total(text: &str) -> Option<u64> {
+pub fn parse_total(text: &str) -> Option<u64> {
     text.lines()
         .find_map(|l| l.strip_prefix("totals:").or_else(|| l.strip_prefix("summary:")))
         .and_then(|rest| rest.split_whitespace().next())
         .and_then(|n| n.parse().ok())
+}
+
+/// Self cost (`Ir`) per function of a callgrind output file (`--compress-strings=no`).
+pub fn self_cost_by_function(text: &str) -> std::collections::BTreeMap<String, u64> {
+    let mut out = std::collections::BTreeMap::new();
+    let mut current = String::new();
+    let mut skip_next_cost = false;
+    for line in text.lines() {
+        if let Some(name) = line.strip_prefix("fn=") {
+            current = name.to_string();
+        } else if line.starts_with("calls=") {
+            // The cost line after `calls=` is the callee's inclusive cost, not this function's.
+            skip_next_cost = true;
+        } else if line.starts_with(|c: char| c.is_ascii_digit() || c == '+' || c == '-' || c == '*') {
+            if std::mem::take(&mut skip_next_cost) {
+                continue;
+            }
+            if let Some(ir) = line.split_whitespace().nth(1).and_then(|n| n.parse::<u64>().ok()) {
+                *out.entry(current.clone()).or_insert(0) += ir;
+            }
+        }
+    }
+    out
+}
+
+/// Functions whose self cost differs between the given callgrind output files, largest spread
+/// first: `(function, per-file self cost)`.
+pub fn differing_functions(files: &[std::path::PathBuf]) -> Vec<(String, Vec<u64>)> {
+    let maps: Vec<_> = files
+        .iter()
+        .map(|f| std::fs::read_to_string(f).map(|t| self_cost_by_function(&t)).unwrap_or_default())
+        .collect();
+    let mut names: Vec<&String> = maps.iter().flat_map(|m| m.keys()).collect();
+    names.sort();
+    names.dedup();
+    let mut out: Vec<(String, Vec<u64>)> = names
+        .into_iter()
+        .map(|n| (n.clone(), maps.iter().map(|m| m.get(n).copied().unwrap_or(0)).collect::<Vec<u64>>()))
+        .filter(|(_, v)| v.windows(2).any(|w| w[0] != w[1]))
+        .collect();
+    let spread = |v: &Vec<u64>| v.iter().max().unwrap_or(&0) - v.iter().min().unwrap_or(&0);
+    out.sort_by_key(|(_, v)| std::cmp::Reverse(spread(v)));
+    out
 }

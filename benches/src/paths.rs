@@ -55,16 +55,14 @@ fn feature_detected(feature: &str) -> bool {
     }
 }
 
-/// The path this binary's core was compiled for, by the core's precedence (widest first).
+/// The path this binary's core was compiled for, as the core reports it
+/// (`kernels::DENSE_PATH`).
 pub fn compiled() -> BuildPath {
-    let name = if cfg!(all(target_feature = "avx512f", target_feature = "avx512bw", target_feature = "avx512vnni")) {
-        "avx512-vnni"
-    } else if cfg!(all(target_feature = "avx2", target_feature = "avxvnni")) {
-        "avx-vnni-256"
-    } else if cfg!(target_feature = "avx2") {
-        "avx2"
-    } else {
-        "scalar"
+    let name = match foresight_core::kernels::DENSE_PATH {
+        "avx512vnni" => "avx512-vnni",
+        "avxvnni" => "avx-vnni-256",
+        "avx2" => "avx2",
+        _ => "scalar",
     };
     BuildPath::by_name(name).unwrap_or(ALL[0])
 }

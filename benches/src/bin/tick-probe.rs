@@ -1,1 +1,87 @@
-fn main() {}
+//! The whole tick of one build of the core (its kernels path is fixed at compile time), for the
+//! `summary` bench, which builds this once per path.
+//!
+//! - `tick-probe time <bundle> <ticks>`: warms the monitor up, runs `ticks` full ticks, prints a
+//!   `report:` line (path, bundle and scratch bytes, median/min/mean thread CPU ns per tick, a
+//!   digest of every verdict's bytes).
+//! - `tick-probe count <bundle> <stream>`: warms up on input stream `stream`, then runs exactly one
+//!   full tick inside `foresight_bench_measured_tick`, the function callgrind counts.
+
+use std::hint::black_box;
+
+use foresight_benches::clock::cpu_time_of;
+use foresight_benches::fixture::{self, AMPLITUDE, full, warm_up};
+use foresight_benches::paths;
+use foresight_benches::report::{FNV_START, Report, fnv1a};
+use foresight_core::bundle::Bundle;
+use foresight_core::monitor::{Monitor, Verdict};
+use foresight_export::AlignedBytes;
+
+/// Full ticks run before timing starts (caches, branch predictors).
+const WARM_FULL_TICKS: usize = 2;
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let usage = "usage: tick-probe time <bundle> <ticks> | count <bundle> <stream>";
+    let (mode, file, n) = match args.as_slice() {
+        [_, mode, file, n] => (mode.as_str(), file.as_str(), n.parse::<u64>().expect(usage)),
+        _ => panic!("{usage}"),
+    };
+    let raw = std::fs::read(file).expect("read the bundle");
+    let aligned = AlignedBytes::new(&raw);
+    let bundle = Bundle::load(aligned.as_slice()).expect("the bundle loads");
+    let mut scratch = vec![0u8; Monitor::scratch_bytes(&bundle)];
+    let mut monitor = Monitor::new(&bundle, &mut scratch).expect("scratch is large enough");
+    let scratch_bytes = Monitor::scratch_bytes(&bundle);
+    let (d, a) = (fixture::DIMS.obs_dim, fixture::DIMS.action_dim);
+    let (mut obs, mut act) = (vec![0.0f32; d], vec![0.0f32; a]);
+
+    match mode {
+        "time" => {
+            let stream = 1;
+            let mut t = warm_up(&mut monitor, stream, &mut obs, &mut act);
+            let mut digest = FNV_START;
+            for _ in 0..WARM_FULL_TICKS {
+                fixture::input(stream, t, AMPLITUDE, &mut obs, &mut act);
+                digest = fnv1a(&full(monitor.step(&obs, &act)).to_bytes(), digest);
+                t += 1;
+            }
+            let mut times = Vec::new();
+            for _ in 0..n {
+                fixture::input(stream, t, AMPLITUDE, &mut obs, &mut act);
+                let mut verdict = None;
+                let ns = cpu_time_of(|| verdict = Some(monitor.step(black_box(&obs), black_box(&act)))).as_nanos() as f64;
+                digest = fnv1a(&full(verdict.expect("ran")).to_bytes(), digest);
+                times.push(ns);
+                t += 1;
+            }
+            times.sort_by(f64::total_cmp);
+            let mut r = Report::default();
+            r.set("path", paths::compiled().name)
+                .set("bundle_bytes", raw.len())
+                .set("scratch_bytes", scratch_bytes)
+                .set("ticks", times.len())
+                .set("median_ns", times[times.len() / 2])
+                .set("min_ns", times[0])
+                .set("mean_ns", times.iter().sum::<f64>() / times.len() as f64)
+                .set("digest", format!("{digest:016x}"));
+            println!("{}", r.to_line());
+        }
+        "count" => {
+            let t = warm_up(&mut monitor, n, &mut obs, &mut act);
+            fixture::input(n, t, AMPLITUDE, &mut obs, &mut act);
+            let v = full(foresight_bench_measured_tick(&mut monitor, &obs, &act));
+            let mut r = Report::default();
+            r.set("path", paths::compiled().name).set("stream", n).set("verdict", format!("{:?}", v.reason));
+            println!("{}", r.to_line());
+        }
+        _ => panic!("{usage}"),
+    }
+}
+
+/// Exactly one monitor tick: the function callgrind's `--toggle-collect` counts.
+#[unsafe(no_mangle)]
+#[inline(never)]
+pub extern "Rust" fn foresight_bench_measured_tick(monitor: &mut Monitor<'_, '_>, obs: &[f32], act: &[f32]) -> Verdict {
+    monitor.step(black_box(obs), black_box(act))
+}
