@@ -16,7 +16,10 @@ export CARGO_TARGET_DIR
 # The core's SIMD paths are chosen by target features; the proof is for the flags CI uses.
 for bin in fw-no-std fw-no-panic; do
     echo "== building $bin (profile fw)"
-    cargo build --offline --locked --profile fw --bin "$bin"
+    if ! cargo build --offline --profile fw --bin "$bin"; then
+        [ "$bin" = fw-no-panic ] && echo "a panic path survives; where: ./panic-sites.sh (README.md)" >&2
+        exit 1
+    fi
     exe="$CARGO_TARGET_DIR/fw/$bin"
     echo "== running $bin"
     out=$("$exe") || { echo "$bin exited with status $?" >&2; exit 1; }
