@@ -318,8 +318,10 @@ impl<'a, 's> Monitor<'a, 's> {
     /// One whole tick (DESIGN.md "One tick"): trust check, encode, history, `N` futures of `l`
     /// steps batched over the futures, OOD, classifier, gate, verdict. Equal bit for bit to
     /// [`Monitor::begin`] followed by [`Monitor::advance`] calls. Cost: the encoder plus
-    /// [`Monitor::tick_units`] units ([`Monitor::unit_macs`]); constant for a given bundle
-    /// whatever the input values (no data-dependent early exits). Never panics or allocates.
+    /// [`Monitor::tick_units`] units ([`Monitor::unit_macs`]). The work is fixed by the bundle:
+    /// every future, step, layer and bank vector is always computed, whatever the inputs (only
+    /// the kernels' short mode-pick and top-k insertion loops depend on values). Never panics or
+    /// allocates.
     pub fn step(&mut self, observation: &[f32], action: &[f32]) -> Verdict {
         self.begin(observation, action);
         loop {
