@@ -14,7 +14,8 @@
 //! - the farthest latent is the maximum of the per-group maxima (`O(k)`, not `O(n)`).
 //!
 //! The result is identical to the plain loop (ties go to the lowest index): the test checks it.
-//! If there are fewer distinct latents than the bank size, the bank is all distinct latents.
+//! If there are no more latents than the bank size, the bank is all of them; if there are more but
+//! fewer distinct ones, the bank is all distinct latents (selection stops at distance 0).
 
 /// Row-major `[count x dim]` unit vectors and where they came from.
 #[derive(Clone, Debug, PartialEq)]
@@ -71,6 +72,10 @@ pub fn build_bank(latents: &[f32], dim: usize, size: usize) -> DemoBank {
     }
     let x = normalise_rows(latents, dim);
     let n = x.len() / dim;
+    if n <= size {
+        // Everything fits: keep every latent (the greedy order would only permute them).
+        return DemoBank { dim, vectors: x, source: (0..n).collect(), radius: 0.0 };
+    }
     let row = |i: usize| &x[i * dim..(i + 1) * dim];
 
     // Per latent: squared distance to its nearest representative.
@@ -205,7 +210,7 @@ mod tests {
 
     #[test]
     fn matches_the_textbook_loop() {
-        for (n, dim, size, seed) in [(500, 8, 64, 1), (2000, 16, 128, 2), (300, 4, 300, 3)] {
+        for (n, dim, size, seed) in [(500, 8, 64, 1), (2000, 16, 128, 2), (300, 4, 299, 3)] {
             let x = walks(n, dim, seed);
             let bank = build_bank(&x, dim, size);
             assert_eq!(bank.source, naive(&x, dim, size), "n={n}");
@@ -217,9 +222,13 @@ mod tests {
         let x = walks(10, 4, 5);
         let bank = build_bank(&x, 4, 64);
         assert_eq!(bank.count(), 10);
+        assert_eq!(bank.source, (0..10).collect::<Vec<_>>());
+        // More latents than the bank but only 10 distinct: the bank stops at the distinct ones.
         let mut dup = x.clone();
-        dup.extend_from_slice(&x[..4]);
-        assert_eq!(build_bank(&dup, 4, 64).count(), 10);
+        for _ in 0..10 {
+            dup.extend_from_slice(&x[..4]);
+        }
+        assert_eq!(build_bank(&dup, 4, 16).count(), 10);
         for r in bank.vectors.chunks(4) {
             assert!((r.iter().map(|v| v * v).sum::<f32>() - 1.0).abs() < 1e-5);
         }

@@ -64,8 +64,8 @@ impl Default for CalibrationOptions {
         Self {
             method: RangeMethod::MinMax,
             trust_margin: 0.1,
-            futures: 16,
-            max_imagined_ticks: 256,
+            futures: 8,
+            max_imagined_ticks: 64,
             reservoir: 1 << 16,
         }
     }
@@ -159,7 +159,10 @@ struct StatsRecorder<'m> {
 impl StatsRecorder<'_> {
     fn add(&mut self, key: &str, values: &[f32]) {
         let cap = self.cap;
-        let s = self.stats.entry(key.to_string()).or_insert_with(|| TensorStats { rng: 0x9E37_79B9_7F4A_7C15, ..Default::default() });
+        if !self.stats.contains_key(key) {
+            self.stats.insert(key.to_string(), TensorStats { rng: 0x9E37_79B9_7F4A_7C15, ..Default::default() });
+        }
+        let Some(s) = self.stats.get_mut(key) else { return };
         for &v in values {
             s.push(v, cap);
         }

@@ -164,10 +164,23 @@ pub fn softplus(x: f32) -> f32 {
     if x > 20.0 { x } else { x.exp().ln_1p() }
 }
 
+/// Dot product with eight partial sums (vectorises; the order differs from a plain sum by f32
+/// rounding only).
+#[inline]
+pub fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
+    for (x, y) in ca.zip(cb) {
+        for i in 0..8 {
+            acc[i] += x[i] * y[i];
+        }
+    }
+    (acc[0] + acc[4]) + (acc[1] + acc[5]) + (acc[2] + acc[6]) + (acc[3] + acc[7]) + tail
+}
+
 fn linear(l: &Linear, x: &[f32]) -> Vec<f32> {
-    let mut y = vec![0.0; l.out_dim];
-    l.forward(x, &mut y);
-    y
+    (0..l.out_dim).map(|o| l.bias[o] + dot(&l.weight[o * l.in_dim..(o + 1) * l.in_dim], x)).collect()
 }
 
 fn layer_norm(n: &LayerNorm, x: &mut [f32]) {
@@ -200,10 +213,7 @@ fn lstm_step(l: &LstmLayer, x: &[f32], s: &mut LstmState) -> Vec<f32> {
     for (r, g) in gates.iter_mut().enumerate() {
         let wi = &l.w_ih[r * l.in_dim..(r + 1) * l.in_dim];
         let wh = &l.w_hh[r * hs..(r + 1) * hs];
-        *g = l.b_ih[r]
-            + l.b_hh[r]
-            + wi.iter().zip(x).map(|(w, v)| w * v).sum::<f32>()
-            + wh.iter().zip(&s.h).map(|(w, v)| w * v).sum::<f32>();
+        *g = l.b_ih[r] + l.b_hh[r] + dot(wi, x) + dot(wh, &s.h);
     }
     for j in 0..hs {
         let i = sigmoid(gates[j]);
@@ -583,7 +593,7 @@ impl<'m> FloatMonitor<'m> {
         let e = self.nets.model.latent_dim;
         let q = l2_normalised(latent);
         let mut d: Vec<f32> =
-            self.bank.chunks(e).map(|b| 2.0 - 2.0 * b.iter().zip(&q).map(|(x, y)| x * y).sum::<f32>()).collect();
+            self.bank.chunks(e).map(|b| 2.0 - 2.0 * dot(b, &q)).collect();
         if d.is_empty() {
             return 2.0; // no bank: cosine 0 to everything, as the core's zero query
         }

@@ -87,8 +87,13 @@ pub struct ParitySummary {
     pub status_mismatches: usize,
     pub ood_max_abs_error: f32,
     pub ood_mean_abs_error: f32,
+    /// Mean of `int8 - float` OOD score (a systematic bias shows here).
+    pub ood_mean_signed_error: f32,
     pub failure_max_abs_error: f32,
     pub failure_mean_abs_error: f32,
+    /// Mean float scores over the scored ticks (the scale of the errors above).
+    pub float_ood_mean: f32,
+    pub float_failure_mean: f32,
     pub float_alarm_ticks: usize,
     pub int8_alarm_ticks: usize,
     pub alarm_iou: f64,
@@ -289,6 +294,10 @@ pub fn parity(
     (s.ood_max_abs_error, s.ood_mean_abs_error, _) = stats(scored().map(|(_, _, f, c)| (f.ood_score, c.ood_score)));
     (s.failure_max_abs_error, s.failure_mean_abs_error, _) =
         stats(scored().map(|(_, _, f, c)| (f.failure_score, c.failure_score)));
+    let nsc = scored().count().max(1) as f64;
+    s.ood_mean_signed_error = (scored().map(|(_, _, f, c)| f64::from(c.ood_score - f.ood_score)).sum::<f64>() / nsc) as f32;
+    s.float_ood_mean = (scored().map(|(_, _, f, _)| f64::from(f.ood_score)).sum::<f64>() / nsc) as f32;
+    s.float_failure_mean = (scored().map(|(_, _, f, _)| f64::from(f.failure_score)).sum::<f64>() / nsc) as f32;
     let per_s = |d: std::time::Duration| if d.as_secs_f64() > 0.0 { ticks.len() as f64 / d.as_secs_f64() } else { 0.0 };
     s.int8_ticks_per_s = per_s(t_core);
     s.float_ticks_per_s = per_s(t_float);
@@ -331,8 +340,16 @@ impl fmt::Display for ParitySummary {
             self.int8_alarm_ticks
         )?;
         writeln!(f, "OOD flag agreement      {:.4}   failure-tick agreement {:.4}", self.ood_flag_agreement, self.failure_tick_agreement)?;
-        writeln!(f, "OOD score error         max {:.5}  mean {:.5}", self.ood_max_abs_error, self.ood_mean_abs_error)?;
-        writeln!(f, "failure score error     max {:.5}  mean {:.5}", self.failure_max_abs_error, self.failure_mean_abs_error)?;
+        writeln!(
+            f,
+            "OOD score error         max {:.5}  mean {:.5}  signed mean {:+.5}  (float score mean {:.5})",
+            self.ood_max_abs_error, self.ood_mean_abs_error, self.ood_mean_signed_error, self.float_ood_mean
+        )?;
+        writeln!(
+            f,
+            "failure score error     max {:.5}  mean {:.5}  (float score mean {:.5})",
+            self.failure_max_abs_error, self.failure_mean_abs_error, self.float_failure_mean
+        )?;
         write!(f, "speed                   int8 {:.1} ticks/s, float {:.1} ticks/s", self.int8_ticks_per_s, self.float_ticks_per_s)
     }
 }

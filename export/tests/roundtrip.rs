@@ -1,26 +1,49 @@
-//! Random float model -> bundle -> core load -> ticks, with the parity figures against issue 3's
-//! targets.
+//! Random float model -> bundle -> core load -> ticks, with the parity figures asserted against
+//! issue 3's targets (verdict agreement >= 99 % of ticks, alarm-timeline IOU >= 0.99).
+//!
+//! Inputs that exercise the model: random walks in the calibrated range; the classifier and prior
+//! heads sharpened so that the failure vote and the mode picks depend on the input; alpha and beta
+//! placed inside the float score distribution so that both verdicts occur (the hardest place
+//! for parity: many ticks sit near a threshold).
 
 mod common;
 
-use foresight_export::{
-    ExportOptions, FloatModel, ModelDims, ParityOptions, RangeMethod, build_bank, export,
+use foresight_export::{ExportOptions, ExportReport, ModelDims, ParityOptions, RangeMethod, build_bank, export};
+
+pub const MID: ModelDims = ModelDims {
+    obs_dim: 16,
+    action_dim: 4,
+    latent_dim: 16,
+    encoder_hidden: 64,
+    encoder_layers: 2,
+    history: 10,
+    z_dim: 8,
+    prior_modes: 5,
+    prior_hidden: 64,
+    decoder_hidden: 64,
+    decoder_blocks: 2,
+    policy_hidden: 64,
+    policy_layers: 1,
+    policy_modes: 3,
+    classifier_hidden: 32,
+    classifier_layers: 1,
+    classifier_head_hidden: 32,
+    classifier_window: 10,
 };
 
-/// Exports `model` with thresholds placed inside the float score distribution (so both verdict
-/// values occur), returns the report.
-fn run(dims: &ModelDims, futures: u16, episodes: usize, steps: usize, methods: Vec<RangeMethod>) -> foresight_export::ExportReport {
-    let mut model = FloatModel::random(dims, 21);
+pub fn run(dims: &ModelDims, futures: u16, episodes: usize, steps: usize, methods: Vec<RangeMethod>) -> ExportReport {
+    let mut model = common::exercised_model(dims, 21);
     model.config.futures = futures;
     let data = common::random_walks(&model, episodes, steps, 5);
+    common::balance_classifier(&mut model, &data);
     let demo = common::latents(&model, &data);
     let bank = build_bank(&demo, model.latent_dim, 4096);
     let (ood, fail) = common::float_scores(&model, &data, &bank.vectors);
-    model.config.ood_threshold = common::quantile(&ood, 0.7);
-    model.config.failure_threshold = common::quantile(&fail, 0.5).max(1.0 / f32::from(futures));
+    model.config.ood_threshold = common::quantile(&ood, 0.75);
+    model.config.failure_threshold = common::quantile(&fail, 0.75).max(1.0 / f32::from(futures));
     let opts = ExportOptions {
         range_methods: methods,
-        parity: Some(ParityOptions { max_ticks: 10_000, ..ParityOptions::default() }),
+        parity: Some(ParityOptions { max_ticks: 100_000, ..ParityOptions::default() }),
         ..ExportOptions::default()
     };
     let out = export(&model, &data, &demo, &opts).expect("export");
@@ -28,13 +51,28 @@ fn run(dims: &ModelDims, futures: u16, episodes: usize, steps: usize, methods: V
     out.report
 }
 
-#[test]
-fn tiny_model_round_trip_meets_parity_targets() {
-    let r = run(&ModelDims::TINY, 64, 4, 80, vec![RangeMethod::MinMax]);
+fn assert_targets(r: &ExportReport) {
     let s = &r.parity.summary;
-    assert_eq!(s.status_mismatches, 0);
-    assert!(s.scored_ticks > 200);
-    assert!(s.float_alarm_ticks > 0 && s.float_alarm_ticks < s.ticks, "thresholds must make both verdicts occur");
+    assert_eq!(s.status_mismatches, 0, "{s}");
+    assert!(s.float_alarm_ticks > 0 && s.float_alarm_ticks < s.scored_ticks, "both verdicts must occur: {s}");
     assert!(s.verdict_agreement >= 0.99, "{s}");
     assert!(s.alarm_iou >= 0.99, "{s}");
+}
+
+/// Debug builds of the core run the tick about 50x slower than release: the same tests on
+/// smaller runs there, the full runs in release.
+const RELEASE: bool = !cfg!(debug_assertions);
+
+#[test]
+fn tiny_model_round_trip_meets_parity_targets() {
+    let r = if RELEASE { run(&ModelDims::TINY, 32, 3, 70, vec![RangeMethod::MinMax]) } else { run(&ModelDims::TINY, 16, 2, 60, vec![RangeMethod::MinMax]) };
+    assert!(r.parity.summary.scored_ticks >= if RELEASE { 150 } else { 90 });
+    assert_targets(&r);
+}
+
+#[test]
+fn mid_model_round_trip_meets_parity_targets() {
+    let r = if RELEASE { run(&MID, 16, 2, 60, vec![RangeMethod::MinMax]) } else { run(&MID, 8, 2, 45, vec![RangeMethod::MinMax]) };
+    assert!(r.parity.summary.scored_ticks >= if RELEASE { 90 } else { 60 });
+    assert_targets(&r);
 }

@@ -7,6 +7,50 @@ use foresight_export::FloatModel;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+/// A random model whose classifier and prior heads are sharpened so that the classifier's argmax
+/// and the mode picks depend on the input (a default random head is dominated by its bias, so
+/// its argmax would be constant and the failure test would never be exercised).
+pub fn exercised_model(dims: &foresight_export::ModelDims, seed: u64) -> FloatModel {
+    let mut m = FloatModel::random(dims, seed);
+    let last = m.classifier.head.last_mut().unwrap();
+    last.weight.iter_mut().for_each(|w| *w *= 8.0);
+    last.bias.iter_mut().for_each(|b| *b = 0.0);
+    let modes = m.dynamics.prior_modes;
+    let ph = &mut m.dynamics.prior_head;
+    ph.weight[..modes * ph.in_dim].iter_mut().for_each(|w| *w *= 4.0);
+    m
+}
+
+/// Centres the classifier's logits over `data` (per-class mean subtracted from the last bias),
+/// so that every class wins for some futures and the failure score varies.
+pub fn balance_classifier(m: &mut FloatModel, data: &CalibrationData) {
+    let mut mon_cfg = m.config;
+    mon_cfg.futures = 8;
+    let name = format!("classifier.head.{}", m.classifier.head.len() - 1);
+    let mut trace = foresight_export::float_monitor::Trace::default();
+    {
+        let cfg = FloatMonitorConfig { monitor: mon_cfg, bank: Vec::new(), trusted: None };
+        let mut mon = FloatMonitor::new(m, cfg);
+        let (d, a) = (m.obs_dim(), m.action_dim);
+        let ep = &data.episodes[0];
+        for (o, act) in ep.obs.chunks_exact(d).zip(ep.actions.chunks_exact(a)).take(30) {
+            mon.step_recorded(o, act, &mut trace);
+        }
+    }
+    let out = &trace.layers[&name].output;
+    let n = out.len() / 3;
+    let mut mean = [0.0f32; 3];
+    for row in out.chunks_exact(3) {
+        for c in 0..3 {
+            mean[c] += row[c] / n as f32;
+        }
+    }
+    let last = m.classifier.head.last_mut().unwrap();
+    for c in 0..3 {
+        last.bias[c] -= mean[c];
+    }
+}
+
 /// `episodes` random walks of `steps` ticks: observations in about [-2, 2] (the normalised
 /// range of a random model), actions in [-1, 1], both moving a little each tick.
 pub fn random_walks(model: &FloatModel, episodes: usize, steps: usize, seed: u64) -> CalibrationData {
