@@ -226,3 +226,57 @@ proptest! {
         prop_assert_eq!(&got, &want, "dispatch");
     }
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    /// The vector LSTM cell equals the scalar one on any gates and any cell state (including
+    /// the i16 extremes, where the cell saturates).
+    #[test]
+    fn lstm_cell_paths_are_bit_identical(
+        (gates, c) in (1usize..70).prop_flat_map(|hd| (
+            proptest::collection::vec(any::<i8>(), 4 * hd),
+            proptest::collection::vec(prop_oneof![any::<i16>(), Just(i16::MIN), Just(i16::MAX)], hd),
+        ))
+    ) {
+        let hd = c.len();
+        let (mut h_want, mut c_want) = (vec![0i8; hd], c.clone());
+        lstm_cells_s8_scalar(&gates, &mut h_want, &mut c_want);
+        if std::is_x86_feature_detected!("avx2") {
+            let (mut h, mut cc) = (vec![0i8; hd], c.clone());
+            // SAFETY: the CPU supports avx2 (checked above).
+            unsafe { lstm_cells_s8_avx2(&gates, &mut h, &mut cc) };
+            prop_assert_eq!(&h, &h_want);
+            prop_assert_eq!(&cc, &c_want);
+        } else {
+            eprintln!("skipping avx2: not supported here");
+        }
+        let (mut h, mut cc) = (vec![0i8; hd], c.clone());
+        lstm_cells_s8(&gates, &mut h, &mut cc);
+        prop_assert_eq!(&h, &h_want);
+        prop_assert_eq!(&cc, &c_want);
+    }
+}
+
+/// Every gate value against every cell-state value of a coarse grid, through the vector cell.
+#[test]
+fn lstm_cell_exhaustive_gates() {
+    if !std::is_x86_feature_detected!("avx2") {
+        eprintln!("skipping avx2: not supported here");
+        return;
+    }
+    let hd = 256;
+    for c0 in (i16::MIN as i32..=i16::MAX as i32).step_by(4099) {
+        let c: Vec<i16> = (0..hd)
+            .map(|u| (c0 + u as i32 * 7).clamp(-32768, 32767) as i16)
+            .collect();
+        let gates: Vec<i8> = (0..4 * hd as i32)
+            .map(|v| (v * 37 + c0).rem_euclid(256) as u8 as i8)
+            .collect();
+        let (mut hw, mut cw) = (vec![0i8; hd], c.clone());
+        lstm_cells_s8_scalar(&gates, &mut hw, &mut cw);
+        let (mut h, mut cc) = (vec![0i8; hd], c.clone());
+        unsafe { lstm_cells_s8_avx2(&gates, &mut h, &mut cc) };
+        assert_eq!((h, cc), (hw, cw), "c0 = {c0}");
+    }
+}

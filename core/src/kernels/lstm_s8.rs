@@ -78,24 +78,47 @@ pub fn lstm_step_s8(
         .zip(h.chunks_exact_mut(hd))
         .zip(c.chunks_exact_mut(hd))
     {
-        let mut parts = g.chunks_exact(hd);
-        let (Some(gi), Some(gf), Some(gg), Some(go)) =
-            (parts.next(), parts.next(), parts.next(), parts.next())
-        else {
-            return;
-        };
-        for (((((hv, cv), &i), &f), &gc), &o) in hr
-            .iter_mut()
-            .zip(cr.iter_mut())
-            .zip(gi)
-            .zip(gf)
-            .zip(gg)
-            .zip(go)
-        {
-            let (nc, nh) = lstm_cell(i, f, gc, o, *cv);
-            *cv = nc;
-            *hv = nh;
-        }
+        lstm_cells_s8(g, hr, cr);
+    }
+}
+
+/// The cell update of one batch row on the fastest path compiled in (AVX2 gathers when
+/// `target_feature = "avx2"`), bit-identical to [`lstm_cells_s8_scalar`].
+#[inline]
+pub fn lstm_cells_s8(gates: &[i8], h: &mut [i8], c: &mut [i16]) {
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    // SAFETY: the feature was enabled at compile time.
+    unsafe {
+        super::lstm_cells_s8_avx2(gates, h, c)
+    }
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+    lstm_cells_s8_scalar(gates, h, c)
+}
+
+/// Scalar reference of the cell update of one batch row: `gates` is `4H` int8 (i, f, g, o
+/// blocks), `h` and `c` the row's `H` units, updated in place with [`lstm_cell`].
+pub fn lstm_cells_s8_scalar(gates: &[i8], h: &mut [i8], c: &mut [i16]) {
+    let hd = h.len().min(c.len());
+    if hd == 0 {
+        return;
+    }
+    let mut parts = gates.chunks_exact(hd);
+    let (Some(gi), Some(gf), Some(gg), Some(go)) =
+        (parts.next(), parts.next(), parts.next(), parts.next())
+    else {
+        return;
+    };
+    for (((((hv, cv), &i), &f), &g), &o) in h
+        .iter_mut()
+        .zip(c.iter_mut())
+        .zip(gi)
+        .zip(gf)
+        .zip(gg)
+        .zip(go)
+    {
+        let (nc, nh) = lstm_cell(i, f, g, o, *cv);
+        *cv = nc;
+        *hv = nh;
     }
 }
 

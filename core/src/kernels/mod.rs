@@ -41,6 +41,8 @@ mod gmm;
 mod isqrt;
 mod knn_s8;
 mod layer_norm_s16;
+#[cfg(target_arch = "x86_64")]
+mod lstm_cell_avx2;
 mod lstm_s8;
 mod prng;
 mod requantize;
@@ -67,7 +69,11 @@ pub use knn_s8::{
 #[cfg(target_arch = "x86_64")]
 pub use knn_s8::{knn_distance_s8_avx2, knn_distance_s8_avx512vnni, knn_distance_s8_avxvnni};
 pub use layer_norm_s16::{LayerNormParams, NORMALIZED_SHIFT, layer_norm_fold, layer_norm_s16};
-pub use lstm_s8::{LstmParams, lstm_cell, lstm_scratch_len, lstm_step_s8};
+#[cfg(target_arch = "x86_64")]
+pub use lstm_cell_avx2::lstm_cells_s8_avx2;
+pub use lstm_s8::{
+    LstmParams, lstm_cell, lstm_cells_s8, lstm_cells_s8_scalar, lstm_scratch_len, lstm_step_s8,
+};
 pub use prng::{
     MAX_DRAWS, POLICY_MODE, PRIOR_EPS, PRIOR_MODE, draw, draw_counter, draws, philox4x32, seed_key,
     uniform_f32,
