@@ -307,3 +307,62 @@ fn abandoned_tick_keeps_its_sample_but_scores_nothing() {
     assert_eq!(v.tick, 7, "the abandoned tick kept its index");
     assert_eq!(v.ood_terms, 5 * 3);
 }
+
+/// Not a timed test (ignored by default): prints the scratch size and the wall time of one tick
+/// at the controller scale of issue 2 (E 64, policy 1 x 256 with 5 modes, dynamics hidden 256
+/// with 2 blocks, z 16 with 10 modes, H 10, classifier 1 x 128, bank 4096, N 200, l 10):
+/// `cargo test --release -p foresight-core --test monitor -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn controller_scale_tick() {
+    let dims = TestDims {
+        obs: 32,
+        action: 7,
+        latent: 64,
+        history: 10,
+        z: 16,
+        prior_modes: 10,
+        policy_modes: 5,
+        window: 10,
+        enc_hidden: 256,
+        prior_hidden: 256,
+        dec_hidden: 256,
+        blocks: 2,
+        policy_hidden: 256,
+        policy_layers: 1,
+        cls_hidden: 128,
+        cls_layers: 1,
+        cls_head_hidden: 128,
+        bank: 4096,
+    };
+    let mut cfg = foresight_core::config::MonitorConfig::PAPER;
+    cfg.seed = 1;
+    let m = OwnedModel::random(&dims, cfg, 1);
+    let bytes = m.bundle();
+    let b = Bundle::load(&bytes).unwrap();
+    let mut mem = vec![0u8; Monitor::scratch_bytes(&b)];
+    let mut mon = Monitor::new(&b, &mut mem).unwrap();
+    let macs = mon.unit_macs();
+    let units = mon.tick_units();
+    let d = b.header().dims;
+    let mut times = Vec::new();
+    for t in 0..14 {
+        let (o, a) = inputs(&d, t, 0.0);
+        let start = std::time::Instant::now();
+        let v = mon.step(&o, &a);
+        if v.reason != Reason::WarmingUp {
+            times.push(start.elapsed());
+        }
+    }
+    let tick_macs = macs.imagine * 200 * 10 + macs.ood * 200 + macs.classify * 200;
+    let best = times.iter().min().unwrap();
+    println!(
+        "bundle {} B, scratch {} B, {} units, {:.1} M MACs/tick, best tick {:?} ({:.1} GMAC/s)",
+        bytes.len(),
+        Monitor::scratch_bytes(&b),
+        units,
+        tick_macs as f64 / 1e6,
+        best,
+        tick_macs as f64 / best.as_secs_f64() / 1e9
+    );
+}
