@@ -639,6 +639,10 @@ fn validate(header: &Header, m: &ArchivedModel<'_>, limits: &Limits) -> Result<S
     check_range(Part::Futures, futures, 1, limits.max_futures as usize)?;
     // The PRNG counter packs the step in 24 bits; the limits are far below.
     check_range(Part::Horizon, horizon, 1, limits.max_horizon as usize)?;
+    // Work units of a tick, N (l + 2), are counted in u32.
+    if futures.saturating_mul(horizon.saturating_add(2)) > u32::MAX as usize {
+        return Err(invalid(Part::Horizon, 0, Problem::TooLarge { value: u32s(horizon), max: u32::MAX }));
+    }
     let lookahead = cfg.classifier_lookahead as usize;
     check_range(Part::Lookahead, lookahead, 1, horizon.min(window))?;
     let bank = header.bank_size as usize;
