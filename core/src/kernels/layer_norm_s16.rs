@@ -9,7 +9,7 @@
 //! [`layer_norm_fold`] computes these from float parameters.
 
 use super::isqrt::isqrt_u64;
-use super::requantize::{quantize_multiplier, requantize, rounding_shift};
+use super::requantize::quantize_multiplier;
 
 /// One LayerNorm.
 #[derive(Clone, Copy, Debug)]
@@ -60,12 +60,13 @@ pub fn layer_norm_s16(p: &LayerNormParams<'_>, input: &[i16], batch: usize, outp
         .zip(output.chunks_exact_mut(n))
         .take(batch)
     {
-        let s: i64 = x.iter().map(|&v| v as i64).sum();
+        let s: i64 = x.iter().fold(0i64, |a, &v| a.wrapping_add(v as i64));
         let nn = n as i64;
-        let v: u64 = x.iter().fold(0u64, |acc, &xi| {
+        // Exact for residual sums (|x| <= 256, n < 2^15); wrapping (garbage, no panic) beyond.
+        let v = x.iter().fold(0i64, |acc, &xi| {
             let d = nn.wrapping_mul(xi as i64).wrapping_sub(s);
-            acc.saturating_add(d.unsigned_abs().saturating_mul(d.unsigned_abs()))
-        });
+            acc.wrapping_add(d.wrapping_mul(d))
+        }) as u64;
         let q = v.saturating_add(p.eps_term).min((1u64 << 62) - 1);
         // Normalise q << 2a into [2^60, 2^62): sqrt in [2^30, 2^31), inverse in (2^31, 2^32].
         let (inv, a) = if q == 0 {
@@ -76,19 +77,21 @@ pub fn layer_norm_s16(p: &LayerNormParams<'_>, input: &[i16], batch: usize, outp
             ((1u64 << 62) / r, a)
         };
         let sh = 62 - NORMALIZED_SHIFT - a;
-        for (((((yo, &xi), &m), &shift), &b), _) in y
-            .iter_mut()
-            .zip(x)
-            .zip(p.multiplier)
-            .zip(p.shift)
-            .zip(p.bias)
-            .zip(0..n)
-        {
+        let half = 1i64 << (sh - 1);
+        let (Some(m), Some(shift), Some(bias)) =
+            (p.multiplier.get(..n), p.shift.get(..n), p.bias.get(..n))
+        else {
+            return;
+        };
+        // Plain equal-length slices and branch-free lane math, so the loop vectorises.
+        for ((((yo, &xi), &m), &shift), &b) in y.iter_mut().zip(x).zip(m).zip(shift).zip(bias) {
             let d = nn.wrapping_mul(xi as i64).wrapping_sub(s);
-            let z = rounding_shift(d.wrapping_mul(inv as i64), sh)
-                .clamp(i32::MIN as i64, i32::MAX as i64) as i32;
-            let r = requantize(z, m, shift, i32::MIN, i32::MAX).saturating_add(b);
-            *yo = r.max(p.lo).min(p.hi) as i8;
+            let z = (d.wrapping_mul(inv as i64).wrapping_add(half) >> sh)
+                .clamp(i32::MIN as i64, i32::MAX as i64);
+            let r = 31 + shift.clamp(-30, 31) as i64;
+            let q = (z * m as i64 + (1i64 << (r - 1))) >> r;
+            let v = (q + b as i64).max(p.lo as i64).min(p.hi as i64);
+            *yo = v as i8;
         }
     }
 }
