@@ -1,0 +1,242 @@
+//! Stage 2: the three-class failure classifier on the frozen latent space.
+//!
+//! A sample is the window of the `W` pairs `(e_j, a_j)` ending at step `end` of an episode
+//! (`end >= W - 1`), `e_j` the trained encoder's latent, `a_j` the recorded action; its label is
+//! the class of step `end` (0 normal, 1 pre-intervention, 2 intervention). In the monitor the
+//! window ends at imagined step C, so "class 1 at the window's end" is the prediction "this
+//! future is heading into a state the human would judge bad".
+//!
+//! Balanced sampling (SPEC.md): weights 1 for intervention, `n_int / n_normal` for normal (demo
+//! and rollout) and `n_int / n_pre` for pre-intervention samples, i.e. every class carries the
+//! same total weight. We draw a class uniformly among the classes present and then a sample of
+//! that class uniformly, which is exactly that distribution; when there are no intervention
+//! samples (`n_int = 0`, where the SPEC weights are undefined) the same rule balances the
+//! classes that are present.
+
+use std::time::Instant;
+
+use anyhow::{Result, bail};
+use burn::module::Module;
+use burn::optim::grad_clipping::GradientClippingConfig;
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::activation::log_softmax;
+use burn::tensor::{Bytes, Device, Tensor, TensorData};
+use foresight_export::FloatModel;
+use foresight_export::float_model::Classifier;
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use super::config::TrainConfig;
+use super::losses::cross_entropy;
+use super::nets::ClassifierNet;
+use super::samples::{Split, evenly_spaced};
+use super::{Progress, StageHooks, encode_latents, stage_rng};
+use crate::data::Dataset;
+
+/// Training-set loss of one epoch.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ClassifierLosses {
+    /// Mean cross-entropy over the (balanced) samples.
+    pub cross_entropy: f64,
+    /// Fraction of the (balanced) samples whose argmax is their class.
+    pub accuracy: f64,
+}
+
+/// Validation metrics (unweighted windows of the held-out episodes).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ClassifierVal {
+    pub cross_entropy: f64,
+    /// Mean over the classes present of each class's mean cross-entropy (what the balanced
+    /// training minimises).
+    pub balanced_cross_entropy: f64,
+    /// Per-class recall (NaN-free: 0 for a class without samples).
+    pub recall: [f64; 3],
+    /// Mean recall over the classes present.
+    pub balanced_accuracy: f64,
+    /// Validation windows per class.
+    pub counts: [usize; 3],
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ClassifierEpoch {
+    pub epoch: usize,
+    pub batches: usize,
+    pub train: ClassifierLosses,
+    pub val: Option<ClassifierVal>,
+    pub seconds: f64,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct ClassifierOutput {
+    pub classifier: Classifier,
+    /// Training windows per class (normal, pre-intervention, intervention).
+    pub train_counts: [usize; 3],
+    pub epochs: Vec<ClassifierEpoch>,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Sample {
+    episode: usize,
+    end: usize,
+    class: usize,
+}
+
+fn samples(data: &Dataset, episodes: &[usize], w: usize) -> Vec<Sample> {
+    episodes
+        .iter()
+        .flat_map(|&e| {
+            let ep = &data.episodes[e];
+            (w.saturating_sub(1)..ep.len()).map(move |end| Sample { episode: e, end, class: ep.classes[end] as usize })
+        })
+        .collect()
+}
+
+fn batch(
+    data: &Dataset,
+    latents: &[Vec<f32>],
+    picked: &[Sample],
+    w: usize,
+    e: usize,
+    device: &Device,
+) -> (Tensor<3>, Tensor<2>) {
+    let a = data.action_dim;
+    let mut x = Vec::with_capacity(picked.len() * w * (e + a));
+    let mut y = vec![0.0f32; picked.len() * 3];
+    for (i, s) in picked.iter().enumerate() {
+        for j in s.end + 1 - w..=s.end {
+            x.extend_from_slice(&latents[s.episode][j * e..(j + 1) * e]);
+            x.extend_from_slice(&data.episodes[s.episode].actions[j * a..(j + 1) * a]);
+        }
+        y[i * 3 + s.class] = 1.0;
+    }
+    let n = picked.len();
+    (
+        Tensor::from_data(TensorData::new(x, [n, w, e + a]), device),
+        Tensor::from_data(TensorData::new(y, [n, 3]), device),
+    )
+}
+
+/// Argmax per row of `[N, 3]` logits.
+fn argmax3(logits: &[f32]) -> Vec<usize> {
+    logits
+        .chunks_exact(3)
+        .map(|r| (0..3).fold(0, |best, c| if r[c] > r[best] { c } else { best }))
+        .collect()
+}
+
+fn validate(net: &ClassifierNet, data: &Dataset, latents: &[Vec<f32>], val: &[Sample], w: usize, e: usize, bs: usize) -> Option<ClassifierVal> {
+    if val.is_empty() {
+        return None;
+    }
+    let net = net.valid();
+    let device = Device::flex();
+    let mut ce_sum = [0.0f64; 3];
+    let mut hits = [0usize; 3];
+    let mut counts = [0usize; 3];
+    for chunk in val.chunks(bs) {
+        let (x, y) = batch(data, latents, chunk, w, e, &device);
+        let logits = net.forward(x);
+        let per: Vec<f32> = (log_softmax(logits.clone(), 1) * y).sum_dim(1).neg().to_data().try_to_vec::<f32>().expect("f32");
+        let pred = argmax3(&logits.to_data().try_to_vec::<f32>().expect("f32"));
+        for ((s, ce), p) in chunk.iter().zip(per).zip(pred) {
+            ce_sum[s.class] += f64::from(ce);
+            counts[s.class] += 1;
+            hits[s.class] += usize::from(p == s.class);
+        }
+    }
+    let present: Vec<usize> = (0..3).filter(|&c| counts[c] > 0).collect();
+    let recall = [0, 1, 2].map(|c| if counts[c] > 0 { hits[c] as f64 / counts[c] as f64 } else { 0.0 });
+    Some(ClassifierVal {
+        cross_entropy: ce_sum.iter().sum::<f64>() / val.len() as f64,
+        balanced_cross_entropy: present.iter().map(|&c| ce_sum[c] / counts[c] as f64).sum::<f64>() / present.len() as f64,
+        recall,
+        balanced_accuracy: present.iter().map(|&c| recall[c]).sum::<f64>() / present.len() as f64,
+        counts,
+    })
+}
+
+/// Trains the classifier of `model` (its encoder frozen: latents are computed once) for the
+/// epochs `hooks.first_epoch .. cfg.classifier.epochs`, starting from `model.classifier`.
+///
+/// Cost: one encoder pass over the dataset, then per epoch `samples_per_epoch / batch_size`
+/// optimiser steps of a `W`-step bi-LSTM and one validation pass.
+pub fn train_classifier(
+    data: &Dataset,
+    split: &Split,
+    model: &FloatModel,
+    cfg: &TrainConfig,
+    hooks: &mut StageHooks<'_>,
+) -> Result<ClassifierOutput> {
+    let s = &cfg.classifier;
+    let w = model.classifier.window;
+    let e = model.latent_dim;
+    let latents = encode_latents(model, data);
+    let train = samples(data, &split.train, w);
+    if train.is_empty() {
+        bail!("no training episode has the {w} steps of one classifier window");
+    }
+    let val = evenly_spaced(&samples(data, &split.val, w), s.max_val_windows);
+    let mut by_class: [Vec<Sample>; 3] = Default::default();
+    for smp in &train {
+        by_class[smp.class].push(*smp);
+    }
+    let train_counts = [0, 1, 2].map(|c| by_class[c].len());
+    let present: Vec<usize> = (0..3).filter(|&c| train_counts[c] > 0).collect();
+
+    let device = Device::flex().autodiff();
+    let mut net = ClassifierNet::from_float(&device, &model.classifier);
+    let mut optim = AdamConfig::new().with_grad_clipping(s.grad_clip_norm.map(GradientClippingConfig::Norm)).init();
+    if let Some(state) = hooks.optimizer_state.take() {
+        optim = optim.from_bytes(Bytes::from_bytes_vec(state)).map_err(|e| anyhow::anyhow!("loading the optimizer state: {e:?}"))?;
+    }
+    let per_epoch = s.samples_per_epoch.unwrap_or(train.len()).div_ceil(s.batch_size).max(1);
+
+    let mut epochs = Vec::new();
+    for epoch in hooks.first_epoch..s.epochs {
+        if hooks.epoch_budget == Some(0) {
+            break;
+        }
+        hooks.epoch_budget = hooks.epoch_budget.map(|b| b - 1);
+        let started = Instant::now();
+        let mut rng = stage_rng(cfg.seed, 3, epoch);
+        let bar = Progress::bar(hooks.progress, per_epoch, format!("classifier {}/{}", epoch + 1, s.epochs));
+        let (mut ce, mut acc) = (0.0, 0.0);
+        for i in 0..per_epoch {
+            let picked: Vec<Sample> = (0..s.batch_size)
+                .map(|_| {
+                    let class = &by_class[present[rng.random_range(0..present.len())]];
+                    class[rng.random_range(0..class.len())]
+                })
+                .collect();
+            let (x, y) = batch(data, &latents, &picked, w, e, &device);
+            let logits = net.forward(x);
+            let pred = argmax3(&logits.to_data().try_to_vec::<f32>().expect("f32"));
+            acc += pred.iter().zip(&picked).filter(|(p, smp)| **p == smp.class).count() as f64 / picked.len() as f64;
+            let loss = cross_entropy(logits, y);
+            let grads = GradientsParams::from_grads(loss.backward(), &net);
+            net = optim.step(s.learning_rate, net, grads);
+            ce += f64::from(loss.into_scalar::<f32>());
+            let n = (i + 1) as f64;
+            bar.tick(format!("ce {:.4} acc {:.3}", ce / n, acc / n));
+        }
+        let train_l = ClassifierLosses { cross_entropy: ce / per_epoch as f64, accuracy: acc / per_epoch as f64 };
+        let v = validate(&net, data, &latents, &val, w, e, s.batch_size.max(256));
+        let row = ClassifierEpoch { epoch, batches: per_epoch, train: train_l, val: v, seconds: started.elapsed().as_secs_f64() };
+        bar.finish(match &v {
+            Some(v) => format!(
+                "train ce {:.4} | val ce {:.4} balanced acc {:.3} (recall {:.2}/{:.2}/{:.2}) | {:.1}s",
+                train_l.cross_entropy, v.cross_entropy, v.balanced_accuracy, v.recall[0], v.recall[1], v.recall[2], row.seconds
+            ),
+            None => format!("train ce {:.4} | {:.1}s", train_l.cross_entropy, row.seconds),
+        });
+        epochs.push(row.clone());
+        if let Some(save) = hooks.on_epoch.as_mut() {
+            save(super::EpochState::Classifier {
+                row,
+                classifier: &net.to_float(w),
+                optimizer: optim.into_bytes().map_err(|e| anyhow::anyhow!("{e:?}"))?.to_vec(),
+            })?;
+        }
+    }
+    Ok(ClassifierOutput { classifier: net.to_float(w), train_counts, epochs })
+}
