@@ -15,7 +15,10 @@
 //! decoder, policy), one future's kNN distance to the bank, or one future through the classifier
 //! (both directions of every layer over the window, and the head). The tick is
 //! `N * l + N + N` units, done in that order; [`Monitor::unit_macs`] gives the multiply-adds of
-//! each kind so a caller can size `max_work` for its time slice.
+//! each kind so a caller can size `max_work` for its time slice. One call does at most
+//! `max_work` units (and at least one if `max_work > 0`), plus O(1) bookkeeping; a call that
+//! classifies futures also runs the classifier's first forward layer over the `W - C` real pairs
+//! once for one row (shared by all futures; less than half a classifier unit).
 
 mod gate;
 mod rollout;
