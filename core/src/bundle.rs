@@ -13,7 +13,7 @@
 //! The payload is an rkyv archive with `little_endian` and `pointer_width_32` pinned in the
 //! workspace (identical bytes on a 64-bit host and a 32-bit MCU). rkyv needs the payload at a
 //! 16-byte aligned address; the layout puts it at a multiple of 16 from the file start, so the
-//! *file* must be loaded 16-aligned: use [`AlignedBundle`] (or [`include_bundle!`]) for
+//! *file* must be loaded 16-aligned: use [`AlignedBundle`] (or [`crate::include_bundle!`]) for
 //! `include_bytes!` data and a 16-aligned buffer for data read into RAM. A misaligned slice is
 //! rejected with [`LoadError::Misaligned`] (never undefined behaviour).
 //!
