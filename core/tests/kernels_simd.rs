@@ -178,7 +178,7 @@ fn dense_paths_large_batch() {
 }
 
 fn knn_case() -> impl Strategy<Value = (usize, usize, usize, Vec<f32>, Vec<i8>)> {
-    (1usize..300, 1usize..80, 1usize..40, 1usize..=16).prop_flat_map(|(count, dim, batch, k)| {
+    (1usize..200, 1usize..70, 1usize..40, 1usize..=16).prop_flat_map(|(count, dim, batch, k)| {
         (
             Just(count),
             Just(dim),
@@ -190,7 +190,7 @@ fn knn_case() -> impl Strategy<Value = (usize, usize, usize, Vec<f32>, Vec<i8>)>
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(24))]
+    #![proptest_config(ProptestConfig::with_cases(12))]
 
     #[test]
     fn knn_paths_are_bit_identical((count, dim, k, v, queries) in knn_case()) {

@@ -23,14 +23,25 @@ const fn widen<const N: usize>(t: &[i16; N]) -> [i32; N] {
 
 static SIGMOID32: [i32; 256] = widen(&SIGMOID_Q15);
 static TANH32: [i32; 256] = widen(&TANH_Q15);
-static KNOTS32: [i32; 513] = widen(&TANH_KNOTS_Q15);
+/// Knot `k` in the low half and knot `k + 1` in the high half: one gather per interpolation.
+static KNOT_PAIRS: [i32; 512] = pairs(&TANH_KNOTS_Q15);
+
+const fn pairs(t: &[i16; 513]) -> [i32; 512] {
+    let mut out = [0i32; 512];
+    let mut k = 0;
+    while k < 512 {
+        out[k] = (t[k] as u16 as i32) | ((t[k + 1] as i32) << 16);
+        k += 1;
+    }
+    out
+}
 
 /// 8 units: gate pre-activations (int8) and cell state in, `(c', h')` out as i32 lanes.
 #[target_feature(enable = "avx2")]
 #[inline]
 fn cell8(gi: __m256i, gf: __m256i, gg: __m256i, go: __m256i, c: __m256i) -> (__m256i, __m256i) {
     let off = _mm256_set1_epi32(128);
-    // SAFETY: every index is an int8 + 128 (0..=255) or a clamped knot index (0..=512).
+    // SAFETY: every index is an int8 + 128 (0..=255).
     let (i, f, g, o) = unsafe {
         (
             _mm256_i32gather_epi32::<4>(SIGMOID32.as_ptr(), _mm256_add_epi32(gi, off)),
@@ -58,15 +69,10 @@ fn cell8(gi: __m256i, gf: __m256i, gg: __m256i, go: __m256i, c: __m256i) -> (__m
     let u = _mm256_add_epi32(u, _mm256_set1_epi32(16384));
     let k = _mm256_srli_epi32(u, 6);
     let frac = _mm256_and_si256(u, _mm256_set1_epi32(63));
-    let (ta, tb) = unsafe {
-        (
-            _mm256_i32gather_epi32::<4>(KNOTS32.as_ptr(), k),
-            _mm256_i32gather_epi32::<4>(
-                KNOTS32.as_ptr(),
-                _mm256_add_epi32(k, _mm256_set1_epi32(1)),
-            ),
-        )
-    };
+    // SAFETY: k <= 511.
+    let pair = unsafe { _mm256_i32gather_epi32::<4>(KNOT_PAIRS.as_ptr(), k) };
+    let ta = _mm256_srai_epi32(_mm256_slli_epi32(pair, 16), 16);
+    let tb = _mm256_srai_epi32(pair, 16);
     let d = _mm256_add_epi32(
         _mm256_mullo_epi32(_mm256_sub_epi32(tb, ta), frac),
         _mm256_set1_epi32(32),
