@@ -1,7 +1,8 @@
 //! The whole tick of one build of the core (its kernels path is fixed at compile time), for the
 //! `summary` bench, which builds this once per path.
 //!
-//! - `tick-probe time <bundle> <ticks>`: warms the monitor up, runs `ticks` full ticks, prints a
+//! - `tick-probe time <bundle> <ticks>`: warms the monitor up, runs up to `ticks` full ticks
+//!   (fewer past 10 s of CPU time, at least 5), prints a
 //!   `report:` line (path, bundle and scratch bytes, median/min/mean thread CPU ns per tick, a
 //!   digest of every verdict's bytes).
 //! - `tick-probe count <bundle> <stream>`: warms up on input stream `stream`, then runs exactly one
@@ -19,6 +20,9 @@ use foresight_export::AlignedBytes;
 
 /// Full ticks run before timing starts (caches, branch predictors).
 const WARM_FULL_TICKS: usize = 2;
+/// Fewest timed ticks, and the CPU time after which no more are started.
+const MIN_TICKS: usize = 5;
+const BUDGET_NS: f64 = 10e9;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -47,7 +51,9 @@ fn main() {
                 t += 1;
             }
             let mut times = Vec::new();
-            for _ in 0..n {
+            // At most `n` ticks, and no more than about `BUDGET_NS` once `MIN_TICKS` are in (the
+            // scalar build takes seconds per tick).
+            while times.len() < n as usize && !(times.len() >= MIN_TICKS && times.iter().sum::<f64>() > BUDGET_NS) {
                 fixture::input(stream, t, AMPLITUDE, &mut obs, &mut act);
                 let mut verdict = None;
                 let ns = cpu_time_of(|| verdict = Some(monitor.step(black_box(&obs), black_box(&act)))).as_nanos() as f64;
