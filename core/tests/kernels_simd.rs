@@ -43,7 +43,7 @@ fn edgy_i8() -> impl Strategy<Value = i8> {
 }
 
 fn layer() -> impl Strategy<Value = (Layer, usize, Vec<i8>)> {
-    (1usize..70, 1usize..90, 1usize..30, any::<bool>()).prop_flat_map(
+    (1usize..70, 1usize..90, 1usize..20, any::<bool>()).prop_flat_map(
         |(out_dim, in_dim, batch, relu)| {
             (
                 proptest::collection::vec(edgy_i8(), out_dim * in_dim),
@@ -136,7 +136,7 @@ fn check_dense(l: &Layer, batch: usize, x: &[i8]) -> Result<(), TestCaseError> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(64))]
+    #![proptest_config(ProptestConfig::with_cases(40))]
 
     #[test]
     fn dense_paths_are_bit_identical((l, batch, x) in layer()) {

@@ -221,7 +221,7 @@ pub fn knn_distance_s8_scalar(
     knn_with(bank, queries, batch, k, out, dense_s8_acc_scalar)
 }
 
-/// kNN distances on the fastest dense path compiled in (see [`dense_s8`]), bit-identical to
+/// kNN distances on the fastest dense path compiled in (see [`dense_s8`](super::dense_s8)), bit-identical to
 /// [`knn_distance_s8_scalar`].
 #[inline]
 pub fn knn_distance_s8(

@@ -9,7 +9,7 @@
 //! |---|---|---|
 //! | rounding rule | [`requantize`], [`rounding_shift`] | [`quantize_multiplier`], [`multiplier_value`] |
 //! | dense | [`dense_s8`], [`dense_s8_acc`] (raw i32) | [`DenseParams`], [`weights_len`], [`pack_weights`], [`fold_weight_sums`] |
-//! | LSTM step | [`lstm_step_s8`], [`lstm_cell`] | [`LstmParams`], [`lstm_scratch_len`] |
+//! | LSTM step | [`lstm_step_s8`], [`lstm_cells_s8`] (one row), [`lstm_cell`] (one unit) | [`LstmParams`], [`lstm_scratch_len`] |
 //! | LayerNorm | [`layer_norm_s16`] | [`LayerNormParams`], [`layer_norm_fold`] |
 //! | residual sum | [`add_s8_to_s16`] | |
 //! | mixture heads | [`pick_mode`], [`sample_z_s8`], [`mode_action_s8`] | [`mode_weight_table`], [`ModeActionParams`] |
@@ -25,10 +25,22 @@
 //! ([`DISTANCE_ONE`]), LayerNorm's normalised value 2^-24 ([`NORMALIZED_SHIFT`]).
 //!
 //! # SIMD paths
-//! Each hot kernel has a scalar reference (`*_scalar`) and x86-64 paths in separate files, all
-//! bit-identical. The plain name (`dense_s8`, ...) dispatches at compile time by
-//! `cfg(target_feature)`: firmware picks a path with `RUSTFLAGS="-C target-cpu=<cpu>"` or
-//! `-C target-feature=+avx2,+avxvnni` (the core cannot detect features at run time without std).
+//! Each hot kernel has a scalar reference (`*_scalar`) and x86-64 paths in separate files with the
+//! same contract, all bit-identical to it (tested on random shapes and edge values):
+//!
+//! | kernel | paths (`unsafe`, `#[target_feature]`, for tests and benchmarks) |
+//! |---|---|
+//! | dense | [`dense_s8_avx512vnni`], [`dense_s8_avxvnni`], [`dense_s8_avx2`] (+ `_acc_` forms) |
+//! | kNN | [`knn_distance_s8_avx512vnni`], [`knn_distance_s8_avxvnni`], [`knn_distance_s8_avx2`] |
+//! | LSTM cell | [`lstm_cells_s8_avx2`] |
+//!
+//! The plain names ([`dense_s8`], [`dense_s8_acc`], [`knn_distance_s8`], [`lstm_cells_s8`] and
+//! through them [`lstm_step_s8`]) pick a path at compile time by `cfg(target_feature)`: AVX-512
+//! VNNI (with `avx512bw`, `avx512vl`), else AVX-VNNI (with `avx2`), else AVX2, else scalar;
+//! [`DENSE_PATH`] names the one compiled in. Firmware chooses with
+//! `RUSTFLAGS="-C target-cpu=<cpu>"` (e.g. `alderlake`, `sapphirerapids`, or `native` when the
+//! build machine is the controller) or explicitly `-C target-feature=+avx2,+avxvnni`; the core
+//! cannot detect features at run time without std. The results are the same bits on every path.
 
 mod add_s8_to_s16;
 mod argmax_s8;
