@@ -100,6 +100,8 @@ pub fn layer_norm_s16(p: &LayerNormParams<'_>, input: &[i16], batch: usize, outp
 /// `bias` (each `gamma.len()`) and returns `eps_term`; `None` if a slice length differs, a scale
 /// is not positive and finite, or `eps` is negative. A `|gamma|` too small to represent becomes
 /// multiplier 0 (its contribution would be below `2^-8` output units).
+// Host-side and called once per LayerNorm: plain slices keep it usable without owned types.
+#[allow(clippy::too_many_arguments)]
 pub fn layer_norm_fold(
     gamma: &[f32],
     beta: &[f32],
