@@ -32,8 +32,9 @@ pub struct DenseParams<'a> {
     pub weights: &'a [i8],
     /// Bias in accumulator units, `out_dim`.
     pub bias: &'a [i32],
-    /// `sum_i w[o][i]` per channel ([`fold_weight_sums`]), `out_dim`: the paths that feed
-    /// activations as unsigned bytes (`x + 128`, VNNI) start from `bias - 128 * sum`.
+    /// `sum_i w[o][i]` per channel ([`fold_weight_sums`]), `out_dim`. Checked at load; no
+    /// current path reads it (the VNNI paths make the weights unsigned and subtract
+    /// `128 * sum x` per row instead, the AVX2 path needs no correction).
     pub weight_sums: &'a [i32],
     /// Per-channel Q31 multiplier in `[2^30, 2^31)`, `out_dim`.
     pub multiplier: &'a [i32],
