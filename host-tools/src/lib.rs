@@ -1,6 +1,8 @@
 //! Workstation side of Foresight: data, the built-in task, training, metrics and the CLI.
 
 pub mod data;
+pub mod labels;
+pub mod metrics;
 pub mod plot;
 pub mod sim;
 pub mod train;

@@ -3,6 +3,8 @@
 //! The in-memory types here are what the trainer, the metrics and the CLI share; `hdf5` (this
 //! module's children) reads and writes them.
 
+pub mod hdf5;
+
 use foresight_export::float_model::ObsKey;
 
 /// Per-step class, Sirius conventions (SPEC.md "Labels").

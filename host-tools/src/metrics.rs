@@ -1,0 +1,321 @@
+//! Evaluation metrics of SPEC.md "Evaluation": IOU and DCI (shadowing), success rate and
+//! Normalized ROHE (deployment rounds).
+//!
+//! Shadowing compares, per episode and per step, the monitor's *predicted failure* flags (the
+//! caller decides which verdict counts, e.g. `ask_for_help`) with the supervisor's labels.
+//!
+//! - **IOU** compares two step sets: predicted failure steps and the human failure region, the
+//!   pre-intervention steps (class 1, see [`crate::labels`]). IOU = |both| / |either|.
+//! - **DCI** ("distance to closest intervention") compares the predicted failure steps with the
+//!   human *interventions*, each represented by its start step (the first human step,
+//!   [`crate::labels::intervention_starts`]): for each intervention the distance in steps to the
+//!   closest predicted failure step, for each predicted failure step the distance to the closest
+//!   intervention start; DCI is the mean of all these distances. Lower is better. A monitor that
+//!   alarms exactly over the 15 pre-intervention steps scores (1 + 1 + 2 + ... + 15) / 16 = 7.56.
+//!
+//! Empty sets (decided here, tested below):
+//! - IOU of an episode with neither predicted nor human failure steps is undefined (0/0): the
+//!   episode is *excluded* (`None`) from the aggregate, since it says nothing about agreement.
+//!   One side empty and the other not gives 0.
+//! - DCI of an episode with neither interventions nor predicted failures is undefined: excluded
+//!   (`None`). If exactly one side is empty, every distance of the other side has nothing to
+//!   measure to and counts as the *episode length* `T` (one more than the largest distance
+//!   possible inside the episode), so a monitor that misses every intervention, or alarms in an
+//!   episode without any, is always scored worse than any real match.
+//!
+//! Aggregation over episodes: the headline values ([`ShadowReport::iou`], [`ShadowReport::dci`])
+//! are means over the episodes where the metric is defined (each trajectory counts once, as in
+//! the paper's per-trajectory comparison). Pooled forms (sum of intersections / sum of unions;
+//! mean over all DCI distances of all episodes) are reported alongside.
+//!
+//! **Normalized ROHE** = success rate / (1 + H / T) with H the number of human-intervention
+//! *steps* and T the total number of steps (SPEC.md; the paper's text says "number of human
+//! interventions" for H, SPEC.md makes it steps, which is what we do).
+
+use crate::data::{Episode, StepClass, action_mode};
+use crate::labels;
+
+/// Per-episode intersection and union of predicted and human failure steps.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct IouCounts {
+    pub intersection: usize,
+    pub union: usize,
+}
+
+impl IouCounts {
+    /// IOU, or `None` when both sets are empty (the union is 0).
+    pub fn iou(&self) -> Option<f64> {
+        (self.union > 0).then(|| self.intersection as f64 / self.union as f64)
+    }
+}
+
+/// Intersection and union of two per-step flag sequences of one episode.
+///
+/// Panics if the lengths differ (a caller bug: both describe the same steps).
+pub fn iou_counts(predicted: &[bool], human: &[bool]) -> IouCounts {
+    assert_eq!(predicted.len(), human.len(), "predicted and human flags cover different steps");
+    let intersection = predicted.iter().zip(human).filter(|(p, h)| **p && **h).count();
+    let union = predicted.iter().zip(human).filter(|(p, h)| **p || **h).count();
+    IouCounts { intersection, union }
+}
+
+/// All DCI distances of one episode of `len` steps (empty when both sides are empty).
+///
+/// `interventions` and `predicted` are step indices, ascending. Cost: O((n + m) log m).
+pub fn dci_distances(len: usize, interventions: &[usize], predicted: &[usize]) -> Vec<usize> {
+    fn closest(sorted: &[usize], t: usize) -> Option<usize> {
+        let i = sorted.partition_point(|&x| x < t);
+        let after = sorted.get(i).map(|&x| x - t);
+        let before = i.checked_sub(1).map(|j| t - sorted[j]);
+        match (before, after) {
+            (Some(b), Some(a)) => Some(b.min(a)),
+            (b, a) => b.or(a),
+        }
+    }
+    let penalty = len;
+    let mut out = Vec::with_capacity(interventions.len() + predicted.len());
+    out.extend(interventions.iter().map(|&t| closest(predicted, t).unwrap_or(penalty)));
+    out.extend(predicted.iter().map(|&t| closest(interventions, t).unwrap_or(penalty)));
+    out
+}
+
+/// Mean of [`dci_distances`], or `None` when both sides are empty.
+pub fn dci(len: usize, interventions: &[usize], predicted: &[usize]) -> Option<f64> {
+    let d = dci_distances(len, interventions, predicted);
+    (!d.is_empty()).then(|| d.iter().sum::<usize>() as f64 / d.len() as f64)
+}
+
+/// Shadowing result of one episode.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeShadow {
+    pub iou: IouCounts,
+    /// All DCI distances (empty: DCI undefined for this episode).
+    pub dci_distances: Vec<usize>,
+}
+
+impl EpisodeShadow {
+    /// Compare the monitor's per-step failure flags with an episode's labels.
+    ///
+    /// Human failure steps are the pre-intervention steps of `classes`; interventions are the
+    /// starts derived from `action_modes`. Panics if `predicted.len() != episode.len()`.
+    pub fn of_episode(episode: &Episode, predicted: &[bool]) -> Self {
+        let human: Vec<bool> =
+            episode.classes.iter().map(|&c| c == StepClass::PreIntervention).collect();
+        Self::new(predicted, &human, &labels::intervention_starts(&episode.action_modes))
+    }
+
+    /// From flags and intervention starts directly.
+    pub fn new(predicted: &[bool], human_failure: &[bool], interventions: &[usize]) -> Self {
+        let steps: Vec<usize> =
+            predicted.iter().enumerate().filter(|(_, p)| **p).map(|(t, _)| t).collect();
+        EpisodeShadow {
+            iou: iou_counts(predicted, human_failure),
+            dci_distances: dci_distances(predicted.len(), interventions, &steps),
+        }
+    }
+
+    pub fn dci(&self) -> Option<f64> {
+        let d = &self.dci_distances;
+        (!d.is_empty()).then(|| d.iter().sum::<usize>() as f64 / d.len() as f64)
+    }
+}
+
+/// Shadowing metrics over a set of episodes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ShadowReport {
+    pub episodes: Vec<EpisodeShadow>,
+    /// Mean per-episode IOU over episodes where it is defined.
+    pub iou: Option<f64>,
+    /// Sum of intersections / sum of unions.
+    pub iou_pooled: Option<f64>,
+    /// Mean per-episode DCI over episodes where it is defined.
+    pub dci: Option<f64>,
+    /// Mean over all distances of all episodes.
+    pub dci_pooled: Option<f64>,
+    /// Episodes counted in `iou` and in `dci`.
+    pub iou_episodes: usize,
+    pub dci_episodes: usize,
+}
+
+fn mean(values: impl Iterator<Item = f64>) -> (Option<f64>, usize) {
+    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    ((n > 0).then(|| sum / n as f64), n)
+}
+
+impl ShadowReport {
+    pub fn new(episodes: Vec<EpisodeShadow>) -> Self {
+        let (iou, iou_episodes) = mean(episodes.iter().filter_map(|e| e.iou.iou()));
+        let (dci, dci_episodes) = mean(episodes.iter().filter_map(|e| e.dci()));
+        let inter: usize = episodes.iter().map(|e| e.iou.intersection).sum();
+        let union: usize = episodes.iter().map(|e| e.iou.union).sum();
+        let (dci_pooled, _) =
+            mean(episodes.iter().flat_map(|e| e.dci_distances.iter().map(|&d| d as f64)));
+        ShadowReport {
+            iou,
+            iou_pooled: (union > 0).then(|| inter as f64 / union as f64),
+            dci,
+            dci_pooled,
+            iou_episodes,
+            dci_episodes,
+            episodes,
+        }
+    }
+
+    /// Shadowing over labelled episodes with the monitor's flags per episode.
+    pub fn of_episodes<'a>(pairs: impl IntoIterator<Item = (&'a Episode, &'a [bool])>) -> Self {
+        Self::new(pairs.into_iter().map(|(e, p)| EpisodeShadow::of_episode(e, p)).collect())
+    }
+}
+
+/// Normalized ROHE = `success_rate / (1 + human_steps / total_steps)`; 0 for no steps.
+pub fn normalized_rohe(success_rate: f64, human_steps: usize, total_steps: usize) -> f64 {
+    if total_steps == 0 {
+        return 0.0;
+    }
+    success_rate / (1.0 + human_steps as f64 / total_steps as f64)
+}
+
+/// Deployment-round summary.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RoundStats {
+    pub episodes: usize,
+    pub successes: usize,
+    /// Steps with `action_modes == 1`.
+    pub human_steps: usize,
+    pub total_steps: usize,
+    /// Interventions (starts by the labels rule).
+    pub interventions: usize,
+}
+
+impl RoundStats {
+    pub fn of_episodes<'a>(episodes: impl IntoIterator<Item = &'a Episode>) -> Self {
+        let mut s = RoundStats {
+            episodes: 0,
+            successes: 0,
+            human_steps: 0,
+            total_steps: 0,
+            interventions: 0,
+        };
+        for e in episodes {
+            s.episodes += 1;
+            s.successes += e.success as usize;
+            s.human_steps += e.action_modes.iter().filter(|&&m| m == action_mode::HUMAN).count();
+            s.total_steps += e.len();
+            s.interventions += labels::intervention_starts(&e.action_modes).len();
+        }
+        s
+    }
+
+    /// Successes / episodes (0 for no episodes).
+    pub fn success_rate(&self) -> f64 {
+        if self.episodes == 0 { 0.0 } else { self.successes as f64 / self.episodes as f64 }
+    }
+
+    pub fn normalized_rohe(&self) -> f64 {
+        normalized_rohe(self.success_rate(), self.human_steps, self.total_steps)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn flags(len: usize, on: &[std::ops::Range<usize>]) -> Vec<bool> {
+        (0..len).map(|t| on.iter().any(|r| r.contains(&t))).collect()
+    }
+
+    #[test]
+    fn iou_hand_worked() {
+        // Predicted 2..6, human 4..9: both = {4, 5} (2), either = 2..9 (7).
+        let c = iou_counts(&flags(10, &[2..6]), &flags(10, &[4..9]));
+        assert_eq!(c, IouCounts { intersection: 2, union: 7 });
+        assert!((c.iou().unwrap() - 2.0 / 7.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn iou_empty_cases() {
+        let none = flags(5, &[]);
+        assert_eq!(iou_counts(&none, &none).iou(), None);
+        assert_eq!(iou_counts(&flags(5, &[1..2]), &none).iou(), Some(0.0));
+        assert_eq!(iou_counts(&none, &flags(5, &[1..2])).iou(), Some(0.0));
+        assert_eq!(iou_counts(&flags(5, &[0..5]), &flags(5, &[0..5])).iou(), Some(1.0));
+    }
+
+    #[test]
+    fn dci_hand_worked() {
+        // Interventions at 10 and 30; predictions at 8, 9, 20, 40.
+        // Intervention 10 -> closest prediction 9: 1. Intervention 30 -> 20 or 40: 10.
+        // Prediction 8 -> 10: 2; 9 -> 1; 20 -> 10 (10 or 30, tie); 40 -> 30: 10.
+        // Mean (1 + 10 + 2 + 1 + 10 + 10) / 6 = 34 / 6.
+        let d = dci_distances(50, &[10, 30], &[8, 9, 20, 40]);
+        assert_eq!(d, vec![1, 10, 2, 1, 10, 10]);
+        assert!((dci(50, &[10, 30], &[8, 9, 20, 40]).unwrap() - 34.0 / 6.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn dci_of_a_perfect_pre_intervention_alarm() {
+        // Alarm over the 15 steps before a start at 20: the documented 121 / 16.
+        let pred: Vec<usize> = (5..20).collect();
+        assert!((dci(100, &[20], &pred).unwrap() - 121.0 / 16.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn dci_empty_cases_use_the_episode_length() {
+        assert_eq!(dci(50, &[], &[]), None);
+        // Missed intervention: one distance, the penalty 50.
+        assert_eq!(dci(50, &[10], &[]), Some(50.0));
+        // Alarms without any intervention: each costs 50.
+        assert_eq!(dci_distances(50, &[], &[3, 4]), vec![50, 50]);
+        // The penalty is larger than any in-episode distance.
+        assert!(dci(50, &[0], &[49]).unwrap() < 50.0);
+    }
+
+    #[test]
+    fn report_aggregates_and_excludes_undefined_episodes() {
+        let a = EpisodeShadow::new(&flags(10, &[2..6]), &flags(10, &[4..9]), &[9]);
+        // An episode with nothing on either side: excluded from both means.
+        let b = EpisodeShadow::new(&flags(10, &[]), &flags(10, &[]), &[]);
+        // An episode where the monitor is silent but a human failure happened.
+        let c = EpisodeShadow::new(&flags(10, &[]), &flags(10, &[0..3]), &[3]);
+        let r = ShadowReport::new(vec![a.clone(), b, c]);
+        assert_eq!((r.iou_episodes, r.dci_episodes), (2, 2));
+        assert!((r.iou.unwrap() - (2.0 / 7.0 + 0.0) / 2.0).abs() < 1e-12);
+        assert!((r.iou_pooled.unwrap() - 2.0 / 10.0).abs() < 1e-12);
+        // a: intervention 9 -> closest prediction 5: 4; predictions 2..=5 -> 7, 6, 5, 4.
+        assert_eq!(a.dci_distances, vec![4, 7, 6, 5, 4]);
+        // c: the missed intervention costs 10.
+        assert!((r.dci.unwrap() - (26.0 / 5.0 + 10.0) / 2.0).abs() < 1e-12);
+        assert!((r.dci_pooled.unwrap() - 36.0 / 6.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn rohe_hand_worked() {
+        // 0.8 success, 50 human steps of 200: 0.8 / 1.25 = 0.64.
+        assert!((normalized_rohe(0.8, 50, 200) - 0.64).abs() < 1e-12);
+        assert_eq!(normalized_rohe(1.0, 0, 100), 1.0);
+        assert_eq!(normalized_rohe(1.0, 0, 0), 0.0);
+    }
+
+    #[test]
+    fn round_stats_from_episodes() {
+        let ep = |modes: Vec<i8>, success: bool| {
+            let n = modes.len();
+            Episode {
+                name: "demo_0".into(),
+                obs: vec![0.0; n],
+                actions: vec![0.0; n],
+                classes: labels::classes_from_action_modes(&modes),
+                action_modes: modes,
+                rewards: vec![0.0; n],
+                success,
+            }
+        };
+        let mut m = vec![0i8; 20];
+        m[5..10].fill(1);
+        let eps = [ep(m, true), ep(vec![0; 20], false)];
+        let s = RoundStats::of_episodes(&eps);
+        assert_eq!((s.episodes, s.successes, s.human_steps, s.total_steps), (2, 1, 5, 40));
+        assert_eq!(s.interventions, 1);
+        assert!((s.normalized_rohe() - 0.5 / (1.0 + 5.0 / 40.0)).abs() < 1e-12);
+    }
+}
