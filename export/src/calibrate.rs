@@ -7,9 +7,12 @@
 //!
 //! ## Range statistic
 //! [`RangeMethod::MinMax`] uses `max |x|`; [`RangeMethod::Percentile`] the `p`-th percentile of
-//! `|x|` (values above it saturate). Which one the exporter uses is decided by measurement: the
-//! parity test `calibration_method_by_measurement` (and `ExportOptions::range_method`'s doc)
-//! compares the float-vs-int8 parity figures of both on the same models and inputs.
+//! `|x|` (values above it saturate). The exporter's default, `Percentile(99.99)`, was chosen by
+//! measurement (`calibration_method_by_measurement` in `tests/roundtrip.rs`, release): on the
+//! same models and inputs it had the best verdict agreement and alarm IOU and lower score errors
+//! than min/max (one outlier of an imagined rollout widens a min/max range for every value), while
+//! `Percentile(99.0)` clips too much (agreement drops by 5-10 points). `ExportOptions` can try
+//! several methods and keep the best by parity.
 //!
 //! ## Trusted input ranges
 //! Per observation feature and action dimension: the calibration data's `[min, max]` widened on
@@ -62,7 +65,7 @@ pub struct CalibrationOptions {
 impl Default for CalibrationOptions {
     fn default() -> Self {
         Self {
-            method: RangeMethod::MinMax,
+            method: RangeMethod::Percentile(99.99),
             trust_margin: 0.1,
             futures: 8,
             max_imagined_ticks: 64,

@@ -34,7 +34,7 @@ impl Default for ExportOptions {
     fn default() -> Self {
         Self {
             calibration: CalibrationOptions::default(),
-            range_methods: vec![RangeMethod::MinMax],
+            range_methods: vec![RangeMethod::Percentile(99.99)],
             bank_size: DEFAULT_BANK_SIZE,
             parity: Some(ParityOptions::default()),
         }

@@ -14,12 +14,19 @@ use foresight_export::{AlignedBytes, ExportOptions, ModelDims, export, inspect};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+/// One small bundle shared by the tests (built once).
 fn small_bundle() -> (Vec<u8>, Vec<Vec<f32>>, Vec<Vec<f32>>) {
+    static B: std::sync::OnceLock<(Vec<u8>, Vec<Vec<f32>>, Vec<Vec<f32>>)> = std::sync::OnceLock::new();
+    B.get_or_init(build_small_bundle).clone()
+}
+
+fn build_small_bundle() -> (Vec<u8>, Vec<Vec<f32>>, Vec<Vec<f32>>) {
     let mut model = common::exercised_model(&ModelDims::TINY, 3);
     model.config.futures = 4;
     let data = common::random_walks(&model, 1, 30, 9);
     let demo = common::latents(&model, &data);
-    let opts = ExportOptions { bank_size: 16, parity: None, ..ExportOptions::default() };
+    let calibration = foresight_export::CalibrationOptions { futures: 2, max_imagined_ticks: 8, ..Default::default() };
+    let opts = ExportOptions { bank_size: 16, parity: None, calibration, ..ExportOptions::default() };
     let out = export(&model, &data, &demo, &opts).unwrap();
     let ep = &data.episodes[0];
     let obs = ep.obs.chunks(model.obs_dim()).map(<[f32]>::to_vec).collect();
@@ -141,4 +148,17 @@ fn misaligned_input_is_an_error_not_ub() {
     assert!(matches!(Bundle::load(&a.as_slice()[1..]), Err(LoadError::Misaligned { .. })));
     // inspect copies to an aligned buffer first.
     assert!(inspect(&a.as_slice()[1..]).is_ok());
+}
+
+/// Writes the fuzz seed corpus (`export/fuzz/corpus/load_bundle/seed.fsgt`) when
+/// `FORESIGHT_WRITE_FUZZ_SEED` is set; otherwise checks nothing.
+#[test]
+fn write_fuzz_seed() {
+    if std::env::var_os("FORESIGHT_WRITE_FUZZ_SEED").is_none() {
+        return;
+    }
+    let (bytes, _, _) = small_bundle();
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus/load_bundle");
+    std::fs::create_dir_all(&dir).unwrap();
+    foresight_export::write_bundle_atomic(&dir.join("seed.fsgt"), &bytes).unwrap();
 }

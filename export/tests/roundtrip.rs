@@ -65,14 +65,38 @@ const RELEASE: bool = !cfg!(debug_assertions);
 
 #[test]
 fn tiny_model_round_trip_meets_parity_targets() {
-    let r = if RELEASE { run(&ModelDims::TINY, 32, 3, 70, vec![RangeMethod::MinMax]) } else { run(&ModelDims::TINY, 16, 2, 60, vec![RangeMethod::MinMax]) };
+    let r = if RELEASE { run(&ModelDims::TINY, 32, 3, 70, vec![RangeMethod::Percentile(99.99)]) } else { run(&ModelDims::TINY, 16, 2, 60, vec![RangeMethod::Percentile(99.99)]) };
     assert!(r.parity.summary.scored_ticks >= if RELEASE { 150 } else { 90 });
     assert_targets(&r);
 }
 
 #[test]
 fn mid_model_round_trip_meets_parity_targets() {
-    let r = if RELEASE { run(&MID, 16, 2, 60, vec![RangeMethod::MinMax]) } else { run(&MID, 8, 2, 45, vec![RangeMethod::MinMax]) };
+    let r = if RELEASE { run(&MID, 16, 2, 60, vec![RangeMethod::Percentile(99.99)]) } else { run(&MID, 8, 2, 45, vec![RangeMethod::Percentile(99.99)]) };
     assert!(r.parity.summary.scored_ticks >= if RELEASE { 90 } else { 60 });
     assert_targets(&r);
+}
+
+/// The range statistic, by measurement: each candidate is quantized and run through parity on
+/// the same model and inputs (`export` keeps the best). Release-mode measurement:
+/// `cargo test --release -p foresight-export --test roundtrip calibration_method -- --ignored --nocapture`
+#[test]
+#[ignore = "release-mode measurement"]
+fn calibration_method_by_measurement() {
+    let methods = vec![RangeMethod::MinMax, RangeMethod::Percentile(99.99), RangeMethod::Percentile(99.9), RangeMethod::Percentile(99.0)];
+    let n_mid: u16 = std::env::var("MID_FUTURES").ok().and_then(|v| v.parse().ok()).unwrap_or(16);
+    for (name, dims, n) in [("TINY", ModelDims::TINY, 32), ("MID", MID, n_mid)] {
+        if std::env::var("ONLY").is_ok_and(|o| o != name) {
+            continue;
+        }
+        let r = run(&dims, n, 3, 70, methods.clone());
+        println!("== {name}: chosen {:?}", r.range_method);
+        for (m, s) in &r.candidates {
+            println!(
+                "{name} {m:?}: agreement {:.4} IOU {:.4} ood-flag {:.4} fail-flag {:.4} OOD err mean {:.5} max {:.5} failure err mean {:.5} max {:.5}",
+                s.verdict_agreement, s.alarm_iou, s.ood_flag_agreement, s.failure_tick_agreement,
+                s.ood_mean_abs_error, s.ood_max_abs_error, s.failure_mean_abs_error, s.failure_max_abs_error
+            );
+        }
+    }
 }
