@@ -141,7 +141,13 @@ fn for_each_row_sum(packed: &[i8], out_dim: usize, in_dim: usize, mut f: impl Fn
         (0..out_dim).for_each(|o| f(o, 0));
         return;
     }
-    for (p, panel) in packed.chunks_exact(groups * GROUP_BYTES).enumerate() {
+    // `groups * GROUP_BYTES` can wrap to 0 for absurd widths: the guard keeps `chunks_exact`
+    // provably panic-free (the firmware link check).
+    let panel_len = groups.wrapping_mul(GROUP_BYTES);
+    if panel_len == 0 {
+        return;
+    }
+    for (p, panel) in packed.chunks_exact(panel_len).enumerate() {
         let mut s = [0i32; PANEL_ROWS];
         for group in panel.chunks_exact(GROUP_BYTES) {
             for (lane, acc) in group.chunks_exact(K_GROUP).zip(s.iter_mut()) {
@@ -185,7 +191,10 @@ fn for_each_panel<T>(
     if p.in_dim == 0 || p.out_dim == 0 {
         return;
     }
-    let panel_len = p.in_dim.div_ceil(K_GROUP) * GROUP_BYTES;
+    let panel_len = p.in_dim.div_ceil(K_GROUP).wrapping_mul(GROUP_BYTES);
+    if panel_len == 0 {
+        return;
+    }
     for (x, y) in input
         .chunks_exact(p.in_dim)
         .zip(output.chunks_exact_mut(p.out_dim))

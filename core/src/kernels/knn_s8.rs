@@ -166,7 +166,11 @@ fn knn_with(
     // Only the first `batch` queries count.
     let queries = queries.get(..batch.saturating_mul(dim)).unwrap_or(queries);
     let panel_len = dim.div_ceil(K_GROUP) * GROUP_BYTES;
-    let chunk_bytes = panel_len * (BANK_CHUNK / PANEL_ROWS);
+    let chunk_bytes = panel_len.wrapping_mul(BANK_CHUNK / PANEL_ROWS);
+    // Zero only for absurd widths; the guards keep `chunks` provably panic-free.
+    if chunk_bytes == 0 {
+        return;
+    }
     let mut dots = [0i32; QUERY_BLOCK * BANK_CHUNK];
     let blocks = queries
         .chunks(QUERY_BLOCK * dim)
@@ -180,6 +184,9 @@ fn knn_with(
             .zip(bank.inv_norm.chunks(BANK_CHUNK));
         for ((vectors, inv), first) in chunks.zip((0..).step_by(BANK_CHUNK)) {
             let nc = inv.len();
+            if nc == 0 {
+                continue;
+            }
             let view = DenseParams {
                 in_dim: dim,
                 out_dim: nc,

@@ -57,11 +57,16 @@ pub fn lstm_step_s8(
 ) {
     let (n_in, hd) = (p.input_dim, p.hidden);
     let cat_w = n_in + hd;
-    if hd == 0 || scratch.len() < lstm_scratch_len(batch, n_in, hd) {
+    let gates_w = hd.wrapping_mul(4);
+    if hd == 0 || cat_w == 0 || gates_w == 0 || scratch.len() < lstm_scratch_len(batch, n_in, hd) {
         return;
     }
-    let (cat, rest) = scratch.split_at_mut(batch * cat_w);
-    let gates = rest.get_mut(..batch * 4 * hd).unwrap_or(&mut []);
+    // Checked split: the sizes are validated at load, but the firmware link check needs the
+    // kernel itself to be provably panic-free.
+    let Some((cat, rest)) = scratch.split_at_mut_checked(batch.wrapping_mul(cat_w)) else {
+        return;
+    };
+    let gates = rest.get_mut(..batch.wrapping_mul(gates_w)).unwrap_or(&mut []);
     // [x, h] per row.
     for ((row, xr), hr) in cat
         .chunks_exact_mut(cat_w)
@@ -74,7 +79,7 @@ pub fn lstm_step_s8(
     }
     dense_s8(&p.gates, cat, batch, gates);
     for ((g, hr), cr) in gates
-        .chunks_exact(4 * hd)
+        .chunks_exact(gates_w)
         .zip(h.chunks_exact_mut(hd))
         .zip(c.chunks_exact_mut(hd))
     {
