@@ -1,8 +1,11 @@
 //! Workstation side of Foresight: data, the built-in task, training, metrics and the CLI.
 
+pub mod cli;
 pub mod data;
 pub mod labels;
 pub mod metrics;
+pub mod pipeline;
 pub mod plot;
+pub mod shadow;
 pub mod sim;
 pub mod train;

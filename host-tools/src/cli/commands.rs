@@ -1,0 +1,201 @@
+//! What each `foresight` command does (parsing is in `cli/mod.rs`).
+
+use std::path::Path;
+
+use anyhow::{Context, Result, anyhow, bail};
+use foresight_export::{ExportOptions, FloatModel};
+
+use super::{DemoArgs, EpisodeKind, EvalArgs, ExportArgs, GenerateArgs, MonitorArgs, TrainArgs};
+use crate::data::{Dataset, StepClass, action_mode, hdf5};
+use crate::pipeline::{self, DemoPlan};
+use crate::plot::plot_episode;
+use crate::shadow::{self, AlarmSource};
+use crate::sim::{self, SupervisorRules};
+use crate::train::{TrainConfig, TrainOptions};
+
+fn read_data(path: &Path, keys: Option<Vec<String>>) -> Result<Dataset> {
+    // Plain robomimic demo files have no action_modes: their steps are demonstrations.
+    let opts = hdf5::ReadOptions { obs_keys: keys, default_action_mode: Some(action_mode::DEMO), ..Default::default() };
+    Ok(hdf5::read(path, &opts)?)
+}
+
+fn read_all(paths: &[std::path::PathBuf], keys: Option<Vec<String>>) -> Result<Dataset> {
+    let parts = paths.iter().map(|p| read_data(p, keys.clone())).collect::<Result<Vec<_>>>()?;
+    pipeline::concat(&parts.iter().collect::<Vec<_>>())
+}
+
+fn read_model(path: &Path) -> Result<FloatModel> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let model: FloatModel =
+        serde_json::from_str(&text).with_context(|| format!("{}: not a float model", path.display()))?;
+    model.check().with_context(|| format!("{}", path.display()))?;
+    Ok(model)
+}
+
+fn read_bundle(path: &Path) -> Result<Vec<u8>> {
+    std::fs::read(path).with_context(|| format!("reading {}", path.display()))
+}
+
+pub fn demo(a: DemoArgs) -> Result<()> {
+    let plan = DemoPlan::new(a.quick, a.seed);
+    let report = pipeline::run_demo(&a.out, &plan)?;
+    println!("{report}");
+    Ok(())
+}
+
+pub fn data_info(path: &Path) -> Result<()> {
+    let info = hdf5::info(path)?;
+    println!("{}: {} demos, {} steps", path.display(), info.demos.len(), info.steps);
+    if let Some(t) = info.total_attr {
+        println!("data.total = {t}");
+    }
+    if let Some(env) = &info.env_args {
+        println!("data.env_args = {env}");
+    }
+    if let Some(first) = info.demos.first() {
+        println!("datasets of {first}:");
+        for k in &info.first_demo_keys {
+            println!("  {:<36} {:?} {}", k.key, k.shape, k.dtype);
+        }
+    }
+    for (name, n) in &info.masks {
+        println!("mask/{name}: {n} demos");
+    }
+    let ds = read_data(path, None)?;
+    let mut counts = [0usize; 3];
+    let mut modes = std::collections::BTreeMap::<i8, usize>::new();
+    for e in &ds.episodes {
+        for c in &e.classes {
+            counts[*c as usize] += 1;
+        }
+        for m in &e.action_modes {
+            *modes.entry(*m).or_default() += 1;
+        }
+    }
+    let keys: Vec<String> = ds.obs_keys.iter().map(|k| format!("{} ({})", k.name, k.width)).collect();
+    println!("observation keys (concatenated, {} wide): {}", ds.obs_dim(), keys.join(", "));
+    println!("action width: {}", ds.action_dim);
+    println!("action_modes: {modes:?}");
+    println!(
+        "labels: {} normal, {} pre-intervention, {} intervention; {} successful episodes",
+        counts[StepClass::Normal as usize],
+        counts[StepClass::PreIntervention as usize],
+        counts[StepClass::Intervention as usize],
+        ds.episodes.iter().filter(|e| e.success).count()
+    );
+    Ok(())
+}
+
+pub fn generate(a: GenerateArgs) -> Result<()> {
+    let ds = match a.kind {
+        EpisodeKind::Demos => sim::generate_demos(a.episodes, a.seed, 0.02, sim::HORIZON),
+        EpisodeKind::Supervised => sim::generate_supervised(a.episodes, a.seed, SupervisorRules::default(), sim::HORIZON),
+        EpisodeKind::Robot => sim::generate_robot(a.episodes, a.seed, sim::HORIZON),
+    };
+    hdf5::write(&a.out, &ds, &Default::default())?;
+    let steps: usize = ds.episodes.iter().map(|e| e.len()).sum();
+    let ok = ds.episodes.iter().filter(|e| e.success).count();
+    println!("wrote {}: {} episodes, {steps} steps, {ok} successful", a.out.display(), ds.episodes.len());
+    Ok(())
+}
+
+pub fn train(a: TrainArgs) -> Result<()> {
+    let mut cfg = match &a.config {
+        Some(p) => TrainConfig::from_toml_file(p)?,
+        None => TrainConfig::preset(&a.preset)?,
+    };
+    if let Some(s) = a.seed {
+        cfg.seed = s;
+    }
+    let data = read_all(&a.data, a.keys.clone())?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let opts = TrainOptions { progress: true, checkpoint_dir: Some(a.out.join("checkpoints")), resume: true, ..Default::default() };
+    let out = crate::train::train_with(&data, &cfg, &opts)?;
+    let model_path = a.out.join("model.json");
+    shadow::write_text(&model_path, &serde_json::to_string(&out.model)?)?;
+    shadow::write_text(&a.out.join("train_report.json"), &serde_json::to_string_pretty(&out.report)?)?;
+    println!("wrote {} ({} episodes, preset {})", model_path.display(), data.episodes.len(), cfg.preset);
+    Ok(())
+}
+
+pub fn export(a: ExportArgs) -> Result<()> {
+    let model = read_model(&a.model)?;
+    let keys = model.obs_keys.iter().map(|k| k.name.clone()).collect();
+    let data = read_all(&a.data, Some(keys))?;
+    let options = ExportOptions { bank_size: a.bank, ..Default::default() };
+    let out = pipeline::export_from_dataset(&model, &data, &options)?;
+    let report = out.save(&a.out)?;
+    println!("{}", out.report);
+    println!("wrote {} and {}", a.out.display(), report.display());
+    Ok(())
+}
+
+pub fn inspect(path: &Path) -> Result<()> {
+    let bytes = read_bundle(path)?;
+    match foresight_export::inspect(&bytes) {
+        Ok(r) => {
+            println!("{r}");
+            Ok(())
+        }
+        Err(e) => Err(anyhow!("{}: {e}", path.display())),
+    }
+}
+
+pub fn monitor(a: MonitorArgs) -> Result<()> {
+    let bytes = read_bundle(&a.bundle)?;
+    let keys = {
+        let aligned = foresight_export::AlignedBytes::new(&bytes);
+        let b = foresight_core::bundle::Bundle::load(aligned.as_slice())
+            .map_err(|e| anyhow!("{}: bundle does not load: {e:?}", a.bundle.display()))?;
+        b.obs_keys().map(|(k, _)| k.to_string()).collect::<Vec<_>>()
+    };
+    let data = read_data(&a.data, Some(keys))?;
+    let verdicts = shadow::run_int8(&bytes, &data)?;
+    shadow::write_csv(&a.out, &data, &verdicts)?;
+    let steps: usize = verdicts.iter().map(|v| v.steps.len()).sum();
+    let asks: usize = verdicts.iter().flat_map(|v| &v.steps).filter(|s| s.ask_for_help).count();
+    println!("wrote {}: {} episodes, {steps} steps, help asked on {asks}", a.out.display(), verdicts.len());
+    Ok(())
+}
+
+pub fn eval(a: EvalArgs) -> Result<()> {
+    let verdicts = shadow::read_csv(&a.verdicts)?;
+    let data = read_data(&a.data, None)?;
+    let pairs = shadow::align(&data, &verdicts)?;
+    if pairs.is_empty() {
+        bail!("{}: no verdicts", a.verdicts.display());
+    }
+    let subset = Dataset { episodes: pairs.iter().map(|(e, _)| (*e).clone()).collect(), ..data.clone() };
+    let aligned: Vec<_> = pairs.iter().map(|(_, v)| v.clone()).collect();
+    std::fs::create_dir_all(a.out.join("plots")).with_context(|| format!("creating {}", a.out.display()))?;
+    let rows: Vec<pipeline::MethodRow> = [
+        ("monitor verdict", AlarmSource::Verdict),
+        ("OOD test alone", AlarmSource::OodOnly),
+        ("failure gate alone", AlarmSource::FailureOnly),
+    ]
+    .iter()
+    .map(|(name, src)| {
+        let flags: Vec<Vec<bool>> = aligned.iter().map(|v| v.flags(*src)).collect();
+        pipeline::method_row(name, &subset, &flags)
+    })
+    .collect();
+    let stats = crate::metrics::RoundStats::of_episodes(subset.episodes.iter());
+    let mut text = pipeline::format_table(&rows);
+    text.push_str(&format!(
+        "success rate {:.3}, Normalized ROHE {:.3} ({} human steps of {})\n",
+        stats.success_rate(),
+        stats.normalized_rohe(),
+        stats.human_steps,
+        stats.total_steps
+    ));
+    // Thresholds are not in the CSV: the plots draw the paper's defaults.
+    let cfg = foresight_core::config::MonitorConfig::default();
+    for (ep, v) in &pairs {
+        let path = a.out.join("plots").join(format!("{}.png", ep.name));
+        plot_episode(&path, &pipeline::timeline(ep.name.clone(), ep, v, &cfg, None))?;
+    }
+    shadow::write_text(&a.out.join("metrics.txt"), &text)?;
+    print!("{text}");
+    println!("wrote {} and {} plots", a.out.join("metrics.txt").display(), pairs.len());
+    Ok(())
+}

@@ -1,0 +1,162 @@
+//! The `foresight` command line: argument parsing and dispatch. Each command's logic lives in
+//! its own file; this one only says what the commands and their options are.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::{Args, Parser, Subcommand};
+
+/// Model-based runtime monitoring for robot arms: data, training, export and evaluation.
+#[derive(Debug, Parser)]
+#[command(name = "foresight", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// The whole pipeline on the built-in task: generate, train, export, shadow, report, plot.
+    Demo(DemoArgs),
+    /// Inspect robomimic-format HDF5 files.
+    #[command(subcommand)]
+    Data(DataCommand),
+    /// Generate episodes of the built-in task into a robomimic-format HDF5 file.
+    Generate(GenerateArgs),
+    /// Train the four networks on HDF5 data and save the float model.
+    Train(TrainArgs),
+    /// Quantize a trained float model into an int8 bundle (with a parity report).
+    Export(ExportArgs),
+    /// Print a bundle's header, shapes, sizes and validation result.
+    Inspect(InspectArgs),
+    /// Run the int8 core over every step of every episode; one CSV row per step.
+    Monitor(MonitorArgs),
+    /// Metrics (IOU, DCI, success, ROHE) and plots from verdicts and labels.
+    Eval(EvalArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// Output directory (data, model, bundle, reports, plots).
+    #[arg(long, default_value = "out/demo")]
+    pub out: PathBuf,
+    /// A smaller run (fewer episodes and epochs) that finishes within 3 minutes.
+    #[arg(long)]
+    pub quick: bool,
+    /// Seed of the whole run (data, training, monitor).
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum DataCommand {
+    /// Demos, steps, keys, shapes and label counts of an HDF5 file.
+    Info {
+        file: PathBuf,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EpisodeKind {
+    /// Scripted expert demonstrations (`action_modes` = -1).
+    Demos,
+    /// The robot policy under a supervisor who intervenes (`action_modes` 0 / 1).
+    Supervised,
+    /// The robot policy alone (`action_modes` = 0).
+    Robot,
+}
+
+#[derive(Debug, Args)]
+pub struct GenerateArgs {
+    /// Output HDF5 file.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, value_enum, default_value = "demos")]
+    pub kind: EpisodeKind,
+    #[arg(long, default_value_t = 20)]
+    pub episodes: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// HDF5 files to train on (demos and deployment data).
+    #[arg(long = "data", required = true, num_args = 1..)]
+    pub data: Vec<PathBuf>,
+    /// Output directory (float model, checkpoints, training report).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Network sizes: controller (default), paper, tiny.
+    #[arg(long, default_value = "controller")]
+    pub preset: String,
+    /// A TOML file overriding the preset's sizes and training settings.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Observation keys, in concatenation order (default: every low-dim key, sorted).
+    #[arg(long, value_delimiter = ',')]
+    pub keys: Option<Vec<String>>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+}
+
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// The float model written by `foresight train` (model.json).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// HDF5 files for calibration and the demo bank (demo episodes form the bank).
+    #[arg(long = "data", required = true, num_args = 1..)]
+    pub data: Vec<PathBuf>,
+    /// Output bundle; the parity report is written next to it.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Demo bank size.
+    #[arg(long, default_value_t = 4096)]
+    pub bank: usize,
+}
+
+#[derive(Debug, Args)]
+pub struct InspectArgs {
+    pub bundle: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct MonitorArgs {
+    #[arg(long)]
+    pub bundle: PathBuf,
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Output CSV, one row per step.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// Verdicts CSV from `foresight monitor`.
+    #[arg(long)]
+    pub verdicts: PathBuf,
+    /// The HDF5 file the verdicts were computed on (labels).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Directory for the metrics report and the plots.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+mod commands;
+
+/// Runs one parsed command.
+pub fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Demo(a) => commands::demo(a),
+        Command::Data(DataCommand::Info { file }) => commands::data_info(&file),
+        Command::Generate(a) => commands::generate(a),
+        Command::Train(a) => commands::train(a),
+        Command::Export(a) => commands::export(a),
+        Command::Inspect(a) => commands::inspect(&a.bundle),
+        Command::Monitor(a) => commands::monitor(a),
+        Command::Eval(a) => commands::eval(a),
+    }
+}
