@@ -59,21 +59,20 @@ fn assert_targets(r: &ExportReport) {
     assert!(s.alarm_iou >= 0.99, "{s}");
 }
 
-/// Debug builds of the core run the tick about 50x slower than release: the same tests on
-/// smaller runs there, the full runs in release.
-const RELEASE: bool = !cfg!(debug_assertions);
+// The same runs in debug and release (debug is about 50x slower in the core's tick: see the
+// crate's notes on the dev profile).
 
 #[test]
 fn tiny_model_round_trip_meets_parity_targets() {
-    let r = if RELEASE { run(&ModelDims::TINY, 32, 3, 70, vec![RangeMethod::Percentile(99.99)]) } else { run(&ModelDims::TINY, 16, 2, 60, vec![RangeMethod::Percentile(99.99)]) };
-    assert!(r.parity.summary.scored_ticks >= if RELEASE { 150 } else { 90 });
+    let r = run(&ModelDims::TINY, 32, 3, 70, vec![RangeMethod::Percentile(99.99)]);
+    assert!(r.parity.summary.scored_ticks >= 150);
     assert_targets(&r);
 }
 
 #[test]
 fn mid_model_round_trip_meets_parity_targets() {
-    let r = if RELEASE { run(&MID, 16, 2, 60, vec![RangeMethod::Percentile(99.99)]) } else { run(&MID, 8, 2, 45, vec![RangeMethod::Percentile(99.99)]) };
-    assert!(r.parity.summary.scored_ticks >= if RELEASE { 90 } else { 60 });
+    let r = run(&MID, 16, 2, 60, vec![RangeMethod::Percentile(99.99)]);
+    assert!(r.parity.summary.scored_ticks >= 90);
     assert_targets(&r);
 }
 
@@ -98,5 +97,27 @@ fn calibration_method_by_measurement() {
                 s.ood_mean_abs_error, s.ood_max_abs_error, s.failure_mean_abs_error, s.failure_max_abs_error
             );
         }
+    }
+}
+
+/// Diagnosis of the remaining parity gap: the same MID runs with one prior mode and one policy
+/// mode (no mode picks, so futures can only drift apart by quantization noise) against the
+/// default modes. Release: `... --test roundtrip mode_pick_divergence -- --ignored --nocapture`.
+#[test]
+#[ignore = "release-mode diagnosis"]
+fn mode_pick_divergence() {
+    for modes in [1usize, 0] {
+        let mut dims = MID;
+        if modes == 1 {
+            dims.prior_modes = 1;
+            dims.policy_modes = 1;
+        }
+        let r = run(&dims, 16, 3, 70, vec![RangeMethod::Percentile(99.99)]);
+        let s = &r.parity.summary;
+        println!(
+            "MID modes {}/{}: agreement {:.4} IOU {:.4} ood-flag {:.4} fail-flag {:.4} OOD err {:.5} failure err {:.5}",
+            dims.prior_modes, dims.policy_modes, s.verdict_agreement, s.alarm_iou, s.ood_flag_agreement,
+            s.failure_tick_agreement, s.ood_mean_abs_error, s.failure_mean_abs_error
+        );
     }
 }
