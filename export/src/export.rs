@@ -111,6 +111,10 @@ impl fmt::Display for ExportReport {
             self.bank_size, self.demo_latents, self.bank_radius, self.latent_scale
         )?;
         writeln!(f, "calibration: {:?} over {} imagined ticks", self.range_method, self.imagined_calibration_ticks)?;
+        if self.parity.summary.ticks == 0 {
+            return write!(f, "time: calibrate {:.2} s, bank {:.2} s, quantize {:.2} s, validate {:.2} s\nparity: not run",
+                self.timings.calibrate_s, self.timings.bank_s, self.timings.quantize_s, self.timings.validate_s);
+        }
         for (m, s) in &self.candidates {
             writeln!(
                 f,

@@ -55,6 +55,9 @@ fn controller_scale_export_time() {
     let out = export(&model, &data, &demo, &opts).unwrap();
     let export_s = t.elapsed().as_secs_f64();
     println!("export without parity: {export_s:.2} s\n{}", out.report);
+    if std::env::var_os("CONTROLLER_PARITY").is_none() {
+        return; // the 40-tick N = 200 parity run takes minutes
+    }
     let opts = ExportOptions { parity: Some(ParityOptions { max_ticks: 40, ..ParityOptions::default() }), ..ExportOptions::default() };
     let t = Instant::now();
     let out = export(&model, &data, &demo, &opts).unwrap();
