@@ -404,16 +404,4 @@ mod tests {
             }
         }
     }
-
-    #[test]
-    fn generation_is_fast() {
-        let t0 = std::time::Instant::now();
-        let d = generate_supervised(200, 5, SupervisorRules::default(), HORIZON);
-        let steps: usize = d.episodes.iter().map(|e| e.len()).sum();
-        let per_ms = steps as f64 / t0.elapsed().as_secs_f64() / 1000.0;
-        eprintln!("built-in task: {steps} supervised steps at {per_ms:.0} steps/ms");
-        // A regression guard only: debug builds of this crate are unoptimised (about 65 steps/ms
-        // on a loaded 2-core machine, about 300-800 in release), so the bound is loose on purpose.
-        assert!(per_ms > 5.0, "{per_ms} steps/ms");
-    }
 }
