@@ -71,6 +71,7 @@ impl DenseLayer {
 
 type DenseFn = fn(&DenseParams<'_>, &[i8], usize, &mut [i8]);
 type KnnFn = fn(&KnnBank<'_>, &[i8], usize, usize, &mut [u32]);
+type CellFn = fn(&[i8], &mut [i8], &mut [i16]);
 
 /// The dense paths this CPU runs, named as in `paths::ALL`.
 fn dense_paths() -> Vec<(&'static str, DenseFn)> {
@@ -84,6 +85,19 @@ fn dense_paths() -> Vec<(&'static str, DenseFn)> {
     }
     if BuildPath::by_name("avx512-vnni").is_some_and(BuildPath::runs_here) {
         v.push(("avx512-vnni", |p, x, b, y| unsafe { kernels::dense_s8_avx512vnni(p, x, b, y) }));
+    }
+    v
+}
+
+/// The LSTM cell paths this CPU runs. The AVX2 cell is what the AVX2, AVX-VNNI and AVX-512 builds
+/// all use, so it is listed under each of their names.
+fn cell_paths() -> Vec<(&'static str, CellFn)> {
+    let mut v: Vec<(&'static str, CellFn)> = vec![("scalar", kernels::lstm_cells_s8_scalar)];
+    for name in ["avx2", "avx-vnni-256", "avx512-vnni"] {
+        if BuildPath::by_name(name).is_some_and(BuildPath::runs_here) {
+            // SAFETY: listed only when the CPU has AVX2 (every one of these paths implies it).
+            v.push((name, |g, h, c| unsafe { kernels::lstm_cells_s8_avx2(g, h, c) }));
+        }
     }
     v
 }
@@ -119,20 +133,20 @@ fn bench_call(c: &mut Criterion<ThreadCpu>, call: &KernelCall, quick: bool, rng:
             }
         }
         Op::LstmCell { hidden } => {
-            let n = batch * hidden;
-            let gates: Vec<[i8; 4]> = (0..n).map(|_| [rng.activation(), rng.activation(), rng.activation(), rng.activation()]).collect();
-            let mut c_state: Vec<i16> = (0..n).map(|_| (rng.next() % 8192) as i16 - 4096).collect();
-            let mut h = vec![0i8; n];
-            g.bench_function("scalar", |b| {
-                b.iter(|| {
-                    for ((gt, cv), hv) in gates.iter().zip(c_state.iter_mut()).zip(h.iter_mut()) {
-                        let (nc, nh) = kernels::lstm_cell(gt[0], gt[1], gt[2], gt[3], *cv);
-                        *cv = nc;
-                        *hv = nh;
-                    }
-                    black_box(&h);
-                })
-            });
+            // Row layout of `lstm_step_s8`: per batch row `4H` gates (i, f, g, o) and `H` units.
+            let gates: Vec<i8> = (0..batch * 4 * hidden).map(|_| rng.activation()).collect();
+            let mut c_state: Vec<i16> = (0..batch * hidden).map(|_| (rng.next() % 8192) as i16 - 4096).collect();
+            let mut h = vec![0i8; batch * hidden];
+            for (name, f) in cell_paths() {
+                g.bench_function(name, |b| {
+                    b.iter(|| {
+                        for ((gr, hr), cr) in gates.chunks_exact(4 * hidden).zip(h.chunks_exact_mut(hidden)).zip(c_state.chunks_exact_mut(hidden)) {
+                            f(black_box(gr), hr, cr);
+                        }
+                        black_box(&h);
+                    })
+                });
+            }
         }
         Op::ResidualAdd { dim } => {
             let a: Vec<i8> = (0..batch * dim).map(|_| rng.activation()).collect();

@@ -27,7 +27,7 @@ pub struct KernelCall {
 pub enum Op {
     /// `dense_s8`: `out x in` weights; `relu` selects the clamp.
     Dense { in_dim: usize, out_dim: usize, relu: bool },
-    /// The cell half of `lstm_step_s8` (`lstm_cell` per unit: table sigmoids/tanh, c and h
+    /// The cell half of `lstm_step_s8` (`lstm_cells_s8` per row: table sigmoids/tanh, c and h
     /// updates); its gate half is a `Dense { in + H -> 4H }` listed separately.
     LstmCell { hidden: usize },
     /// `add_s8_to_s16`, the residual sum before a LayerNorm (no MACs).

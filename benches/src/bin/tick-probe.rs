@@ -4,7 +4,7 @@
 //! - `tick-probe time <bundle> <ticks>`: warms the monitor up, runs up to `ticks` full ticks
 //!   (fewer past 10 s of CPU time, at least 5), prints a
 //!   `report:` line (path, bundle and scratch bytes, median/min/mean thread CPU ns per tick, a
-//!   digest of every verdict's bytes).
+//!   digest of the verdict bytes of the first 7 full ticks).
 //! - `tick-probe count <bundle> <stream>`: warms up on input stream `stream`, then runs exactly one
 //!   full tick inside `foresight_bench_measured_tick`, the function callgrind counts.
 
@@ -57,7 +57,11 @@ fn main() {
                 fixture::input(stream, t, AMPLITUDE, &mut obs, &mut act);
                 let mut verdict = None;
                 let ns = cpu_time_of(|| verdict = Some(monitor.step(black_box(&obs), black_box(&act)))).as_nanos() as f64;
-                digest = fnv1a(&full(verdict.expect("ran")).to_bytes(), digest);
+                let verdict = full(verdict.expect("ran"));
+                // A fixed number of ticks, so builds that time different numbers of ticks agree.
+                if times.len() < MIN_TICKS {
+                    digest = fnv1a(&verdict.to_bytes(), digest);
+                }
                 times.push(ns);
                 t += 1;
             }
@@ -70,7 +74,8 @@ fn main() {
                 .set("median_ns", times[times.len() / 2])
                 .set("min_ns", times[0])
                 .set("mean_ns", times.iter().sum::<f64>() / times.len() as f64)
-                .set("digest", format!("{digest:016x}"));
+                .set("digest", format!("{digest:016x}"))
+                .set("digest_ticks", WARM_FULL_TICKS + MIN_TICKS);
             println!("{}", r.to_line());
         }
         "count" => {
