@@ -102,7 +102,11 @@ fn an_interrupted_run_resumes_to_the_same_result() {
     assert!(err.downcast_ref::<Interrupted>().is_some(), "{err}");
     assert_eq!(checkpoint::load(&dir).unwrap().unwrap().state.stage, foresight_host::train::Stage::Classifier);
     let resumed = train_with(&data, &cfg, &opts(None)).unwrap();
-    assert_eq!(losses(&resumed.report), losses(&straight.report));
+    // The report rows of earlier epochs come back from state.json, and serde_json's default f64
+    // parsing may be one ulp off; the weights (f32) and the later rows are exact.
+    for (a, b) in losses(&resumed.report).iter().zip(losses(&straight.report)) {
+        assert!((a - b).abs() <= 1e-12 * b.abs().max(1.0), "{a} vs {b}");
+    }
     assert_eq!(resumed.model, straight.model);
     assert_eq!(checkpoint::load_model(&dir).unwrap(), straight.model);
 

@@ -6,7 +6,8 @@
 //! cargo test --release -p foresight-host --test train_timing -- --ignored --nocapture
 //! ```
 //!
-//! `FORESIGHT_TIMING_PRESET=quick` (or any preset name) times another preset.
+//! `FORESIGHT_TIMING_PRESET=quick` (or any preset name) times another preset, and
+//! `FORESIGHT_TIMING_CONFIG=file.toml` a configuration file.
 
 use std::time::Instant;
 
@@ -18,7 +19,10 @@ use foresight_host::train::{TrainConfig, TrainOptions, train_with};
 fn controller_epoch_times_on_a_realistic_dataset() {
     let data = synthetic::dataset(&SyntheticSpec::REALISTIC);
     let preset = std::env::var("FORESIGHT_TIMING_PRESET").unwrap_or_else(|_| "controller".into());
-    let cfg = TrainConfig::preset(&preset).unwrap();
+    let cfg = match std::env::var("FORESIGHT_TIMING_CONFIG") {
+        Ok(path) => TrainConfig::from_toml_file(std::path::Path::new(&path)).unwrap(),
+        Err(_) => TrainConfig::preset(&preset).unwrap(),
+    };
     let started = Instant::now();
     let out = train_with(&data, &cfg, &TrainOptions { progress: true, ..TrainOptions::default() }).unwrap();
     let total = started.elapsed().as_secs_f64();
