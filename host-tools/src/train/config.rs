@@ -169,7 +169,11 @@ pub const PRESETS: [&str; 4] = ["controller", "quick", "paper", "tiny"];
 
 impl TrainConfig {
     /// The default: `ModelDims::CONTROLLER` sizes. Epoch counts are chosen so that the full
-    /// `foresight demo` training fits its time budget on 2 cores (see `train/mod.rs`).
+    /// `foresight demo` training fits its time budget on 2 cores: measured in release on the
+    /// realistic synthetic set (50 x 300 steps, 32-D obs, 7-D actions; `tests/train_timing.rs`)
+    /// on a loaded 2-core machine, a world-model batch of 64 windows took 0.73 s and a classifier
+    /// batch of 128 windows 0.19 s (validation included), so this schedule (500 + 384 batches)
+    /// is about 7.5 min, leaving 40 % of the 15 min for the rest of the demo.
     pub fn controller() -> Self {
         Self {
             preset: "controller".into(),
@@ -177,7 +181,7 @@ impl TrainConfig {
             val_fraction: 0.15,
             sizes: NetworkSizes::from_dims(&ModelDims::CONTROLLER),
             world_model: WorldModelSchedule {
-                epochs: 6,
+                epochs: 5,
                 batch_size: 64,
                 learning_rate: 1e-3,
                 window: 20,
@@ -186,14 +190,14 @@ impl TrainConfig {
                 kl_weight: 1e-5,
                 latent_anchor_weight: 1.0,
                 grad_clip_norm: Some(10.0),
-                max_batches_per_epoch: Some(200),
+                max_batches_per_epoch: Some(100),
                 max_val_windows: 512,
             },
             classifier: ClassifierSchedule {
-                epochs: 8,
+                epochs: 6,
                 batch_size: 128,
                 learning_rate: 1e-3,
-                samples_per_epoch: Some(16_384),
+                samples_per_epoch: Some(8192),
                 grad_clip_norm: Some(10.0),
                 max_val_windows: 2048,
             },

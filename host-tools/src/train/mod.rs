@@ -20,9 +20,11 @@
 //! runs with the same seed on the same machine and build give bit-identical losses and weights
 //! (tested). Across CPUs or compiler versions, matmul kernels selected at run time (AVX2 vs
 //! AVX-512, FMA) can change the last bits, so bit-identity is promised only per machine and build.
-//! A run resumed from a checkpoint continues bit-identically (tested): weights round-trip through
-//! JSON exactly and the optimizer state through burnpack bytes, and each epoch's random stream
-//! depends only on (seed, stage, epoch).
+//! A run resumed from a checkpoint ends with bit-identical weights (tested): f32 weights
+//! round-trip through JSON exactly, the optimizer state through burnpack bytes, parameter ids are
+//! assigned in construction order, and each epoch's random stream depends only on (seed, stage,
+//! epoch). Only the report rows read back from `state.json` may differ in the last f64 bit
+//! (serde_json's default float parsing).
 //!
 //! # Cost
 //! Measured epoch times are in `TrainConfig::controller`'s docs; the default epoch counts keep
