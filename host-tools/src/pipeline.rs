@@ -178,14 +178,10 @@ pub struct DemoPlan {
 
 impl DemoPlan {
     pub fn new(quick: bool, seed: u64) -> Self {
-        let mut train = TrainConfig::controller();
+        let mut train = if quick { TrainConfig::quick() } else { TrainConfig::controller() };
         train.seed = seed;
         let mut export = ExportOptions::default();
         if quick {
-            train.world_model.epochs = 3;
-            train.world_model.max_batches_per_epoch = Some(120);
-            train.classifier.epochs = 4;
-            train.classifier.samples_per_epoch = Some(8192);
             export.bank_size = 1024;
         }
         Self {
