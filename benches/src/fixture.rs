@@ -164,7 +164,7 @@ pub fn controller_bundle() -> Vec<u8> {
     let mut header = q.header;
     header.payload_len = payload.len() as u32;
     header.payload_crc = format::crc32(&payload);
-    let mut out = vec![0u8; format::bundle_len(&header, payload.len()).expect("header encodes")];
+    let mut out = vec![0u8; format::bundle_len(&header, &payload).expect("header encodes")];
     let n = format::write_bundle(&header, &payload, &mut out).expect("bundle writes");
     out.truncate(n);
     out

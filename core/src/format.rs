@@ -124,11 +124,16 @@ pub const fn payload_offset(header_len: usize) -> usize {
     (12 + header_len).div_ceil(PAYLOAD_ALIGN) * PAYLOAD_ALIGN
 }
 
-/// Total length of the bundle [`write_bundle`] writes for `header` and a payload of `payload_len`.
-pub fn bundle_len(header: &Header, payload_len: usize) -> Result<usize, WriteError> {
+/// Exact length of the bundle [`write_bundle`] writes for `header` and `payload`. Like
+/// `write_bundle` it fills in the payload's length and CRC first: postcard encodes both as
+/// varints, so the header's length (and the padding after it) depends on their values.
+pub fn bundle_len(header: &Header, payload: &[u8]) -> Result<usize, WriteError> {
+    let mut header = *header;
+    header.payload_len = u32::try_from(payload.len()).map_err(|_| WriteError::PayloadTooLong)?;
+    header.payload_crc = crc32(payload);
     let mut buf = [0u8; MAX_HEADER_LEN];
-    let n = encode_header(header, &mut buf)?;
-    Ok(payload_offset(n) + payload_len)
+    let n = encode_header(&header, &mut buf)?;
+    Ok(payload_offset(n) + payload.len())
 }
 
 /// Writes a complete bundle (magic, header, header CRC, padding, payload) into `out` and returns
@@ -360,3 +365,4 @@ pub struct Model<'a> {
     pub classifier: Classifier<'a>,
     pub bank: Bank<'a>,
 }
+

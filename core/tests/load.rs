@@ -339,3 +339,26 @@ fn corrupted_payloads_with_valid_crcs_never_panic() {
     // Most single-byte changes hit weights (still valid); the rest must be caught.
     assert!(accepted > 50 && rejected > 50, "accepted {accepted}, rejected {rejected}");
 }
+
+#[test]
+fn bundle_len_is_exact_whatever_the_header_said_about_the_payload() {
+    use foresight_core::format::{Dims, Header, bundle_len, write_bundle};
+    // A header whose payload fields are still zero (one-byte varints), and payloads whose real
+    // length and CRC encode longer: the padding after the header moves with them.
+    let header = Header {
+        format_version: FORMAT_VERSION,
+        dims: Dims { obs: 26, action: 7, latent: 64, history: 10, z: 16, prior_modes: 10, policy_modes: 5, classifier_window: 10 },
+        config: foresight_core::config::MonitorConfig::default(),
+        bank_size: 4096,
+        payload_len: 0,
+        payload_crc: 0,
+    };
+    for len in [0usize, 1, 127, 128, 16_383, 16_384, 1_696_000] {
+        let payload: Vec<u8> = (0..len).map(|i| (i * 31 % 251) as u8).collect();
+        let mut out = vec![0u8; len + MAX_HEADER_LEN + 32];
+        let n = write_bundle(&header, &payload, &mut out).unwrap();
+        assert_eq!(bundle_len(&header, &payload).unwrap(), n, "payload of {len} bytes");
+        let mut exact = vec![0u8; n];
+        assert_eq!(write_bundle(&header, &payload, &mut exact).unwrap(), n);
+    }
+}

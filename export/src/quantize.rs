@@ -569,7 +569,7 @@ impl QuantModel {
     /// The complete bundle file (magic, header, CRCs, payload) via the core's writer.
     pub fn to_bundle(&self) -> Result<Vec<u8>, QuantizeError> {
         let payload = self.payload()?;
-        let len = format::bundle_len(&self.header, payload.len()).map_err(QuantizeError::Write)?;
+        let len = format::bundle_len(&self.header, &payload).map_err(QuantizeError::Write)?;
         let mut out = vec![0u8; len];
         let n = format::write_bundle(&self.header, &payload, &mut out).map_err(QuantizeError::Write)?;
         out.truncate(n);
