@@ -413,7 +413,7 @@ impl OwnedModel {
     pub fn bundle(&self) -> AlignedVec {
         let payload = self.payload();
         let header = self.header();
-        let len = bundle_len(&header, payload.len()).unwrap();
+        let len = bundle_len(&header, &payload).unwrap();
         let mut out = vec![0u8; len];
         let n = write_bundle(&header, &payload, &mut out).unwrap();
         assert_eq!(n, len);
