@@ -21,11 +21,7 @@ fn sigmoid(x: f64) -> f64 {
 
 fn softplus(x: f64) -> f64 {
     // log(1 + e^x) without overflow for large x.
-    if x > 0.0 {
-        x + libm::log1p(libm::exp(-x))
-    } else {
-        libm::log1p(libm::exp(x))
-    }
+    if x > 0.0 { x + libm::log1p(libm::exp(-x)) } else { libm::log1p(libm::exp(x)) }
 }
 
 /// Standard normal quantile: Acklam's rational approximation (relative error ~1e-9) polished by
@@ -54,12 +50,8 @@ fn inverse_normal_cdf(p: f64) -> f64 {
         4.374664141464968e0,
         2.938163982698783e0,
     ];
-    const D: [f64; 4] = [
-        7.784695709041462e-3,
-        3.224671290700398e-1,
-        2.445134137142996e0,
-        3.754408661907416e0,
-    ];
+    const D: [f64; 4] =
+        [7.784695709041462e-3, 3.224671290700398e-1, 2.445134137142996e0, 3.754408661907416e0];
     let p_low = 0.02425;
     let mut x = if p < p_low {
         let q = libm::sqrt(-2.0 * libm::log(p));
@@ -111,19 +103,9 @@ fn main() {
         "i16",
         &sig,
     );
-    let tanh: Vec<i64> = int8()
-        .map(|x| q(libm::tanh(x) * 32768.0, -32767, 32767))
-        .collect();
-    table(
-        &mut out,
-        "/// `tanh(q / 16)` in Q15 at index `q + 128` (generated).",
-        "TANH_Q15",
-        "i16",
-        &tanh,
-    );
-    let sp: Vec<i64> = int8()
-        .map(|x| q((softplus(x) + STD_FLOOR) * 4096.0, 0, u16::MAX as i64))
-        .collect();
+    let tanh: Vec<i64> = int8().map(|x| q(libm::tanh(x) * 32768.0, -32767, 32767)).collect();
+    table(&mut out, "/// `tanh(q / 16)` in Q15 at index `q + 128` (generated).", "TANH_Q15", "i16", &tanh);
+    let sp: Vec<i64> = int8().map(|x| q((softplus(x) + STD_FLOOR) * 4096.0, 0, u16::MAX as i64)).collect();
     table(
         &mut out,
         "/// `softplus(q / 16) + 1e-4` in Q12 at index `q + 128` (generated).",
@@ -132,9 +114,8 @@ fn main() {
         &sp,
     );
     let step = 16.0 / TANH_SEGMENTS as f64;
-    let tq: Vec<i64> = (0..=TANH_SEGMENTS)
-        .map(|k| q(libm::tanh(-8.0 + k as f64 * step) * 32768.0, -32767, 32767))
-        .collect();
+    let tq: Vec<i64> =
+        (0..=TANH_SEGMENTS).map(|k| q(libm::tanh(-8.0 + k as f64 * step) * 32768.0, -32767, 32767)).collect();
     table(
         &mut out,
         "/// `tanh(-8 + k / 32)` in Q15, `k = 0..=512`: knots of the interpolated Q11 tanh \
@@ -146,20 +127,10 @@ fn main() {
     let normal: Vec<i64> = (0..NORMAL_ENTRIES)
         .map(|i| {
             let p = (i as f64 + 0.5) / NORMAL_ENTRIES as f64;
-            q(
-                inverse_normal_cdf(p) * 4096.0,
-                i16::MIN as i64,
-                i16::MAX as i64,
-            )
+            q(inverse_normal_cdf(p) * 4096.0, i16::MIN as i64, i16::MAX as i64)
         })
         .collect();
-    table(
-        &mut out,
-        "/// `Phi^-1((i + 0.5) / 4096)` in Q12 (generated).",
-        "INV_NORMAL_Q12",
-        "i16",
-        &normal,
-    );
+    table(&mut out, "/// `Phi^-1((i + 0.5) / 4096)` in Q12 (generated).", "INV_NORMAL_Q12", "i16", &normal);
 
     let dir = PathBuf::from(std::env::var_os("OUT_DIR").expect("OUT_DIR"));
     std::fs::write(dir.join("kernel_tables.rs"), out).expect("write kernel tables");

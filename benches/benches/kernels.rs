@@ -113,7 +113,9 @@ fn knn_paths() -> Vec<(&'static str, KnnFn)> {
         v.push(("avx-vnni-256", |b, q, n, k, o| unsafe { kernels::knn_distance_s8_avxvnni(b, q, n, k, o) }));
     }
     if BuildPath::by_name("avx512-vnni").is_some_and(BuildPath::runs_here) {
-        v.push(("avx512-vnni", |b, q, n, k, o| unsafe { kernels::knn_distance_s8_avx512vnni(b, q, n, k, o) }));
+        v.push(("avx512-vnni", |b, q, n, k, o| unsafe {
+            kernels::knn_distance_s8_avx512vnni(b, q, n, k, o)
+        }));
     }
     v
 }
@@ -135,12 +137,17 @@ fn bench_call(c: &mut Criterion<ThreadCpu>, call: &KernelCall, quick: bool, rng:
         Op::LstmCell { hidden } => {
             // Row layout of `lstm_step_s8`: per batch row `4H` gates (i, f, g, o) and `H` units.
             let gates: Vec<i8> = (0..batch * 4 * hidden).map(|_| rng.activation()).collect();
-            let mut c_state: Vec<i16> = (0..batch * hidden).map(|_| (rng.next() % 8192) as i16 - 4096).collect();
+            let mut c_state: Vec<i16> =
+                (0..batch * hidden).map(|_| (rng.next() % 8192) as i16 - 4096).collect();
             let mut h = vec![0i8; batch * hidden];
             for (name, f) in cell_paths() {
                 g.bench_function(name, |b| {
                     b.iter(|| {
-                        for ((gr, hr), cr) in gates.chunks_exact(4 * hidden).zip(h.chunks_exact_mut(hidden)).zip(c_state.chunks_exact_mut(hidden)) {
+                        for ((gr, hr), cr) in gates
+                            .chunks_exact(4 * hidden)
+                            .zip(h.chunks_exact_mut(hidden))
+                            .zip(c_state.chunks_exact_mut(hidden))
+                        {
                             f(black_box(gr), hr, cr);
                         }
                         black_box(&h);
@@ -152,18 +159,40 @@ fn bench_call(c: &mut Criterion<ThreadCpu>, call: &KernelCall, quick: bool, rng:
             let a: Vec<i8> = (0..batch * dim).map(|_| rng.activation()).collect();
             let r: Vec<i8> = (0..batch * dim).map(|_| rng.activation()).collect();
             let mut out = vec![0i16; batch * dim];
-            g.bench_function("scalar", |b| b.iter(|| kernels::add_s8_to_s16(black_box(&a), black_box(&r), &mut out)));
+            g.bench_function("scalar", |b| {
+                b.iter(|| kernels::add_s8_to_s16(black_box(&a), black_box(&r), &mut out))
+            });
         }
         Op::LayerNorm { dim } => {
             let gamma = vec![1.0f32; dim];
             let beta = vec![0.0f32; dim];
             let (mut m, mut s, mut bias) = (vec![0i32; dim], vec![0i8; dim], vec![0i32; dim]);
-            let eps_term = kernels::layer_norm_fold(&gamma, &beta, 1e-5, 1.0 / 64.0, 1.0 / 32.0, &mut m, &mut s, &mut bias)
-                .expect("foldable LayerNorm");
-            let p = kernels::LayerNormParams { dim, multiplier: &m, shift: &s, bias: &bias, eps_term, lo: -128, hi: 127 };
-            let input: Vec<i16> = (0..batch * dim).map(|_| i16::from(rng.activation()) + i16::from(rng.activation())).collect();
+            let eps_term = kernels::layer_norm_fold(
+                &gamma,
+                &beta,
+                1e-5,
+                1.0 / 64.0,
+                1.0 / 32.0,
+                &mut m,
+                &mut s,
+                &mut bias,
+            )
+            .expect("foldable LayerNorm");
+            let p = kernels::LayerNormParams {
+                dim,
+                multiplier: &m,
+                shift: &s,
+                bias: &bias,
+                eps_term,
+                lo: -128,
+                hi: 127,
+            };
+            let input: Vec<i16> =
+                (0..batch * dim).map(|_| i16::from(rng.activation()) + i16::from(rng.activation())).collect();
             let mut out = vec![0i8; batch * dim];
-            g.bench_function("scalar", |b| b.iter(|| kernels::layer_norm_s16(black_box(&p), black_box(&input), batch, &mut out)));
+            g.bench_function("scalar", |b| {
+                b.iter(|| kernels::layer_norm_s16(black_box(&p), black_box(&input), batch, &mut out))
+            });
         }
         Op::Knn { bank, dim, k } => {
             let stored = fixture::random_bank(bank, dim, rng);
@@ -171,7 +200,9 @@ fn bench_call(c: &mut Criterion<ThreadCpu>, call: &KernelCall, quick: bool, rng:
             let queries: Vec<i8> = (0..batch * dim).map(|_| rng.activation()).collect();
             let mut out = vec![0u32; batch];
             for (name, f) in knn_paths() {
-                g.bench_function(name, |b| b.iter(|| f(black_box(&b_params), black_box(&queries), batch, k, &mut out)));
+                g.bench_function(name, |b| {
+                    b.iter(|| f(black_box(&b_params), black_box(&queries), batch, k, &mut out))
+                });
             }
         }
     }

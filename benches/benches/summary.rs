@@ -41,8 +41,9 @@ struct Counts {
 
 fn main() {
     let quick = std::env::var_os("FORESIGHT_BENCH_QUICK").is_some();
-    let only: Option<Vec<String>> =
-        std::env::var("FORESIGHT_BENCH_PATHS").ok().map(|s| s.split(',').map(|p| p.trim().to_string()).collect());
+    let only: Option<Vec<String>> = std::env::var("FORESIGHT_BENCH_PATHS")
+        .ok()
+        .map(|s| s.split(',').map(|p| p.trim().to_string()).collect());
     let target = target_dir();
     let work = target.join("foresight-bench");
     std::fs::create_dir_all(&work).expect("create the bench work directory");
@@ -86,7 +87,11 @@ fn main() {
             (Some(v), "avx-vnni-256" | "avx512-vnni") => Err(format!("n/a: {v} lacks AVX-512/VNNI")),
             (Some(_), "scalar") if quick => Err("skipped (quick)".into()),
             (Some(_), _) => {
-                eprintln!("[summary] {}: counting instructions of one tick for {} inputs ...", path.name, COUNT_INPUTS.len());
+                eprintln!(
+                    "[summary] {}: counting instructions of one tick for {} inputs ...",
+                    path.name,
+                    COUNT_INPUTS.len()
+                );
                 count_ticks(&exe, &bundle_file, &work.join(path.name))
             }
         };
@@ -220,7 +225,9 @@ fn print_tables(
 
     // Per-kernel breakdown: time per tick each kernel would take at its tick shape and call count.
     println!();
-    println!("Per-kernel cost of one tick (criterion medians of the `kernels` bench x calls per tick; ms of thread CPU time)");
+    println!(
+        "Per-kernel cost of one tick (criterion medians of the `kernels` bench x calls per tick; ms of thread CPU time)"
+    );
     print!("{:<26} {:>16} {:>7} {:>9}", "kernel @ tick shape", "site(s)", "calls", "MMAC/tick");
     for r in &timed {
         print!(" {:>13}", r.path.name);
@@ -238,13 +245,20 @@ fn print_tables(
         let n_calls: usize = same.iter().map(|d| d.calls).sum();
         let macs: u64 = same.iter().map(|d| d.macs_per_tick()).sum();
         let sites = if same.len() == 1 { same[0].site.clone() } else { format!("{} sites", same.len()) };
-        print!("{:<26} {:>16} {:>7} {:>9.1}", format!("{} x{}", c.op.label(), c.batch), short(&sites, 16), n_calls, macs as f64 / 1e6);
+        print!(
+            "{:<26} {:>16} {:>7} {:>9.1}",
+            format!("{} x{}", c.op.label(), c.batch),
+            short(&sites, 16),
+            n_calls,
+            macs as f64 / 1e6
+        );
         for (i, r) in timed.iter().enumerate() {
             match lookup(&id, r.path.name) {
                 Some(ns) => {
                     let ms = ns * n_calls as f64 / 1e6;
                     totals[i] += ms;
-                    let gmacs = if macs > 0 { format!("{:.0}", macs as f64 / (ms * 1e6)) } else { "-".into() };
+                    let gmacs =
+                        if macs > 0 { format!("{:.0}", macs as f64 / (ms * 1e6)) } else { "-".into() };
                     print!(" {:>7.3} {:>5}", ms, gmacs);
                 }
                 None => print!(" {:>13}", "-"),
@@ -254,7 +268,11 @@ fn print_tables(
     }
     print!("{:<26} {:>16} {:>7} {:>9.1}", "sum of kernels", "", "", tick_macs as f64 / 1e6);
     for t in &totals {
-        print!(" {:>7.3} {:>5}", t, if *t > 0.0 { format!("{:.0}", tick_macs as f64 / (t * 1e6)) } else { "-".into() });
+        print!(
+            " {:>7.3} {:>5}",
+            t,
+            if *t > 0.0 { format!("{:.0}", tick_macs as f64 / (t * 1e6)) } else { "-".into() }
+        );
     }
     println!();
     print!("{:<26} {:>16} {:>7} {:>9}", "measured tick", "", "", "");
@@ -263,13 +281,17 @@ fn print_tables(
         print!(" {:>7.3} {:>5}", ms, "");
     }
     println!();
-    println!("(columns per path: ms per tick, GMAC/s; the gap between the sum and the measured tick is the glue:");
+    println!(
+        "(columns per path: ms per tick, GMAC/s; the gap between the sum and the measured tick is the glue:"
+    );
     println!(" PRNG draws, mode picks, z sampling, window shifts, residual adds, copies)");
 
     // The one short table.
     println!();
     println!("Foresight tick benchmark: {}", fixture::describe());
-    let scratch = timed.iter().find_map(|r| r.time.as_ref().ok().and_then(|t| t.get("scratch_bytes").map(str::to_string)));
+    let scratch = timed
+        .iter()
+        .find_map(|r| r.time.as_ref().ok().and_then(|t| t.get("scratch_bytes").map(str::to_string)));
     println!(
         "bundle {} B, scratch {} B, {:.3} GMAC per tick (nominal), load average {:.1}",
         bundle_bytes,
@@ -278,11 +300,22 @@ fn print_tables(
         clock::load_average().unwrap_or(f64::NAN)
     );
     let peak_line: Vec<String> = peaks.iter().map(|p| format!("{} {:.1}", p.path.name(), p.gmacs)).collect();
-    println!("int8 peak, one core (GMAC/s, best of repeats, {} chains): {}", peak::CHAINS, peak_line.join(" | "));
+    println!(
+        "int8 peak, one core (GMAC/s, best of repeats, {} chains): {}",
+        peak::CHAINS,
+        peak_line.join(" | ")
+    );
     println!();
     println!(
         "{:<13} {:>10} {:>10} {:>8} {:>10} {:>11}  {:<36} {}",
-        "path", "tick ms", "min ms", "GMAC/s", "% of peak", "% own peak", "Ir per tick (inputs 1,2,3)", "verdicts"
+        "path",
+        "tick ms",
+        "min ms",
+        "GMAC/s",
+        "% of peak",
+        "% own peak",
+        "Ir per tick (inputs 1,2,3)",
+        "verdicts"
     );
     let mut best: Option<(f64, &str)> = None;
     for r in results {
@@ -294,7 +327,8 @@ fn print_tables(
                 if best.is_none_or(|(b, _)| gmacs > b) {
                     best = Some((gmacs, r.path.name));
                 }
-                let own = peaks.iter().find(|p| p.path.name() == r.path.name).map(|p| gmacs / p.gmacs * 100.0);
+                let own =
+                    peaks.iter().find(|p| p.path.name() == r.path.name).map(|p| gmacs / p.gmacs * 100.0);
                 (
                     format!("{ms:.3}"),
                     format!("{min_ms:.3}"),
@@ -304,7 +338,9 @@ fn print_tables(
                     t.get("digest").unwrap_or("?").to_string(),
                 )
             }
-            Err(e) => (short(e, 10), String::new(), String::new(), String::new(), String::new(), String::new()),
+            Err(e) => {
+                (short(e, 10), String::new(), String::new(), String::new(), String::new(), String::new())
+            }
         };
         let ir = match &r.counts {
             Ok(c) if c.ir.windows(2).all(|w| w[0] == w[1]) => format!("{} x{} equal", c.ir[0], c.ir.len()),
@@ -314,7 +350,17 @@ fn print_tables(
             }
             Err(e) => e.clone(),
         };
-        println!("{:<13} {:>10} {:>10} {:>8} {:>10} {:>11}  {:<36} {}", r.path.name, ms, min_ms, gmacs, frac, own, short(&ir, 36), digest);
+        println!(
+            "{:<13} {:>10} {:>10} {:>8} {:>10} {:>11}  {:<36} {}",
+            r.path.name,
+            ms,
+            min_ms,
+            gmacs,
+            frac,
+            own,
+            short(&ir, 36),
+            digest
+        );
     }
     if let Some((gmacs, name)) = best {
         let frac = gmacs / best_peak;
@@ -330,13 +376,22 @@ fn print_tables(
     let digests: Vec<&str> = results.iter().filter_map(|r| r.time.as_ref().ok()?.get("digest")).collect();
     if digests.len() > 1 {
         let same = digests.windows(2).all(|w| w[0] == w[1]);
-        println!("verdict bytes across paths: {}", if same { "identical" } else { "DIFFER (determinism bug)" });
+        println!(
+            "verdict bytes across paths: {}",
+            if same { "identical" } else { "DIFFER (determinism bug)" }
+        );
     }
     println!();
     for r in results {
         let Ok(c) = &r.counts else { continue };
         if c.ir.windows(2).all(|w| w[0] == w[1]) {
-            println!("DETERMINISM ({}, {}): one tick = {} instructions for all {} input streams", r.path.name, c.source, c.ir[0], c.ir.len());
+            println!(
+                "DETERMINISM ({}, {}): one tick = {} instructions for all {} input streams",
+                r.path.name,
+                c.source,
+                c.ir[0],
+                c.ir.len()
+            );
             continue;
         }
         let (lo, hi) = (*c.ir.iter().min().unwrap_or(&0), *c.ir.iter().max().unwrap_or(&0));

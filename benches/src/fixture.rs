@@ -91,7 +91,13 @@ pub struct StoredBank {
 
 impl StoredBank {
     pub fn params(&self) -> KnnBank<'_> {
-        KnnBank { count: self.count, dim: self.dim, vectors: &self.vectors, sums: &self.sums, inv_norm: &self.inv_norm }
+        KnnBank {
+            count: self.count,
+            dim: self.dim,
+            vectors: &self.vectors,
+            sums: &self.sums,
+            inv_norm: &self.inv_norm,
+        }
     }
 }
 
@@ -137,7 +143,9 @@ pub fn input(stream: u64, t: usize, amplitude: f32, obs: &mut [f32], act: &mut [
 /// seconds.
 pub fn controller_bundle() -> Vec<u8> {
     use foresight_core::format;
-    use foresight_export::{CalibrationData, CalibrationEpisode, CalibrationOptions, FloatModel, build_bank, calibrate, quantize};
+    use foresight_export::{
+        CalibrationData, CalibrationEpisode, CalibrationOptions, FloatModel, build_bank, calibrate, quantize,
+    };
     let mut model = FloatModel::random(&DIMS, SEED);
     model.config = config();
     let (d, a) = (DIMS.obs_dim, DIMS.action_dim);
@@ -152,7 +160,8 @@ pub fn controller_bundle() -> Vec<u8> {
         .collect();
     let mut rng = Lcg::new(SEED ^ 0xBA4C);
     let latents: Vec<f32> = (0..DEMO_LATENTS * DIMS.latent_dim).map(|_| rng.unit() + rng.unit()).collect();
-    let options = CalibrationOptions { max_imagined_ticks: CAL_IMAGINED_TICKS, ..CalibrationOptions::default() };
+    let options =
+        CalibrationOptions { max_imagined_ticks: CAL_IMAGINED_TICKS, ..CalibrationOptions::default() };
     // The exporter's own steps (`foresight_export::export` minus the parity run), so that the
     // bundle is written with the header sized for the real payload length and CRC: postcard
     // encodes those as varints, and `QuantModel::to_bundle` currently sizes its buffer before
@@ -207,7 +216,12 @@ pub const AMPLITUDE: f32 = 0.9;
 /// `max(H, W - C)` pairs), asserting each is a warming-up verdict; returns the index of the next
 /// tick, the first full one. Warm-up ticks only encode and push the history, so under callgrind
 /// they are cheap.
-pub fn warm_up(monitor: &mut foresight_core::monitor::Monitor<'_, '_>, stream: u64, obs: &mut [f32], act: &mut [f32]) -> usize {
+pub fn warm_up(
+    monitor: &mut foresight_core::monitor::Monitor<'_, '_>,
+    stream: u64,
+    obs: &mut [f32],
+    act: &mut [f32],
+) -> usize {
     let cfg = config();
     let needed = DIMS.history.max(DIMS.classifier_window - usize::from(cfg.classifier_lookahead));
     for t in 0..needed - 1 {
@@ -225,10 +239,12 @@ pub fn warm_up(monitor: &mut foresight_core::monitor::Monitor<'_, '_>, stream: u
 /// Checks that a tick was a full, scored one (neither warming up nor untrusted).
 pub fn full(v: foresight_core::monitor::Verdict) -> foresight_core::monitor::Verdict {
     assert!(
-        !matches!(v.reason, foresight_core::monitor::Reason::WarmingUp | foresight_core::monitor::Reason::UntrustedInput),
+        !matches!(
+            v.reason,
+            foresight_core::monitor::Reason::WarmingUp | foresight_core::monitor::Reason::UntrustedInput
+        ),
         "expected a scored tick, got {:?}",
         v.reason
     );
     v
 }
-

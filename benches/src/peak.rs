@@ -5,8 +5,8 @@
 //! throughput. Twelve chains cover the 4-5 cycle `vpdpbusd` latency on two ports with room to
 //! spare. The sequences are written in inline asm so the compiler cannot reorder, fuse or drop them.
 
-use std::arch::asm;
 use crate::clock::cpu_time_of;
+use std::arch::asm;
 
 /// Independent accumulator chains per loop iteration.
 pub const CHAINS: u64 = 12;

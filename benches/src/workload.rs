@@ -142,7 +142,12 @@ pub fn tick_calls(dims: &ModelDims, cfg: &MonitorConfig, bank: usize) -> Vec<Ker
         width = hp;
     }
     let head_out = dims.policy_modes * (2 * a + 1);
-    push("policy.head", Op::Dense { in_dim: dims.policy_hidden, out_dim: head_out, relu: false }, n, policy_steps);
+    push(
+        "policy.head",
+        Op::Dense { in_dim: dims.policy_hidden, out_dim: head_out, relu: false },
+        n,
+        policy_steps,
+    );
     push("ood.knn", Op::Knn { bank, dim: e, k: usize::from(cfg.knn_k) }, n, 1);
     let w = dims.classifier_window;
     let hc = dims.classifier_hidden;
@@ -160,7 +165,12 @@ pub fn tick_calls(dims: &ModelDims, cfg: &MonitorConfig, bank: usize) -> Vec<Ker
         n,
         1,
     );
-    push("classifier.head.1", Op::Dense { in_dim: dims.classifier_head_hidden, out_dim: 3, relu: false }, n, 1);
+    push(
+        "classifier.head.1",
+        Op::Dense { in_dim: dims.classifier_head_hidden, out_dim: 3, relu: false },
+        n,
+        1,
+    );
     calls
 }
 

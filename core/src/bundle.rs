@@ -25,18 +25,19 @@ use rkyv::rend::{i32_le, u32_le};
 
 use crate::config::MonitorConfig;
 use crate::format::{
-    ArchivedBank, ArchivedDense, ArchivedInputQuant, ArchivedLayerNorm, ArchivedLstm,
-    ArchivedModel, CLASSES, FORMAT_VERSION, Header, MAGIC, MAX_HEADER_LEN, MODE_TABLE_LEN,
-    PAYLOAD_ALIGN, crc32, payload_offset,
+    ArchivedBank, ArchivedDense, ArchivedInputQuant, ArchivedLayerNorm, ArchivedLstm, ArchivedModel, CLASSES,
+    FORMAT_VERSION, Header, MAGIC, MAX_HEADER_LEN, MODE_TABLE_LEN, PAYLOAD_ALIGN, crc32, payload_offset,
 };
 use crate::kernels::{
-    DenseParams, GROUP_BYTES, K_GROUP, KNN_MAX_K, KnnBank, LayerNormParams, LstmParams,
-    MULTIPLIER_MIN, MAX_DRAWS, PANEL_ROWS, SHIFT_MAX, SHIFT_MIN, lstm_scratch_len, weights_len,
+    DenseParams, GROUP_BYTES, K_GROUP, KNN_MAX_K, KnnBank, LayerNormParams, LstmParams, MAX_DRAWS,
+    MULTIPLIER_MIN, PANEL_ROWS, SHIFT_MAX, SHIFT_MIN, lstm_scratch_len, weights_len,
 };
 use crate::monitor::{GATE_CAPACITY, SMOOTHING_CAPACITY, ScratchLayout};
 
 #[cfg(not(target_endian = "little"))]
-compile_error!("foresight-core reads little-endian bundle archives in place: big-endian targets are not supported");
+compile_error!(
+    "foresight-core reads little-endian bundle archives in place: big-endian targets are not supported"
+);
 
 /// A bundle embedded at a 16-byte aligned address (for `include_bytes!`).
 ///
@@ -427,7 +428,6 @@ pub(crate) fn native_u32(s: &[u32_le]) -> &[u32] {
     unsafe { core::slice::from_raw_parts(s.as_ptr().cast::<u32>(), s.len()) }
 }
 
-
 /// A dense layer's kernel view; `relu` selects the `[0, 127]` clamp.
 pub(crate) fn dense<'a>(d: &'a ArchivedDense<'_>, relu: bool) -> DenseParams<'a> {
     DenseParams {
@@ -483,9 +483,19 @@ pub(crate) fn mode_table(t: &[u32_le]) -> &[u32; MODE_TABLE_LEN] {
 // ---------------------------------------------------------------------------------------------
 // Semantic validation.
 
-fn check_len(part: Part, index: usize, tensor: Tensor, found: usize, expected: usize) -> Result<(), LoadError> {
+fn check_len(
+    part: Part,
+    index: usize,
+    tensor: Tensor,
+    found: usize,
+    expected: usize,
+) -> Result<(), LoadError> {
     if found != expected {
-        return Err(invalid(part, index, Problem::Len { tensor, expected: u32s(expected), found: u32s(found) }));
+        return Err(invalid(
+            part,
+            index,
+            Problem::Len { tensor, expected: u32s(expected), found: u32s(found) },
+        ));
     }
     Ok(())
 }
@@ -589,7 +599,13 @@ fn check_mlp(
     Ok(width)
 }
 
-fn check_lstm(part: Part, index: usize, l: &ArchivedLstm<'_>, inp: usize, limits: &Limits) -> Result<usize, LoadError> {
+fn check_lstm(
+    part: Part,
+    index: usize,
+    l: &ArchivedLstm<'_>,
+    inp: usize,
+    limits: &Limits,
+) -> Result<usize, LoadError> {
     let v = lstm(l);
     if v.input_dim != inp {
         return Err(invalid(part, index, Problem::InDim { expected: u32s(inp), found: u32s(v.input_dim) }));
@@ -602,7 +618,8 @@ fn check_lstm(part: Part, index: usize, l: &ArchivedLstm<'_>, inp: usize, limits
 fn check_inputs(part: Part, q: &[ArchivedInputQuant], n: usize, symmetric: bool) -> Result<(), LoadError> {
     check_len(part, 0, Tensor::Entries, q.len(), n)?;
     for (i, f) in q.iter().enumerate() {
-        let (c, s, lo, hi) = (f.centre.to_native(), f.inv_scale.to_native(), f.lo.to_native(), f.hi.to_native());
+        let (c, s, lo, hi) =
+            (f.centre.to_native(), f.inv_scale.to_native(), f.lo.to_native(), f.hi.to_native());
         if !(c.is_finite() && s.is_finite() && s > 0.0 && lo.is_finite() && hi.is_finite()) {
             return Err(invalid(part, i, Problem::NotFinite { index: u32s(i) }));
         }
@@ -698,7 +715,11 @@ fn validate(header: &Header, m: &ArchivedModel<'_>, limits: &Limits) -> Result<S
         check_dense(Part::DecoderBlockSecond, i, &b.second, mid, Some(dec_hidden), limits)?;
         let n = layer_norm(&b.norm);
         if n.dim != dec_hidden {
-            return Err(invalid(Part::DecoderBlockNorm, i, Problem::InDim { expected: u32s(dec_hidden), found: u32s(n.dim) }));
+            return Err(invalid(
+                Part::DecoderBlockNorm,
+                i,
+                Problem::InDim { expected: u32s(dec_hidden), found: u32s(n.dim) },
+            ));
         }
         check_len(Part::DecoderBlockNorm, i, Tensor::Multiplier, n.multiplier.len(), n.dim)?;
         check_len(Part::DecoderBlockNorm, i, Tensor::Shift, n.shift.len(), n.dim)?;
@@ -762,7 +783,11 @@ fn validate(header: &Header, m: &ArchivedModel<'_>, limits: &Limits) -> Result<S
     // Bank.
     let b = knn_bank(&m.bank);
     if b.count != bank {
-        return Err(invalid(Part::Bank, 0, Problem::Len { tensor: Tensor::Entries, expected: u32s(bank), found: u32s(b.count) }));
+        return Err(invalid(
+            Part::Bank,
+            0,
+            Problem::Len { tensor: Tensor::Entries, expected: u32s(bank), found: u32s(b.count) },
+        ));
     }
     if b.dim != latent {
         return Err(invalid(Part::Bank, 0, Problem::InDim { expected: u32s(latent), found: u32s(b.dim) }));
@@ -810,6 +835,10 @@ fn validate(header: &Header, m: &ArchivedModel<'_>, limits: &Limits) -> Result<S
             0,
             Problem::TooLarge { value: u32s(total), max: u32s(limits.max_scratch_bytes) },
         )),
-        None => Err(invalid(Part::Scratch, 0, Problem::TooLarge { value: u32::MAX, max: u32s(limits.max_scratch_bytes) })),
+        None => Err(invalid(
+            Part::Scratch,
+            0,
+            Problem::TooLarge { value: u32::MAX, max: u32s(limits.max_scratch_bytes) },
+        )),
     }
 }

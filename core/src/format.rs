@@ -365,4 +365,3 @@ pub struct Model<'a> {
     pub classifier: Classifier<'a>,
     pub bank: Bank<'a>,
 }
-

@@ -50,7 +50,8 @@ fn firmware_bundle_and_verdicts_are_current() {
         std::fs::write(&bundle_path, &bytes[..]).unwrap();
         std::fs::write(&verdict_path, &text).unwrap();
     }
-    let on_disk = std::fs::read(&bundle_path).expect("tests/firmware/tiny.fsgt (regenerate: see the module docs)");
+    let on_disk =
+        std::fs::read(&bundle_path).expect("tests/firmware/tiny.fsgt (regenerate: see the module docs)");
     assert!(on_disk == bytes[..], "tests/firmware/tiny.fsgt is stale: regenerate it (see the module docs)");
     let expected = std::fs::read_to_string(&verdict_path).unwrap();
     assert_eq!(expected, text, "tests/firmware/expected-verdicts.txt is stale: regenerate it");

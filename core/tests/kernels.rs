@@ -50,9 +50,7 @@ impl Dense {
         pack_weights(&row_major, out_dim, in_dim, &mut packed);
         let mut sums = vec![0; out_dim];
         fold_weight_sums(&packed, out_dim, in_dim, &mut sums);
-        let bias = (0..out_dim)
-            .map(|_| rng.range(-20_000, 20_000) as i32)
-            .collect();
+        let bias = (0..out_dim).map(|_| rng.range(-20_000, 20_000) as i32).collect();
         // Multipliers around 1 / (127 * sqrt(in)) so outputs use the int8 range and saturate.
         let (mult, shift) = (0..out_dim)
             .map(|_| {
@@ -60,18 +58,7 @@ impl Dense {
                 quantize_multiplier(real).unwrap()
             })
             .unzip();
-        Self {
-            in_dim,
-            out_dim,
-            row_major,
-            packed,
-            bias,
-            sums,
-            mult,
-            shift,
-            lo,
-            hi: 127,
-        }
+        Self { in_dim, out_dim, row_major, packed, bias, sums, mult, shift, lo, hi: 127 }
     }
     fn params(&self) -> DenseParams<'_> {
         DenseParams {
@@ -114,11 +101,7 @@ fn requantize_equals_exact_rounding() {
         let num = acc as i128 * m as i128 * 2 + (1i128 << r);
         let want = num.div_euclid(1i128 << (r + 1));
         let want = want.clamp(i32::MIN as i128, i32::MAX as i128) as i32;
-        assert_eq!(
-            requantize(acc, m, shift, i32::MIN, i32::MAX),
-            want,
-            "{acc} {m} {shift}"
-        );
+        assert_eq!(requantize(acc, m, shift, i32::MIN, i32::MAX), want, "{acc} {m} {shift}");
     }
     // Ties go up, also for negative values.
     let half = 1 << 30; // multiplier 0.5 with shift 0
@@ -135,14 +118,9 @@ fn requantize_equals_exact_rounding() {
 #[test]
 fn dense_matches_reference() {
     let mut rng = Rng(2);
-    for &(out_dim, in_dim, batch) in &[
-        (1, 1, 1),
-        (16, 4, 3),
-        (17, 5, 2),
-        (33, 63, 4),
-        (40, 130, 5),
-        (3, 257, 1),
-    ] {
+    for &(out_dim, in_dim, batch) in
+        &[(1, 1, 1), (16, 4, 3), (17, 5, 2), (33, 63, 4), (40, 130, 5), (3, 257, 1)]
+    {
         for lo in [-128, 0] {
             let d = Dense::random(&mut rng, out_dim, in_dim, lo);
             assert!(d.params().is_consistent());
@@ -158,10 +136,7 @@ fn dense_matches_reference() {
                 let real = a as f64 * multiplier_value(d.mult[o], d.shift[o]);
                 let want = real.clamp(lo as f64, 127.0);
                 // One rounding (half up) of the exact product, then the clamp.
-                assert!(
-                    (yv as f64 - want).abs() <= 0.5 + 1e-9,
-                    "{out_dim}x{in_dim} {k}: {yv} {want}"
-                );
+                assert!((yv as f64 - want).abs() <= 0.5 + 1e-9, "{out_dim}x{in_dim} {k}: {yv} {want}");
             }
         }
     }
@@ -176,30 +151,17 @@ fn dense_is_total_on_inconsistent_shapes() {
     dense_s8(&d.params(), &x, 3, &mut y); // output too short
     let mut y = vec![0i8; 200];
     dense_s8(&d.params(), &x[..7], 3, &mut y); // input too short
-    let short = DenseParams {
-        weights: &d.packed[..100],
-        bias: &d.bias[..3],
-        ..d.params()
-    };
+    let short = DenseParams { weights: &d.packed[..100], bias: &d.bias[..3], ..d.params() };
     assert!(!short.is_consistent());
     dense_s8(&short, &x, 3, &mut y);
-    let zero = DenseParams {
-        in_dim: 0,
-        ..d.params()
-    };
+    let zero = DenseParams { in_dim: 0, ..d.params() };
     dense_s8(&zero, &x, 3, &mut y);
     let mut acc = vec![0i32; 7];
     dense_s8_acc(&short, &x, 3, &mut acc);
     // A wrong weight sum is caught by the loader check.
     let mut bad = d.sums.clone();
     bad[4] += 1;
-    assert!(
-        !DenseParams {
-            weight_sums: &bad,
-            ..d.params()
-        }
-        .is_consistent()
-    );
+    assert!(!DenseParams { weight_sums: &bad, ..d.params() }.is_consistent());
 }
 
 fn sigmoid(x: f64) -> f64 {
@@ -211,9 +173,7 @@ fn tables_are_monotone_and_accurate() {
     for q in -128i32..=127 {
         let x = q as f64 / 16.0;
         assert!((sigmoid_q15(q as i8) as f64 - (sigmoid(x) * 32768.0).min(32767.0)).abs() <= 0.5);
-        assert!(
-            (tanh_q15(q as i8) as f64 - (x.tanh() * 32768.0).clamp(-32767.0, 32767.0)).abs() <= 0.5
-        );
+        assert!((tanh_q15(q as i8) as f64 - (x.tanh() * 32768.0).clamp(-32767.0, 32767.0)).abs() <= 0.5);
         let sp = (1.0 + x.exp()).ln() + 1e-4;
         assert!((softplus_q12(q as i8) as f64 - sp * 4096.0).abs() <= 0.5);
         if q > -128 {
@@ -245,10 +205,7 @@ fn gaussian_table_is_the_normal_quantile() {
         let p = (i as f64 + 0.5) / 4096.0;
         let v = t[i] as f64 / 4096.0;
         // The exact quantile lies within half a Q12 step of the entry.
-        assert!(
-            normal_cdf(v - 0.5 / 4096.0) <= p && p <= normal_cdf(v + 0.5 / 4096.0),
-            "{i}"
-        );
+        assert!(normal_cdf(v - 0.5 / 4096.0) <= p && p <= normal_cdf(v + 0.5 / 4096.0), "{i}");
         assert_eq!(t[i], -t[4095 - i]);
         if i > 0 {
             assert!(t[i] > t[i - 1]);
@@ -274,10 +231,7 @@ fn lstm_cell_matches_float() {
         let half15 = 0.5 / 32768.0;
         let bound = 0.5 / 2048.0 + half15 * (c as f64 / 2048.0).abs() + 3.0 * half15 + 1e-12;
         let cf_sat = cf.clamp(-16.0, 32767.0 / 2048.0);
-        assert!(
-            (nc as f64 / 2048.0 - cf_sat).abs() <= bound,
-            "{i} {f} {g} {o} {c}"
-        );
+        assert!((nc as f64 / 2048.0 - cf_sat).abs() <= bound, "{i} {f} {g} {o} {c}");
         // h from the kernel's own c': table errors below 4e-4 times 127, plus the rounding.
         let hf = 127.0 * s(o) * (nc as f64 / 2048.0).tanh();
         assert!((nh as f64 - hf).abs() <= 0.55, "{o} {nc}: {nh} {hf}");
@@ -289,11 +243,7 @@ fn lstm_step_is_gates_then_cell() {
     let mut rng = Rng(5);
     let (n_in, hd, batch) = (7, 12, 3);
     let gates = Dense::random(&mut rng, 4 * hd, n_in + hd, -128);
-    let p = LstmParams {
-        input_dim: n_in,
-        hidden: hd,
-        gates: gates.params(),
-    };
+    let p = LstmParams { input_dim: n_in, hidden: hd, gates: gates.params() };
     assert!(p.is_consistent());
     let mut h = vec![0i8; batch * hd];
     let mut c = vec![0i16; batch * hd];
@@ -312,13 +262,8 @@ fn lstm_step_is_gates_then_cell() {
         for b in 0..batch {
             for u in 0..hd {
                 let row = &g[b * 4 * hd..];
-                let (nc, nh) = lstm_cell(
-                    row[u],
-                    row[hd + u],
-                    row[2 * hd + u],
-                    row[3 * hd + u],
-                    c[b * hd + u],
-                );
+                let (nc, nh) =
+                    lstm_cell(row[u], row[hd + u], row[2 * hd + u], row[3 * hd + u], c[b * hd + u]);
                 c_ref[b * hd + u] = nc;
                 h_ref[b * hd + u] = nh;
             }
@@ -342,61 +287,30 @@ fn layer_norm_matches_float() {
         let beta: Vec<f32> = (0..n).map(|_| (rng.normal() * 0.3) as f32).collect();
         let (eps, s_in, s_out) = (1e-5f32, 0.02f32, 0.03f32);
         let (mut m, mut sh, mut bias) = (vec![0; n], vec![0; n], vec![0; n]);
-        let eps_term =
-            layer_norm_fold(&gamma, &beta, eps, s_in, s_out, &mut m, &mut sh, &mut bias).unwrap();
-        let p = LayerNormParams {
-            dim: n,
-            multiplier: &m,
-            shift: &sh,
-            bias: &bias,
-            eps_term,
-            lo: -128,
-            hi: 127,
-        };
+        let eps_term = layer_norm_fold(&gamma, &beta, eps, s_in, s_out, &mut m, &mut sh, &mut bias).unwrap();
+        let p =
+            LayerNormParams { dim: n, multiplier: &m, shift: &sh, bias: &bias, eps_term, lo: -128, hi: 127 };
         assert!(p.is_consistent());
-        let mut x: Vec<i16> = (0..batch * n)
-            .map(|_| rng.range(-256, 254) as i16)
-            .collect();
+        let mut x: Vec<i16> = (0..batch * n).map(|_| rng.range(-256, 254) as i16).collect();
         // A constant row and a nearly constant one (variance dominated by eps).
         x[..n].iter_mut().for_each(|v| *v = 17);
         let mut y = vec![0i8; batch * n];
         layer_norm_s16(&p, &x, batch, &mut y);
         for b in 0..batch {
-            let row: Vec<f64> = x[b * n..(b + 1) * n]
-                .iter()
-                .map(|&v| v as f64 * s_in as f64)
-                .collect();
+            let row: Vec<f64> = x[b * n..(b + 1) * n].iter().map(|&v| v as f64 * s_in as f64).collect();
             let mean = row.iter().sum::<f64>() / n as f64;
             let var = row.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64;
             for c in 0..n {
                 let z = (row[c] - mean) / (var + eps as f64).sqrt();
-                let want =
-                    ((gamma[c] as f64 * z + beta[c] as f64) / s_out as f64).clamp(-128.0, 127.0);
+                let want = ((gamma[c] as f64 * z + beta[c] as f64) / s_out as f64).clamp(-128.0, 127.0);
                 // Two roundings (bias, then the requantization) of a value computed to ~2^-20.
                 let got = y[b * n + c] as f64;
-                assert!(
-                    (got - want).abs() <= 1.0 + 1e-3,
-                    "n={n} b={b} c={c}: {got} {want}"
-                );
+                assert!((got - want).abs() <= 1.0 + 1e-3, "n={n} b={b} c={c}: {got} {want}");
             }
         }
     }
-    assert!(
-        layer_norm_fold(
-            &[1.0],
-            &[0.0, 1.0],
-            1e-5,
-            1.0,
-            1.0,
-            &mut [0],
-            &mut [0],
-            &mut [0]
-        )
-        .is_none()
-    );
-    assert!(
-        layer_norm_fold(&[1.0], &[0.0], 1e-5, 0.0, 1.0, &mut [0], &mut [0], &mut [0]).is_none()
-    );
+    assert!(layer_norm_fold(&[1.0], &[0.0, 1.0], 1e-5, 1.0, 1.0, &mut [0], &mut [0], &mut [0]).is_none());
+    assert!(layer_norm_fold(&[1.0], &[0.0], 1e-5, 0.0, 1.0, &mut [0], &mut [0], &mut [0]).is_none());
 }
 
 #[test]
@@ -408,10 +322,7 @@ fn pick_mode_follows_the_softmax() {
         let table = mode_weight_table(scale);
         let logits: Vec<i8> = (0..m).map(|_| rng.i8()).collect();
         let max = *logits.iter().max().unwrap() as f64;
-        let w: Vec<f64> = logits
-            .iter()
-            .map(|&l| ((l as f64 - max) * scale).exp())
-            .collect();
+        let w: Vec<f64> = logits.iter().map(|&l| ((l as f64 - max) * scale).exp()).collect();
         let total: f64 = w.iter().sum();
         let mut cdf = vec![0.0];
         for v in &w {
@@ -423,22 +334,13 @@ fn pick_mode_follows_the_softmax() {
             let j = pick_mode(&logits, &table, draw);
             // The pick's interval contains u, up to the table's 2^-24 rounding per mode.
             let tol = 1e-6;
-            assert!(
-                cdf[j] - tol <= u && u < cdf[j + 1] + tol,
-                "{trial} {k}: {j} {u} {cdf:?}"
-            );
+            assert!(cdf[j] - tol <= u && u < cdf[j + 1] + tol, "{trial} {k}: {j} {u} {cdf:?}");
         }
     }
     assert_eq!(pick_mode(&[], &mode_weight_table(0.1), 123), 0);
     // A dominant mode is always picked; a mode at weight 0 never.
-    assert_eq!(
-        pick_mode(&[-128, 127], &mode_weight_table(1.0), u32::MAX),
-        1
-    );
-    assert_eq!(
-        pick_mode(&[127, -128], &mode_weight_table(1.0), u32::MAX),
-        0
-    );
+    assert_eq!(pick_mode(&[-128, 127], &mode_weight_table(1.0), u32::MAX), 1);
+    assert_eq!(pick_mode(&[127, -128], &mode_weight_table(1.0), u32::MAX), 0);
 }
 
 #[test]
@@ -457,10 +359,7 @@ fn sample_z_matches_float() {
         let want = (means[k] as f64 * s_z + std * gaussian_f32(d[k]) as f64) / s_z;
         // The Q12 softplus table (0.5/4096 * |eps| <= 5e-4, i.e. 0.016 in z units) and one
         // rounding, then the int8 clamp.
-        assert!(
-            (z[k] as f64 - want.clamp(-128.0, 127.0)).abs() <= 0.52,
-            "{k}"
-        );
+        assert!((z[k] as f64 - want.clamp(-128.0, 127.0)).abs() <= 0.52, "{k}");
     }
 }
 
@@ -469,16 +368,9 @@ fn mode_action_matches_float() {
     let s_mean = 1.0 / 40.0;
     let s_act: Vec<f64> = vec![1.0 / 127.0, 0.9 / 127.0, 1.1 / 127.0];
     let (qm, qs) = quantize_multiplier(s_mean * 2048.0).unwrap();
-    let (mult, shift): (Vec<i32>, Vec<i8>) = s_act
-        .iter()
-        .map(|s| quantize_multiplier(Q15_SCALE / s).unwrap())
-        .unzip();
-    let p = ModeActionParams {
-        q11_multiplier: qm,
-        q11_shift: qs,
-        multiplier: &mult,
-        shift: &shift,
-    };
+    let (mult, shift): (Vec<i32>, Vec<i8>) =
+        s_act.iter().map(|s| quantize_multiplier(Q15_SCALE / s).unwrap()).unzip();
+    let p = ModeActionParams { q11_multiplier: qm, q11_shift: qs, multiplier: &mult, shift: &shift };
     for q in -128i32..=127 {
         let means = [q as i8; 3];
         let mut a = [0i8; 3];
@@ -486,11 +378,7 @@ fn mode_action_matches_float() {
         for d in 0..3 {
             let want = ((q as f64 * s_mean).tanh() / s_act[d]).clamp(-127.0, 127.0);
             // Q11 rounding and the interpolated table (< 5e-4), times 1/s_act, plus the rounding.
-            assert!(
-                (a[d] as f64 - want).abs() <= 0.5 + 5e-4 / s_act[d],
-                "{q} {d}: {} {want}",
-                a[d]
-            );
+            assert!((a[d] as f64 - want).abs() <= 0.5 + 5e-4 / s_act[d], "{q} {d}: {} {want}", a[d]);
         }
     }
 }
@@ -508,22 +396,13 @@ impl Bank {
     fn new(vectors: &[Vec<f32>], dim: usize) -> Self {
         let count = vectors.len();
         let mut rows = vec![0i8; count * dim];
-        let inv: Vec<u32> = vectors
-            .iter()
-            .zip(rows.chunks_mut(dim))
-            .map(|(v, r)| bank_vector(v, r))
-            .collect();
+        let inv: Vec<u32> =
+            vectors.iter().zip(rows.chunks_mut(dim)).map(|(v, r)| bank_vector(v, r)).collect();
         let mut packed = vec![0; weights_len(count, dim)];
         pack_weights(&rows, count, dim, &mut packed);
         let mut sums = vec![0; count];
         fold_weight_sums(&packed, count, dim, &mut sums);
-        Self {
-            dim,
-            rows,
-            packed,
-            sums,
-            inv,
-        }
+        Self { dim, rows, packed, sums, inv }
     }
     fn params(&self) -> KnnBank<'_> {
         KnnBank {
@@ -539,16 +418,9 @@ impl Bank {
 #[test]
 fn knn_matches_float() {
     let mut rng = Rng(9);
-    for &(count, dim, k) in &[
-        (1usize, 3usize, 5usize),
-        (5, 8, 5),
-        (37, 17, 5),
-        (300, 64, 16),
-        (100, 64, 1),
-    ] {
-        let vectors: Vec<Vec<f32>> = (0..count)
-            .map(|_| (0..dim).map(|_| rng.normal() as f32).collect())
-            .collect();
+    for &(count, dim, k) in &[(1usize, 3usize, 5usize), (5, 8, 5), (37, 17, 5), (300, 64, 16), (100, 64, 1)] {
+        let vectors: Vec<Vec<f32>> =
+            (0..count).map(|_| (0..dim).map(|_| rng.normal() as f32).collect()).collect();
         let bank = Bank::new(&vectors, dim);
         assert!(bank.params().is_consistent());
         // The stored form keeps each direction.
@@ -586,10 +458,7 @@ fn knn_matches_float() {
             };
             // Q16 output rounding (7.6e-6), the Q31 inverse norms and the Q16 query norm (<3e-5).
             let got = out[b] as f64 / DISTANCE_ONE as f64;
-            assert!(
-                (got - want).abs() < 5e-5,
-                "{count} {dim} {k} {b}: {got} {want}"
-            );
+            assert!((got - want).abs() < 5e-5, "{count} {dim} {k} {b}: {got} {want}");
         }
         if k == 1 {
             assert!(out[0] < 4, "self distance {}", out[0]);

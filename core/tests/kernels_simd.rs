@@ -43,47 +43,26 @@ fn edgy_i8() -> impl Strategy<Value = i8> {
 }
 
 fn layer() -> impl Strategy<Value = (Layer, usize, Vec<i8>)> {
-    (1usize..70, 1usize..90, 1usize..20, any::<bool>()).prop_flat_map(
-        |(out_dim, in_dim, batch, relu)| {
-            (
-                proptest::collection::vec(edgy_i8(), out_dim * in_dim),
-                proptest::collection::vec(
-                    prop_oneof![
-                        any::<i32>(),
-                        -50_000i32..50_000,
-                        Just(i32::MAX),
-                        Just(i32::MIN)
-                    ],
-                    out_dim,
-                ),
-                proptest::collection::vec((1i32 << 30)..=i32::MAX, out_dim),
-                proptest::collection::vec(-30i8..=31, out_dim),
-                proptest::collection::vec(edgy_i8(), batch * in_dim),
-            )
-                .prop_map(move |(w, bias, mult, shift, x)| {
-                    let mut packed = vec![0; weights_len(out_dim, in_dim)];
-                    pack_weights(&w, out_dim, in_dim, &mut packed);
-                    let mut sums = vec![0; out_dim];
-                    fold_weight_sums(&packed, out_dim, in_dim, &mut sums);
-                    let lo = if relu { 0 } else { -128 };
-                    (
-                        Layer {
-                            in_dim,
-                            out_dim,
-                            packed,
-                            bias,
-                            sums,
-                            mult,
-                            shift,
-                            lo,
-                            hi: 127,
-                        },
-                        batch,
-                        x,
-                    )
-                })
-        },
-    )
+    (1usize..70, 1usize..90, 1usize..20, any::<bool>()).prop_flat_map(|(out_dim, in_dim, batch, relu)| {
+        (
+            proptest::collection::vec(edgy_i8(), out_dim * in_dim),
+            proptest::collection::vec(
+                prop_oneof![any::<i32>(), -50_000i32..50_000, Just(i32::MAX), Just(i32::MIN)],
+                out_dim,
+            ),
+            proptest::collection::vec((1i32 << 30)..=i32::MAX, out_dim),
+            proptest::collection::vec(-30i8..=31, out_dim),
+            proptest::collection::vec(edgy_i8(), batch * in_dim),
+        )
+            .prop_map(move |(w, bias, mult, shift, x)| {
+                let mut packed = vec![0; weights_len(out_dim, in_dim)];
+                pack_weights(&w, out_dim, in_dim, &mut packed);
+                let mut sums = vec![0; out_dim];
+                fold_weight_sums(&packed, out_dim, in_dim, &mut sums);
+                let lo = if relu { 0 } else { -128 };
+                (Layer { in_dim, out_dim, packed, bias, sums, mult, shift, lo, hi: 127 }, batch, x)
+            })
+    })
 }
 
 fn check_dense(l: &Layer, batch: usize, x: &[i8]) -> Result<(), TestCaseError> {
@@ -95,12 +74,7 @@ fn check_dense(l: &Layer, batch: usize, x: &[i8]) -> Result<(), TestCaseError> {
     type Path = unsafe fn(&DenseParams<'_>, &[i8], usize, &mut [i8]);
     type AccPath = unsafe fn(&DenseParams<'_>, &[i8], usize, &mut [i32]);
     let paths: [(&str, bool, Path, AccPath); 3] = [
-        (
-            "avx2",
-            std::is_x86_feature_detected!("avx2"),
-            dense_s8_avx2,
-            dense_s8_acc_avx2,
-        ),
+        ("avx2", std::is_x86_feature_detected!("avx2"), dense_s8_avx2, dense_s8_acc_avx2),
         (
             "avxvnni",
             std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("avxvnni"),
@@ -267,12 +241,8 @@ fn lstm_cell_exhaustive_gates() {
     }
     let hd = 256;
     for c0 in (i16::MIN as i32..=i16::MAX as i32).step_by(4099) {
-        let c: Vec<i16> = (0..hd)
-            .map(|u| (c0 + u as i32 * 7).clamp(-32768, 32767) as i16)
-            .collect();
-        let gates: Vec<i8> = (0..4 * hd as i32)
-            .map(|v| (v * 37 + c0).rem_euclid(256) as u8 as i8)
-            .collect();
+        let c: Vec<i16> = (0..hd).map(|u| (c0 + u as i32 * 7).clamp(-32768, 32767) as i16).collect();
+        let gates: Vec<i8> = (0..4 * hd as i32).map(|v| (v * 37 + c0).rem_euclid(256) as u8 as i8).collect();
         let (mut hw, mut cw) = (vec![0i8; hd], c.clone());
         lstm_cells_s8_scalar(&gates, &mut hw, &mut cw);
         let (mut h, mut cc) = (vec![0i8; hd], c.clone());

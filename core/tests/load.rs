@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{TestDims, aligned, test_config, tiny, OwnedModel};
+use common::{OwnedModel, TestDims, aligned, test_config, tiny};
 use foresight_core::bundle::{Bundle, Limits, LoadError, Part, Problem, Tensor};
 use foresight_core::format::{FORMAT_VERSION, MAGIC, MAX_HEADER_LEN, crc32, encode_header, payload_offset};
 use foresight_core::monitor::Monitor;
@@ -122,7 +122,6 @@ fn misaligned_bytes_are_an_error_not_ub() {
         let err = Bundle::load(&shifted[off..]).unwrap_err();
         assert_eq!(err, LoadError::Misaligned { offset: off as u8 });
     }
-
 }
 
 #[test]
@@ -171,7 +170,14 @@ fn semantic_errors_name_the_part_and_the_problem() {
     let e = load_err(|m| {
         m.prior_head.weights.truncate(10);
     });
-    assert!(matches!(e, LoadError::Invalid { part: Part::PriorHead, problem: Problem::Len { tensor: Tensor::Weights, .. }, .. }));
+    assert!(matches!(
+        e,
+        LoadError::Invalid {
+            part: Part::PriorHead,
+            problem: Problem::Len { tensor: Tensor::Weights, .. },
+            ..
+        }
+    ));
     // Zero multiplier.
     let e = load_err(|m| m.policy_head.multiplier[2] = 0);
     assert_eq!(e, inv(Part::PolicyHead, 0, Problem::Multiplier { channel: 2 }));
@@ -197,7 +203,17 @@ fn semantic_errors_name_the_part_and_the_problem() {
     let e = load_err(|m| {
         m.policy_lstm[0].hidden = 15;
     });
-    assert!(matches!(e, LoadError::Invalid { part: Part::PolicyLstm, index: 0, problem: Problem::InDim { .. } | Problem::OutDim { .. } }), "{e:?}");
+    assert!(
+        matches!(
+            e,
+            LoadError::Invalid {
+                part: Part::PolicyLstm,
+                index: 0,
+                problem: Problem::InDim { .. } | Problem::OutDim { .. }
+            }
+        ),
+        "{e:?}"
+    );
     // Forward / backward classifier widths differ.
     let e = load_err(|m| {
         m.cls_backward.pop();
@@ -210,7 +226,10 @@ fn semantic_errors_name_the_part_and_the_problem() {
     let e = load_err(|m| {
         m.prior_mode_table.pop();
     });
-    assert_eq!(e, inv(Part::PriorModeTable, 0, Problem::Len { tensor: Tensor::Table, expected: 256, found: 255 }));
+    assert_eq!(
+        e,
+        inv(Part::PriorModeTable, 0, Problem::Len { tensor: Tensor::Table, expected: 256, found: 255 })
+    );
     // Bad z requantization.
     let e = load_err(|m| m.z_multiplier = 5);
     assert_eq!(e, inv(Part::PriorZ, 0, Problem::Multiplier { channel: 0 }));
@@ -286,7 +305,10 @@ fn caller_limits_are_enforced() {
         inv(Part::Futures, 0, Problem::TooLarge { value: 5, max: 4 })
     );
     let narrow = Limits { max_width: 8, ..Limits::HOST };
-    assert!(matches!(Bundle::load_with_limits(&bytes, &narrow).unwrap_err(), LoadError::Invalid { problem: Problem::TooLarge { .. }, .. }));
+    assert!(matches!(
+        Bundle::load_with_limits(&bytes, &narrow).unwrap_err(),
+        LoadError::Invalid { problem: Problem::TooLarge { .. }, .. }
+    ));
     let b = Bundle::load(&bytes).unwrap();
     let need = Monitor::scratch_bytes(&b);
     let small = Limits { max_scratch_bytes: need - 1, ..Limits::HOST };
@@ -347,7 +369,16 @@ fn bundle_len_is_exact_whatever_the_header_said_about_the_payload() {
     // length and CRC encode longer: the padding after the header moves with them.
     let header = Header {
         format_version: FORMAT_VERSION,
-        dims: Dims { obs: 26, action: 7, latent: 64, history: 10, z: 16, prior_modes: 10, policy_modes: 5, classifier_window: 10 },
+        dims: Dims {
+            obs: 26,
+            action: 7,
+            latent: 64,
+            history: 10,
+            z: 16,
+            prior_modes: 10,
+            policy_modes: 5,
+            classifier_window: 10,
+        },
         config: foresight_core::config::MonitorConfig::default(),
         bank_size: 4096,
         payload_len: 0,

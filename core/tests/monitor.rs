@@ -239,7 +239,8 @@ fn same_inputs_give_identical_verdict_bytes() {
     // score somewhere in 12 ticks): the PRNG is really keyed by the bundle seed.
     let mut m2 = m.clone();
     m2.config.seed ^= 1;
-    let c: Vec<_> = run_steps(&m2.bundle(), 12, 0.2).iter().map(|v| (v.ood_tick_sum, v.failure_votes)).collect();
+    let c: Vec<_> =
+        run_steps(&m2.bundle(), 12, 0.2).iter().map(|v| (v.ood_tick_sum, v.failure_votes)).collect();
     let a2: Vec<_> = a.iter().map(|v| (v.ood_tick_sum, v.failure_votes)).collect();
     assert_ne!(a2, c);
 }

@@ -9,9 +9,9 @@ mod common;
 use common::{OwnedDense, OwnedLstm, OwnedModel, TestDims, inputs, test_config};
 use foresight_core::bundle::Bundle;
 use foresight_core::kernels::{
-    DenseParams, KnnBank, LayerNormParams, LstmParams, ModeActionParams, POLICY_MODE, PRIOR_EPS,
-    PRIOR_MODE, argmax_s8, dense_s8_scalar, draw, draws, knn_distance_s8_scalar, layer_norm_s16,
-    lstm_scratch_len, lstm_step_s8, mode_action_s8, pick_mode, sample_z_s8, seed_key,
+    DenseParams, KnnBank, LayerNormParams, LstmParams, ModeActionParams, POLICY_MODE, PRIOR_EPS, PRIOR_MODE,
+    argmax_s8, dense_s8_scalar, draw, draws, knn_distance_s8_scalar, layer_norm_s16, lstm_scratch_len,
+    lstm_step_s8, mode_action_s8, pick_mode, sample_z_s8, seed_key,
 };
 use foresight_core::monitor::{Monitor, Reason};
 
@@ -44,7 +44,11 @@ fn mlp(layers: &[OwnedDense], x: &[i8], relu_last: bool) -> Vec<i8> {
 }
 
 fn lstm_run(l: &OwnedLstm, x: &[i8], h: &mut [i8], c: &mut [i16]) {
-    let p = LstmParams { input_dim: l.in_dim as usize, hidden: l.hidden as usize, gates: params(&l.gates, false) };
+    let p = LstmParams {
+        input_dim: l.in_dim as usize,
+        hidden: l.hidden as usize,
+        gates: params(&l.gates, false),
+    };
     let mut scratch = vec![0i8; lstm_scratch_len(1, p.input_dim, p.hidden)];
     lstm_step_s8(&p, x, 1, h, c, &mut scratch);
 }
@@ -77,18 +81,30 @@ impl<'m> Reference<'m> {
     fn step(&mut self, obs: &[f32], act: &[f32]) -> Tick {
         let m = self.m;
         let cfg = &m.config;
-        let (h, w, c) = (m.dims.history as usize, m.dims.classifier_window as usize, cfg.classifier_lookahead as usize);
+        let (h, w, c) =
+            (m.dims.history as usize, m.dims.classifier_window as usize, cfg.classifier_lookahead as usize);
         let (n, l) = (cfg.futures as usize, cfg.horizon as usize);
         let (a, z) = (m.dims.action as usize, m.dims.z as usize);
         let (modes, pmodes) = (m.dims.prior_modes as usize, m.dims.policy_modes as usize);
-        let oq: Vec<i8> = obs.iter().zip(&m.observation).map(|(&x, q)| quantize(x, q.centre, q.inv_scale)).collect();
-        let aq: Vec<i8> = act.iter().zip(&m.action).map(|(&x, q)| quantize(x, q.centre, q.inv_scale)).collect();
+        let oq: Vec<i8> =
+            obs.iter().zip(&m.observation).map(|(&x, q)| quantize(x, q.centre, q.inv_scale)).collect();
+        let aq: Vec<i8> =
+            act.iter().zip(&m.action).map(|(&x, q)| quantize(x, q.centre, q.inv_scale)).collect();
         let et = mlp(&m.encoder, &oq, false);
         self.history.push((et, aq.clone()));
         let tick = self.tick;
         self.tick += 1;
         if self.history.len() < h.max(w - c) {
-            return Tick { warm: false, ood_tick_sum: 0, ood_sum: 0, votes: 0, ood: false, failure_tick: false, gate_count: 0, reason: Reason::WarmingUp };
+            return Tick {
+                warm: false,
+                ood_tick_sum: 0,
+                ood_sum: 0,
+                votes: 0,
+                ood: false,
+                failure_tick: false,
+                gate_count: 0,
+                reason: Reason::WarmingUp,
+            };
         }
         let key = seed_key(cfg.seed);
         let mode_tab = |t: &Vec<u32>| -> [u32; 256] { t.as_slice().try_into().unwrap() };
@@ -103,7 +119,8 @@ impl<'m> Reference<'m> {
         let real: Vec<_> = self.history[self.history.len() - (w - c)..].to_vec();
         let (mut ood_sum, mut votes) = (0u64, 0u32);
         for f in 0..n {
-            let mut window: Vec<Vec<i8>> = self.history[self.history.len() - h..].iter().map(|p| p.0.clone()).collect();
+            let mut window: Vec<Vec<i8>> =
+                self.history[self.history.len() - h..].iter().map(|p| p.0.clone()).collect();
             let mut a_cond = aq.clone();
             let mut ph: Vec<Vec<i8>> = m.policy_lstm.iter().map(|l| vec![0; l.hidden as usize]).collect();
             let mut pc: Vec<Vec<i16>> = m.policy_lstm.iter().map(|l| vec![0; l.hidden as usize]).collect();
@@ -149,7 +166,11 @@ impl<'m> Reference<'m> {
                         inp = ph[li].clone();
                     }
                     let ph_out = lin(&m.policy_head, false, &inp);
-                    let pm = pick_mode(&ph_out[pmodes * a..][..pmodes], &policy_tab, draw(key, tick, ff, kk, POLICY_MODE, 0));
+                    let pm = pick_mode(
+                        &ph_out[pmodes * a..][..pmodes],
+                        &policy_tab,
+                        draw(key, tick, ff, kk, POLICY_MODE, 0),
+                    );
                     let mp = ModeActionParams {
                         q11_multiplier: m.q11_multiplier,
                         q11_shift: m.q11_shift,
@@ -169,7 +190,8 @@ impl<'m> Reference<'m> {
             knn_distance_s8_scalar(&bank, &e_last, 1, cfg.knn_k as usize, &mut d);
             ood_sum += d[0] as u64;
             // Classifier over [real pairs, imagined pairs].
-            let mut seq: Vec<Vec<i8>> = real.iter().chain(imagined.iter()).map(|(e, a)| [e.clone(), a.clone()].concat()).collect();
+            let mut seq: Vec<Vec<i8>> =
+                real.iter().chain(imagined.iter()).map(|(e, a)| [e.clone(), a.clone()].concat()).collect();
             assert_eq!(seq.len(), w);
             let mut feature = Vec::new();
             for (li, (fl, bl)) in m.cls_forward.iter().zip(&m.cls_backward).enumerate() {
@@ -210,7 +232,16 @@ impl<'m> Reference<'m> {
             (false, true) => Reason::Failure,
             (false, false) => Reason::None,
         };
-        Tick { warm: true, ood_tick_sum: ood_sum, ood_sum: smoothed, votes, ood, failure_tick, gate_count, reason }
+        Tick {
+            warm: true,
+            ood_tick_sum: ood_sum,
+            ood_sum: smoothed,
+            votes,
+            ood,
+            failure_tick,
+            gate_count,
+            reason,
+        }
     }
 }
 

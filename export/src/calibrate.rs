@@ -163,7 +163,8 @@ impl StatsRecorder<'_> {
     fn add(&mut self, key: &str, values: &[f32]) {
         let cap = self.cap;
         if !self.stats.contains_key(key) {
-            self.stats.insert(key.to_string(), TensorStats { rng: 0x9E37_79B9_7F4A_7C15, ..Default::default() });
+            self.stats
+                .insert(key.to_string(), TensorStats { rng: 0x9E37_79B9_7F4A_7C15, ..Default::default() });
         }
         let Some(s) = self.stats.get_mut(key) else { return };
         for &v in values {
@@ -197,8 +198,12 @@ impl Recorder for StatsRecorder<'_> {
                 self.add(group::LATENT, &out[mo..mo + mo * z]);
             }
             ["dynamics", "decoder_in"] => self.add(&group::decoder_stream(0), out),
-            ["dynamics", "decoder_blocks", _, "first"] => self.add(&group::decoder_first(idx(2).unwrap_or(0)), out),
-            ["dynamics", "decoder_blocks", _, "second"] => self.add(&group::decoder_stream(idx(2).unwrap_or(0)), out),
+            ["dynamics", "decoder_blocks", _, "first"] => {
+                self.add(&group::decoder_first(idx(2).unwrap_or(0)), out)
+            }
+            ["dynamics", "decoder_blocks", _, "second"] => {
+                self.add(&group::decoder_stream(idx(2).unwrap_or(0)), out)
+            }
             ["dynamics", "decoder_blocks", _, "norm"] => {
                 self.add(&group::decoder_stream(idx(2).unwrap_or(0) + 1), out)
             }
@@ -269,18 +274,29 @@ fn widen(lo: f32, hi: f32, margin: f32) -> (f32, f32) {
 }
 
 /// Runs the float model over `data` and measures every range the quantizer needs.
-pub fn calibrate(model: &FloatModel, data: &CalibrationData, opts: &CalibrationOptions) -> Result<Calibration, CalibrationError> {
+pub fn calibrate(
+    model: &FloatModel,
+    data: &CalibrationData,
+    opts: &CalibrationOptions,
+) -> Result<Calibration, CalibrationError> {
     let (d, a) = (model.obs_dim(), model.action_dim);
     let mut total = 0usize;
     for (i, ep) in data.episodes.iter().enumerate() {
         if ep.obs.len() % d != 0 || ep.actions.len() % a != 0 || ep.obs.len() / d != ep.actions.len() / a {
             return Err(CalibrationError::BadEpisode {
                 episode: i,
-                problem: format!("{} observation and {} action values do not form equal steps", ep.obs.len(), ep.actions.len()),
+                problem: format!(
+                    "{} observation and {} action values do not form equal steps",
+                    ep.obs.len(),
+                    ep.actions.len()
+                ),
             });
         }
         if let Some(p) = ep.obs.iter().chain(&ep.actions).position(|v| !v.is_finite()) {
-            return Err(CalibrationError::BadEpisode { episode: i, problem: format!("non-finite value at {p}") });
+            return Err(CalibrationError::BadEpisode {
+                episode: i,
+                problem: format!("non-finite value at {p}"),
+            });
         }
         total += ep.obs.len() / d;
     }
@@ -317,7 +333,12 @@ pub fn calibrate(model: &FloatModel, data: &CalibrationData, opts: &CalibrationO
         trusted_a_lo.push(l);
         trusted_a_hi.push(h);
     }
-    let trusted = TrustedRanges { obs_lo: trusted_o_lo, obs_hi: trusted_o_hi, act_lo: trusted_a_lo, act_hi: trusted_a_hi };
+    let trusted = TrustedRanges {
+        obs_lo: trusted_o_lo,
+        obs_hi: trusted_o_hi,
+        act_lo: trusted_a_lo,
+        act_hi: trusted_a_hi,
+    };
 
     let mut monitor_cfg = model.config;
     monitor_cfg.futures = opts.futures.max(1);
@@ -375,7 +396,20 @@ mod tests {
         let data = data(&model, 2, 30);
         let cal = calibrate(&model, &data, &CalibrationOptions::default()).unwrap();
         assert!(cal.imagined_ticks > 0);
-        for key in [group::LATENT, group::PRIOR_LOGITS, group::POLICY_MEANS, group::POLICY_LOGITS, "encoder.0", "prior.0", "decoder.stream.0", "decoder.stream.1", "decoder.blocks.0.first", "classifier.head.0", "classifier.head.1", "action.0"] {
+        for key in [
+            group::LATENT,
+            group::PRIOR_LOGITS,
+            group::POLICY_MEANS,
+            group::POLICY_LOGITS,
+            "encoder.0",
+            "prior.0",
+            "decoder.stream.0",
+            "decoder.stream.1",
+            "decoder.blocks.0.first",
+            "classifier.head.0",
+            "classifier.head.1",
+            "action.0",
+        ] {
             assert!(cal.stats.get(key).is_some_and(|s| s.count > 0 && s.abs_max > 0.0), "{key}");
         }
         for ep in &data.episodes {
@@ -391,9 +425,15 @@ mod tests {
     #[test]
     fn rejects_bad_data() {
         let model = FloatModel::random(&ModelDims::TINY, 11);
-        assert_eq!(calibrate(&model, &CalibrationData::default(), &CalibrationOptions::default()).unwrap_err(), CalibrationError::Empty);
+        assert_eq!(
+            calibrate(&model, &CalibrationData::default(), &CalibrationOptions::default()).unwrap_err(),
+            CalibrationError::Empty
+        );
         let mut d = data(&model, 1, 5);
         d.episodes[0].obs.pop();
-        assert!(matches!(calibrate(&model, &d, &CalibrationOptions::default()), Err(CalibrationError::BadEpisode { .. })));
+        assert!(matches!(
+            calibrate(&model, &d, &CalibrationOptions::default()),
+            Err(CalibrationError::BadEpisode { .. })
+        ));
     }
 }

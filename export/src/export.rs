@@ -8,7 +8,9 @@ use std::time::Instant;
 use foresight_core::bundle::{Bundle, LoadError};
 
 use crate::bank::{DemoBank, build_bank};
-use crate::calibrate::{Calibration, CalibrationData, CalibrationError, CalibrationOptions, RangeMethod, calibrate};
+use crate::calibrate::{
+    Calibration, CalibrationData, CalibrationError, CalibrationOptions, RangeMethod, calibrate,
+};
 use crate::float_model::FloatModel;
 use crate::parity::{ParityError, ParityOptions, ParityReport, parity};
 use crate::quantize::{AlignedBytes, QuantModel, QuantizeError, quantize};
@@ -110,10 +112,20 @@ impl fmt::Display for ExportReport {
             "bank {} of {} demo latents (k-center, covering radius {:.4}); latent scale {:.5}",
             self.bank_size, self.demo_latents, self.bank_radius, self.latent_scale
         )?;
-        writeln!(f, "calibration: {:?} over {} imagined ticks", self.range_method, self.imagined_calibration_ticks)?;
+        writeln!(
+            f,
+            "calibration: {:?} over {} imagined ticks",
+            self.range_method, self.imagined_calibration_ticks
+        )?;
         if self.parity.summary.ticks == 0 {
-            return write!(f, "time: calibrate {:.2} s, bank {:.2} s, quantize {:.2} s, validate {:.2} s\nparity: not run",
-                self.timings.calibrate_s, self.timings.bank_s, self.timings.quantize_s, self.timings.validate_s);
+            return write!(
+                f,
+                "time: calibrate {:.2} s, bank {:.2} s, quantize {:.2} s, validate {:.2} s\nparity: not run",
+                self.timings.calibrate_s,
+                self.timings.bank_s,
+                self.timings.quantize_s,
+                self.timings.validate_s
+            );
         }
         for (m, s) in &self.candidates {
             writeln!(
@@ -186,7 +198,10 @@ pub fn export(
     model.check()?;
     let e = model.latent_dim;
     if demo_latents.is_empty() || demo_latents.len() % e != 0 {
-        return Err(ExportError::Latents(format!("{} values are not a non-empty multiple of the latent width {e}", demo_latents.len())));
+        return Err(ExportError::Latents(format!(
+            "{} values are not a non-empty multiple of the latent width {e}",
+            demo_latents.len()
+        )));
     }
     if demo_latents.iter().any(|v| !v.is_finite()) {
         return Err(ExportError::Latents("non-finite value".into()));

@@ -466,7 +466,10 @@ impl FloatModel {
             f.check(&format!("classifier.forward[{i}]"), width)?;
             b.check(&format!("classifier.backward[{i}]"), width)?;
             if f.hidden != b.hidden {
-                return Err(shape_err("classifier", format!("layer {i}: forward and backward widths differ")));
+                return Err(shape_err(
+                    "classifier",
+                    format!("layer {i}: forward and backward widths differ"),
+                ));
             }
             width = 2 * f.hidden;
         }

@@ -28,7 +28,8 @@ impl TrustedRanges {
     /// Whether every component is finite and inside its range.
     pub fn admits(&self, obs: &[f32], act: &[f32]) -> bool {
         let inside = |x: &[f32], lo: &[f32], hi: &[f32]| {
-            x.len() == lo.len() && x.iter().zip(lo).zip(hi).all(|((v, l), h)| v.is_finite() && *v >= *l && *v <= *h)
+            x.len() == lo.len()
+                && x.iter().zip(lo).zip(hi).all(|((v, l), h)| v.is_finite() && *v >= *l && *v <= *h)
         };
         inside(obs, &self.obs_lo, &self.obs_hi) && inside(act, &self.act_lo, &self.act_hi)
     }
@@ -539,7 +540,13 @@ impl<'m> FloatMonitor<'m> {
     }
 
     /// One imagined future: its last latent `e_{t+l}` and the imagined pairs up to the look-ahead.
-    fn imagine(&self, tick: u64, f: u32, a_t: &[f32], rec: &mut dyn Recorder) -> (Vec<f32>, Vec<(Vec<f32>, Vec<f32>)>) {
+    fn imagine(
+        &self,
+        tick: u64,
+        f: u32,
+        a_t: &[f32],
+        rec: &mut dyn Recorder,
+    ) -> (Vec<f32>, Vec<(Vec<f32>, Vec<f32>)>) {
         let m = self.nets.model;
         let (e, hist) = (m.latent_dim, m.dynamics.history);
         let (z_dim, modes) = (m.dynamics.z_dim, m.dynamics.prior_modes);
@@ -547,8 +554,12 @@ impl<'m> FloatMonitor<'m> {
         let l = usize::from(self.config.horizon);
         let la = usize::from(self.config.classifier_lookahead);
         let seed = self.config.seed;
-        let mut window: Vec<f32> =
-            self.history.iter().skip(self.history.len() - hist).flat_map(|(e, _)| e.iter().copied()).collect();
+        let mut window: Vec<f32> = self
+            .history
+            .iter()
+            .skip(self.history.len() - hist)
+            .flat_map(|(e, _)| e.iter().copied())
+            .collect();
         let mut a_cond = a_t.to_vec();
         let mut pstate: Vec<LstmState> = m.policy.lstm.iter().map(|l| LstmState::zero(l.hidden)).collect();
         let mut imagined = Vec::with_capacity(la);
@@ -562,8 +573,7 @@ impl<'m> FloatMonitor<'m> {
             let mean = &head[modes + mode * z_dim..modes + (mode + 1) * z_dim];
             let std_raw = &head[modes + modes * z_dim + mode * z_dim..][..z_dim];
             let eps = draws::gaussians(seed, tick, f, k as u32, z_dim);
-            let z: Vec<f32> =
-                (0..z_dim).map(|i| mean[i] + (softplus(std_raw[i]) + 1e-4) * eps[i]).collect();
+            let z: Vec<f32> = (0..z_dim).map(|i| mean[i] + (softplus(std_raw[i]) + 1e-4) * eps[i]).collect();
             if rec.enabled() {
                 rec.record("dynamics.z", &[], &z);
             }
@@ -592,8 +602,7 @@ impl<'m> FloatMonitor<'m> {
     fn knn_distance(&self, latent: &[f32]) -> f32 {
         let e = self.nets.model.latent_dim;
         let q = l2_normalised(latent);
-        let mut d: Vec<f32> =
-            self.bank.chunks(e).map(|b| 2.0 - 2.0 * dot(b, &q)).collect();
+        let mut d: Vec<f32> = self.bank.chunks(e).map(|b| 2.0 - 2.0 * dot(b, &q)).collect();
         if d.is_empty() {
             return 2.0; // no bank: cosine 0 to everything, as the core's zero query
         }
@@ -637,10 +646,12 @@ mod tests {
         let model = FloatModel::random(&ModelDims::TINY, 3);
         let run = || {
             let mut mon = FloatMonitor::new(&model, small_config(&model));
-            (0..14).map(|t| {
-                let (o, a) = walk(&model, t);
-                mon.step(&o, &a)
-            }).collect::<Vec<_>>()
+            (0..14)
+                .map(|t| {
+                    let (o, a) = walk(&model, t);
+                    mon.step(&o, &a)
+                })
+                .collect::<Vec<_>>()
         };
         let v = run();
         let warm = model.dynamics.history.max(model.classifier.window - 5);
@@ -682,7 +693,14 @@ mod tests {
             let (o, a) = walk(&model, t);
             mon.step_recorded(&o, &a, &mut tr);
         }
-        for name in ["encoder.0", "encoder.1", "dynamics.prior_head", "dynamics.decoder_out", "policy.head", "classifier.head.1"] {
+        for name in [
+            "encoder.0",
+            "encoder.1",
+            "dynamics.prior_head",
+            "dynamics.decoder_out",
+            "policy.head",
+            "classifier.head.1",
+        ] {
             assert!(tr.layers.get(name).is_some_and(|e| e.applications() > 0), "{name}");
         }
         // 8 futures x 10 steps of the decoder on the one scored tick.

@@ -54,23 +54,35 @@ impl std::error::Error for InspectError {}
 /// A sentence for each load error.
 pub fn describe(e: &LoadError) -> String {
     match *e {
-        LoadError::Truncated { needed, found } => format!("truncated: needs at least {needed} bytes, file has {found}"),
+        LoadError::Truncated { needed, found } => {
+            format!("truncated: needs at least {needed} bytes, file has {found}")
+        }
         LoadError::BadMagic => "not a Foresight bundle (bad magic, expected \"FSGT\")".into(),
-        LoadError::HeaderTooLong { len } => format!("header length {len} exceeds the maximum {MAX_HEADER_LEN}"),
+        LoadError::HeaderTooLong { len } => {
+            format!("header length {len} exceeds the maximum {MAX_HEADER_LEN}")
+        }
         LoadError::HeaderCrc { stored, computed } => {
             format!("checksum FAILED: header CRC32 stored {stored:#010x}, computed {computed:#010x}")
         }
-        LoadError::Version { found, expected } => format!("format version {found}, this build reads version {expected}"),
+        LoadError::Version { found, expected } => {
+            format!("format version {found}, this build reads version {expected}")
+        }
         LoadError::HeaderDecode => "header does not decode".into(),
         LoadError::Padding => "non-zero padding between header and payload".into(),
-        LoadError::TrailingBytes { expected, found } => format!("{found} bytes, but the bundle ends at {expected}"),
+        LoadError::TrailingBytes { expected, found } => {
+            format!("{found} bytes, but the bundle ends at {expected}")
+        }
         LoadError::Misaligned { offset } => format!("buffer misaligned by {offset} bytes (needs 16)"),
         LoadError::PayloadCrc { stored, computed } => {
             format!("checksum FAILED: payload CRC32 stored {stored:#010x}, computed {computed:#010x}")
         }
         LoadError::Archive => "checksum ok; validation FAILED: the payload is not a valid archive".into(),
         LoadError::Invalid { part, index, problem } => {
-            format!("checksum ok; validation FAILED: {} [{index}]: {}", part_name(part), problem_text(problem))
+            format!(
+                "checksum ok; validation FAILED: {} [{index}]: {}",
+                part_name(part),
+                problem_text(problem)
+            )
         }
     }
 }
@@ -102,8 +114,18 @@ fn header_line(h: &Header) -> String {
     let d = &h.dims;
     format!(
         "version {}, D={} A={} E={} H={} Z={} M={} Mp={} W={}, bank {}, payload {} bytes (crc {:#010x})",
-        h.format_version, d.obs, d.action, d.latent, d.history, d.z, d.prior_modes, d.policy_modes, d.classifier_window,
-        h.bank_size, h.payload_len, h.payload_crc
+        h.format_version,
+        d.obs,
+        d.action,
+        d.latent,
+        d.history,
+        d.z,
+        d.prior_modes,
+        d.policy_modes,
+        d.classifier_window,
+        h.bank_size,
+        h.payload_len,
+        h.payload_crc
     )
 }
 
@@ -175,11 +197,14 @@ pub fn inspect(bytes: &[u8]) -> Result<InspectReport, InspectError> {
     let norms: usize = dy.decoder_blocks.iter().map(|b| 2 * b.norm.dim.to_native() as usize).sum();
     let bank = h.bank_size as usize;
     let e = h.dims.latent as usize;
-    let parameters = layers.iter().map(|l| l.in_dim * l.out_dim + l.out_dim).sum::<usize>() + norms + bank * e;
+    let parameters =
+        layers.iter().map(|l| l.in_dim * l.out_dim + l.out_dim).sum::<usize>() + norms + bank * e;
 
     // MACs per tick.
     let sh = b.shape();
-    let macs = |name: &str| layers.iter().filter(|l| l.name.starts_with(name)).map(|l| (l.in_dim * l.out_dim) as u64).sum::<u64>();
+    let macs = |name: &str| {
+        layers.iter().filter(|l| l.name.starts_with(name)).map(|l| (l.in_dim * l.out_dim) as u64).sum::<u64>()
+    };
     let (n, l, la) = (sh.futures as u64, sh.horizon as u64, sh.lookahead as u64);
     let dynamics = macs("dynamics.");
     let policy = macs("policy.");
@@ -216,8 +241,16 @@ impl fmt::Display for InspectReport {
         writeln!(
             f,
             "monitor     N={} l={} alpha={} beta={} K={} P={} knn_k={} smoothing={} lookahead={} seed={:#x}",
-            c.futures, c.horizon, c.ood_threshold, c.failure_threshold, c.gate_count, c.gate_window, c.knn_k,
-            c.ood_smoothing, c.classifier_lookahead, c.seed
+            c.futures,
+            c.horizon,
+            c.ood_threshold,
+            c.failure_threshold,
+            c.gate_count,
+            c.gate_window,
+            c.knn_k,
+            c.ood_smoothing,
+            c.classifier_lookahead,
+            c.seed
         )?;
         let keys: Vec<String> = self.obs_keys.iter().map(|(n, w)| format!("{n}[{w}]")).collect();
         writeln!(f, "obs keys    {}", keys.join(", "))?;

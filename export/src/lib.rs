@@ -19,7 +19,9 @@ pub mod quantize;
 pub mod write;
 
 pub use bank::{DemoBank, build_bank};
-pub use calibrate::{Calibration, CalibrationData, CalibrationEpisode, CalibrationOptions, RangeMethod, calibrate};
+pub use calibrate::{
+    Calibration, CalibrationData, CalibrationEpisode, CalibrationOptions, RangeMethod, calibrate,
+};
 pub use export::{ExportError, ExportOptions, ExportOutput, ExportReport, export};
 pub use float_model::{FloatModel, ModelDims};
 pub use float_monitor::{FloatMonitor, FloatMonitorConfig, FloatStatus, FloatVerdict, TrustedRanges};

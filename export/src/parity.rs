@@ -22,7 +22,9 @@ use foresight_core::monitor::{Monitor, Reason, Verdict};
 use crate::bank::DemoBank;
 use crate::calibrate::CalibrationData;
 use crate::float_model::FloatModel;
-use crate::float_monitor::{FloatMonitor, FloatMonitorConfig, FloatStatus, FloatVerdict, Trace, TraceEntry, TrustedRanges};
+use crate::float_monitor::{
+    FloatMonitor, FloatMonitorConfig, FloatStatus, FloatVerdict, Trace, TraceEntry, TrustedRanges,
+};
 use crate::quantize::QuantModel;
 
 /// The issue-3 targets.
@@ -146,13 +148,22 @@ fn sampled(entry: &TraceEntry, max: usize) -> impl Iterator<Item = (&[f32], &[f3
     let n = entry.applications();
     let step = n.div_ceil(max.max(1)).max(1);
     (0..n).step_by(step).map(move |k| {
-        let x = if entry.in_width > 0 { &entry.input[k * entry.in_width..(k + 1) * entry.in_width] } else { &[][..] };
+        let x = if entry.in_width > 0 {
+            &entry.input[k * entry.in_width..(k + 1) * entry.in_width]
+        } else {
+            &[][..]
+        };
         (x, &entry.output[k * entry.out_width..(k + 1) * entry.out_width])
     })
 }
 
 /// Per-layer isolated errors from a float trace.
-pub fn layer_errors(model: &FloatModel, q: &QuantModel, trace: &Trace, max_applications: usize) -> Vec<LayerError> {
+pub fn layer_errors(
+    model: &FloatModel,
+    q: &QuantModel,
+    trace: &Trace,
+    max_applications: usize,
+) -> Vec<LayerError> {
     let mut out = Vec::new();
     let (pm, a) = (model.policy.modes, model.action_dim);
     for (name, layer) in q.dense_layers() {
@@ -191,7 +202,8 @@ pub fn layer_errors(model: &FloatModel, q: &QuantModel, trace: &Trace, max_appli
         let (mut max, mut sum, mut n, mut fmax) = (0.0f32, 0.0f64, 0usize, 0.0f32);
         let p = b.norm.params();
         for (x, y) in sampled(entry, max_applications) {
-            let xi: Vec<i16> = x.iter().map(|v| (v / b.norm.in_scale).round().clamp(-256.0, 256.0) as i16).collect();
+            let xi: Vec<i16> =
+                x.iter().map(|v| (v / b.norm.in_scale).round().clamp(-256.0, 256.0) as i16).collect();
             let mut yq = vec![0i8; b.norm.dim];
             kernels::layer_norm_s16(&p, &xi, 1, &mut yq);
             for (u, v) in yq.iter().zip(y) {
@@ -236,7 +248,11 @@ pub fn parity(
     let b = Bundle::load(bundle).map_err(ParityError::Load)?;
     let mut scratch = vec![0u8; Monitor::scratch_bytes(&b)];
     let mut core = Monitor::new(&b, &mut scratch).map_err(ParityError::Monitor)?;
-    let cfg = FloatMonitorConfig { monitor: *b.config(), bank: bank.vectors.clone(), trusted: Some(trusted.clone()) };
+    let cfg = FloatMonitorConfig {
+        monitor: *b.config(),
+        bank: bank.vectors.clone(),
+        trusted: Some(trusted.clone()),
+    };
     let mut float = FloatMonitor::new(model, cfg);
     let (d, a) = (model.obs_dim(), model.action_dim);
 
@@ -252,7 +268,11 @@ pub fn parity(
                 break 'episodes;
             }
             let t0 = std::time::Instant::now();
-            let fv = if traced < opts.trace_ticks { float.step_recorded(o, act, &mut trace) } else { float.step(o, act) };
+            let fv = if traced < opts.trace_ticks {
+                float.step_recorded(o, act, &mut trace)
+            } else {
+                float.step(o, act)
+            };
             let t1 = std::time::Instant::now();
             let cv = core.step(o, act);
             t_core += t1.elapsed();
@@ -290,15 +310,21 @@ pub fn parity(
     s.ood_flag_agreement = frac(ood_agree, s.scored_ticks);
     s.failure_tick_agreement = frac(fail_agree, s.scored_ticks);
     s.alarm_iou = frac(inter, union);
-    let scored = || ticks.iter().filter(|(_, _, f, c)| f.status == FloatStatus::Scored && float_reason_matches(f, c));
-    (s.ood_max_abs_error, s.ood_mean_abs_error, _) = stats(scored().map(|(_, _, f, c)| (f.ood_score, c.ood_score)));
+    let scored =
+        || ticks.iter().filter(|(_, _, f, c)| f.status == FloatStatus::Scored && float_reason_matches(f, c));
+    (s.ood_max_abs_error, s.ood_mean_abs_error, _) =
+        stats(scored().map(|(_, _, f, c)| (f.ood_score, c.ood_score)));
     (s.failure_max_abs_error, s.failure_mean_abs_error, _) =
         stats(scored().map(|(_, _, f, c)| (f.failure_score, c.failure_score)));
     let nsc = scored().count().max(1) as f64;
-    s.ood_mean_signed_error = (scored().map(|(_, _, f, c)| f64::from(c.ood_score - f.ood_score)).sum::<f64>() / nsc) as f32;
+    s.ood_mean_signed_error =
+        (scored().map(|(_, _, f, c)| f64::from(c.ood_score - f.ood_score)).sum::<f64>() / nsc) as f32;
     s.float_ood_mean = (scored().map(|(_, _, f, _)| f64::from(f.ood_score)).sum::<f64>() / nsc) as f32;
-    s.float_failure_mean = (scored().map(|(_, _, f, _)| f64::from(f.failure_score)).sum::<f64>() / nsc) as f32;
-    let per_s = |d: std::time::Duration| if d.as_secs_f64() > 0.0 { ticks.len() as f64 / d.as_secs_f64() } else { 0.0 };
+    s.float_failure_mean =
+        (scored().map(|(_, _, f, _)| f64::from(f.failure_score)).sum::<f64>() / nsc) as f32;
+    let per_s = |d: std::time::Duration| {
+        if d.as_secs_f64() > 0.0 { ticks.len() as f64 / d.as_secs_f64() } else { 0.0 }
+    };
     s.int8_ticks_per_s = per_s(t_core);
     s.float_ticks_per_s = per_s(t_float);
 
@@ -324,7 +350,11 @@ pub fn parity(
 impl fmt::Display for ParitySummary {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let ok = |v: f64, t: f64| if v >= t { "ok" } else { "MISSED" };
-        writeln!(f, "ticks compared          {} ({} scored, {} status mismatches)", self.ticks, self.scored_ticks, self.status_mismatches)?;
+        writeln!(
+            f,
+            "ticks compared          {} ({} scored, {} status mismatches)",
+            self.ticks, self.scored_ticks, self.status_mismatches
+        )?;
         writeln!(
             f,
             "verdict agreement       {:.4}  (target >= {TARGET_VERDICT_AGREEMENT}: {})",
@@ -339,7 +369,11 @@ impl fmt::Display for ParitySummary {
             self.float_alarm_ticks,
             self.int8_alarm_ticks
         )?;
-        writeln!(f, "OOD flag agreement      {:.4}   failure-tick agreement {:.4}", self.ood_flag_agreement, self.failure_tick_agreement)?;
+        writeln!(
+            f,
+            "OOD flag agreement      {:.4}   failure-tick agreement {:.4}",
+            self.ood_flag_agreement, self.failure_tick_agreement
+        )?;
         writeln!(
             f,
             "OOD score error         max {:.5}  mean {:.5}  signed mean {:+.5}  (float score mean {:.5})",
@@ -350,7 +384,11 @@ impl fmt::Display for ParitySummary {
             "failure score error     max {:.5}  mean {:.5}  (float score mean {:.5})",
             self.failure_max_abs_error, self.failure_mean_abs_error, self.float_failure_mean
         )?;
-        write!(f, "speed                   int8 {:.1} ticks/s, float {:.1} ticks/s", self.int8_ticks_per_s, self.float_ticks_per_s)
+        write!(
+            f,
+            "speed                   int8 {:.1} ticks/s, float {:.1} ticks/s",
+            self.int8_ticks_per_s, self.float_ticks_per_s
+        )
     }
 }
 
@@ -359,7 +397,11 @@ impl fmt::Display for ParityReport {
         writeln!(f, "Parity: float reference monitor vs int8 core")?;
         writeln!(f, "{}", self.summary)?;
         writeln!(f, "per layer (isolated: float input -> int8 kernel -> dequantized, vs float output)")?;
-        writeln!(f, "  {:<36} {:>6} {:>10} {:>10} {:>10} {:>9}", "layer", "apps", "max err", "mean err", "max |y|", "step")?;
+        writeln!(
+            f,
+            "  {:<36} {:>6} {:>10} {:>10} {:>10} {:>9}",
+            "layer", "apps", "max err", "mean err", "max |y|", "step"
+        )?;
         for l in &self.layers {
             writeln!(
                 f,

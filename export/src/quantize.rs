@@ -157,8 +157,10 @@ pub fn quantize_dense(
     let mut shift = vec![0i8; out_dim];
     for o in 0..out_dim {
         let row = &w[o * in_dim..(o + 1) * in_dim];
-        let folded: Vec<f64> = row.iter().zip(in_scales).map(|(w, s)| f64::from(*w) * f64::from(*s)).collect();
-        let b_f = f64::from(b[o]) + row.iter().zip(offsets).map(|(w, c)| f64::from(*w) * f64::from(*c)).sum::<f64>();
+        let folded: Vec<f64> =
+            row.iter().zip(in_scales).map(|(w, s)| f64::from(*w) * f64::from(*s)).collect();
+        let b_f = f64::from(b[o])
+            + row.iter().zip(offsets).map(|(w, c)| f64::from(*w) * f64::from(*c)).sum::<f64>();
         let max = folded.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         // An all-zero row still needs a positive step: take the one that represents the bias.
         let t = if max > 0.0 { max / 127.0 } else { (b_f.abs() / 1e6).max(1e-12) };
@@ -190,7 +192,16 @@ pub fn quantize_dense(
 }
 
 fn quantize_linear(l: &Linear, in_scales: &[f32], out_scale: f32, relu: bool) -> QDense {
-    quantize_dense(&l.weight, &l.bias, l.in_dim, l.out_dim, in_scales, None, &vec![out_scale; l.out_dim], relu)
+    quantize_dense(
+        &l.weight,
+        &l.bias,
+        l.in_dim,
+        l.out_dim,
+        in_scales,
+        None,
+        &vec![out_scale; l.out_dim],
+        relu,
+    )
 }
 
 /// An LSTM layer as one gate dense over `[x, h]`, outputs at `GATE_SCALE`.
@@ -330,7 +341,12 @@ pub fn quantize(model: &FloatModel, cal: &Calibration, bank: &DemoBank) -> Resul
     for dim in 0..a {
         let inv_scale = 127.0 / cal.action_range(dim);
         act_scales.push(1.0 / inv_scale);
-        action.push(format::InputQuant { centre: 0.0, inv_scale, lo: cal.trusted.act_lo[dim], hi: cal.trusted.act_hi[dim] });
+        action.push(format::InputQuant {
+            centre: 0.0,
+            inv_scale,
+            lo: cal.trusted.act_lo[dim],
+            hi: cal.trusted.act_hi[dim],
+        });
     }
     let latent_scale = s(group::LATENT, 1.0);
 
@@ -342,7 +358,16 @@ pub fn quantize(model: &FloatModel, cal: &Calibration, bank: &DemoBank) -> Resul
         let last = i + 1 == n_enc;
         let out = if last { latent_scale } else { s(&group::encoder_hidden(i), 1.0) };
         let q = if i == 0 {
-            quantize_dense(&l.weight, &l.bias, l.in_dim, l.out_dim, &in_scales, Some(&obs_offsets), &vec![out; l.out_dim], !last)
+            quantize_dense(
+                &l.weight,
+                &l.bias,
+                l.in_dim,
+                l.out_dim,
+                &in_scales,
+                Some(&obs_offsets),
+                &vec![out; l.out_dim],
+                !last,
+            )
         } else {
             quantize_linear(l, &in_scales, out, !last)
         };
@@ -367,7 +392,8 @@ pub fn quantize(model: &FloatModel, cal: &Calibration, bank: &DemoBank) -> Resul
     head_scales.extend(std::iter::repeat_n(latent_scale, modes * z));
     head_scales.extend(std::iter::repeat_n(STD_RAW_SCALE as f32, modes * z));
     let ph = &dy.prior_head;
-    let prior_head = quantize_dense(&ph.weight, &ph.bias, ph.in_dim, ph.out_dim, &in_scales, None, &head_scales, false);
+    let prior_head =
+        quantize_dense(&ph.weight, &ph.bias, ph.in_dim, ph.out_dim, &in_scales, None, &head_scales, false);
     let prior_mode_table = kernels::mode_weight_table(f64::from(prior_logit_scale)).to_vec();
     let (z_multiplier, z_shift) = requant_params(STD_EPS_SCALE / f64::from(latent_scale));
 
@@ -381,12 +407,30 @@ pub fn quantize(model: &FloatModel, cal: &Calibration, bank: &DemoBank) -> Resul
         let second = quantize_linear(&b.second, &vec![mid; b.second.in_dim], stream[i], true);
         let n = b.norm.dim;
         let (mut m, mut sh, mut bias) = (vec![0i32; n], vec![0i8; n], vec![0i32; n]);
-        let eps_term = kernels::layer_norm_fold(&b.norm.gamma, &b.norm.beta, b.norm.eps, stream[i], stream[i + 1], &mut m, &mut sh, &mut bias)
-            .ok_or(QuantizeError::LayerNorm(i))?;
-        let norm = QLayerNorm { dim: n, eps_term, multiplier: m, shift: sh, bias, in_scale: stream[i], out_scale: stream[i + 1] };
+        let eps_term = kernels::layer_norm_fold(
+            &b.norm.gamma,
+            &b.norm.beta,
+            b.norm.eps,
+            stream[i],
+            stream[i + 1],
+            &mut m,
+            &mut sh,
+            &mut bias,
+        )
+        .ok_or(QuantizeError::LayerNorm(i))?;
+        let norm = QLayerNorm {
+            dim: n,
+            eps_term,
+            multiplier: m,
+            shift: sh,
+            bias,
+            in_scale: stream[i],
+            out_scale: stream[i + 1],
+        };
         decoder_blocks.push(QBlock { first, second, norm });
     }
-    let decoder_out = quantize_linear(&dy.decoder_out, &vec![stream[nb]; dy.decoder_out.in_dim], latent_scale, false);
+    let decoder_out =
+        quantize_linear(&dy.decoder_out, &vec![stream[nb]; dy.decoder_out.in_dim], latent_scale, false);
 
     // Policy.
     let p = &model.policy;
@@ -402,7 +446,8 @@ pub fn quantize(model: &FloatModel, cal: &Calibration, bank: &DemoBank) -> Resul
     // Keep the rows [means (Mp A) | logits (Mp)]; the trained `scales_raw` rows are not needed.
     let hd = &p.head;
     let rows: Vec<usize> = (0..pm * a).chain(2 * pm * a..2 * pm * a + pm).collect();
-    let w: Vec<f32> = rows.iter().flat_map(|&r| hd.weight[r * hd.in_dim..(r + 1) * hd.in_dim].iter().copied()).collect();
+    let w: Vec<f32> =
+        rows.iter().flat_map(|&r| hd.weight[r * hd.in_dim..(r + 1) * hd.in_dim].iter().copied()).collect();
     let b: Vec<f32> = rows.iter().map(|&r| hd.bias[r]).collect();
     let mut out_scales = vec![policy_mean_scale; pm * a];
     out_scales.extend(std::iter::repeat_n(policy_logit_scale, pm));
@@ -418,7 +463,8 @@ pub fn quantize(model: &FloatModel, cal: &Calibration, bank: &DemoBank) -> Resul
 
     // Classifier.
     let c = &model.classifier;
-    let mut x_scales: Vec<f32> = std::iter::repeat_n(latent_scale, e).chain(act_scales.iter().copied()).collect();
+    let mut x_scales: Vec<f32> =
+        std::iter::repeat_n(latent_scale, e).chain(act_scales.iter().copied()).collect();
     let (mut classifier_forward, mut classifier_backward) = (Vec::new(), Vec::new());
     for (f, b) in c.forward.iter().zip(&c.backward) {
         classifier_forward.push(quantize_lstm(f, &x_scales));
@@ -506,7 +552,8 @@ pub fn quantize(model: &FloatModel, cal: &Calibration, bank: &DemoBank) -> Resul
 impl QuantModel {
     /// The rkyv payload (the core's `format::Model`).
     pub fn payload(&self) -> Result<rkyv::util::AlignedVec, QuantizeError> {
-        let keys: Vec<format::ObsKey<'_>> = self.obs_keys.iter().map(|(n, w)| format::ObsKey { name: n, width: *w }).collect();
+        let keys: Vec<format::ObsKey<'_>> =
+            self.obs_keys.iter().map(|(n, w)| format::ObsKey { name: n, width: *w }).collect();
         let enc: Vec<format::Dense<'_>> = self.encoder.iter().map(QDense::view).collect();
         let prior: Vec<format::Dense<'_>> = self.prior.iter().map(QDense::view).collect();
         let blocks: Vec<format::ResidualBlock<'_>> = self
@@ -657,7 +704,10 @@ mod tests {
     fn requant_params_always_valid() {
         for r in [0.0, -1.0, f64::NAN, 1e-20, 1e-3, 1.0, 1e12] {
             let (m, s) = requant_params(r);
-            assert!(m >= kernels::MULTIPLIER_MIN && (kernels::SHIFT_MIN..=kernels::SHIFT_MAX).contains(&s), "{r}");
+            assert!(
+                m >= kernels::MULTIPLIER_MIN && (kernels::SHIFT_MIN..=kernels::SHIFT_MAX).contains(&s),
+                "{r}"
+            );
         }
     }
 }

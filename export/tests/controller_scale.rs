@@ -31,14 +31,21 @@ fn controller_scale_bundle_is_at_most_30_percent_of_f32() {
     let data = common::random_walks(&model, 1, 12, 2);
     let demo = random_latents(4096, model.latent_dim, 3);
     let opts = ExportOptions {
-        calibration: CalibrationOptions { futures: 1, max_imagined_ticks: 1, ..CalibrationOptions::default() },
+        calibration: CalibrationOptions {
+            futures: 1,
+            max_imagined_ticks: 1,
+            ..CalibrationOptions::default()
+        },
         parity: None,
         ..ExportOptions::default()
     };
     let out = export(&model, &data, &demo, &opts).unwrap();
     let r = &out.report;
     let ratio = r.bundle_bytes as f64 / r.float_bytes as f64;
-    println!("controller scale: bundle {} bytes, f32 weights + bank {} bytes, ratio {:.4}", r.bundle_bytes, r.float_bytes, ratio);
+    println!(
+        "controller scale: bundle {} bytes, f32 weights + bank {} bytes, ratio {:.4}",
+        r.bundle_bytes, r.float_bytes, ratio
+    );
     assert_eq!(r.bank_size, 4096);
     assert!(ratio <= 0.30, "bundle is {:.1} % of the f32 weights", 100.0 * ratio);
 }
@@ -58,8 +65,15 @@ fn controller_scale_export_time() {
     if std::env::var_os("CONTROLLER_PARITY").is_none() {
         return; // the 40-tick N = 200 parity run takes minutes
     }
-    let opts = ExportOptions { parity: Some(ParityOptions { max_ticks: 40, ..ParityOptions::default() }), ..ExportOptions::default() };
+    let opts = ExportOptions {
+        parity: Some(ParityOptions { max_ticks: 40, ..ParityOptions::default() }),
+        ..ExportOptions::default()
+    };
     let t = Instant::now();
     let out = export(&model, &data, &demo, &opts).unwrap();
-    println!("export with a 40-tick parity run (N = 200): {:.2} s\n{}", t.elapsed().as_secs_f64(), out.report);
+    println!(
+        "export with a 40-tick parity run (N = 200): {:.2} s\n{}",
+        t.elapsed().as_secs_f64(),
+        out.report
+    );
 }

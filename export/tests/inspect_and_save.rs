@@ -13,7 +13,11 @@ fn small_export(parity: bool) -> foresight_export::ExportOutput {
     let demo = common::latents(&model, &data);
     let opts = ExportOptions {
         bank_size: 16,
-        calibration: foresight_export::CalibrationOptions { futures: 2, max_imagined_ticks: 8, ..Default::default() },
+        calibration: foresight_export::CalibrationOptions {
+            futures: 2,
+            max_imagined_ticks: 8,
+            ..Default::default()
+        },
         parity: parity.then_some(ParityOptions { max_ticks: 20, ..ParityOptions::default() }),
         ..ExportOptions::default()
     };

@@ -25,7 +25,8 @@ fn build_small_bundle() -> (Vec<u8>, Vec<Vec<f32>>, Vec<Vec<f32>>) {
     model.config.futures = 4;
     let data = common::random_walks(&model, 1, 30, 9);
     let demo = common::latents(&model, &data);
-    let calibration = foresight_export::CalibrationOptions { futures: 2, max_imagined_ticks: 8, ..Default::default() };
+    let calibration =
+        foresight_export::CalibrationOptions { futures: 2, max_imagined_ticks: 8, ..Default::default() };
     let opts = ExportOptions { bank_size: 16, parity: None, calibration, ..ExportOptions::default() };
     let out = export(&model, &data, &demo, &opts).unwrap();
     let ep = &data.episodes[0];

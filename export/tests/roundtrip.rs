@@ -8,7 +8,9 @@
 
 mod common;
 
-use foresight_export::{ExportOptions, ExportReport, ModelDims, ParityOptions, RangeMethod, build_bank, export};
+use foresight_export::{
+    ExportOptions, ExportReport, ModelDims, ParityOptions, RangeMethod, build_bank, export,
+};
 
 pub const MID: ModelDims = ModelDims {
     obs_dim: 16,
@@ -31,7 +33,13 @@ pub const MID: ModelDims = ModelDims {
     classifier_window: 10,
 };
 
-pub fn run(dims: &ModelDims, futures: u16, episodes: usize, steps: usize, methods: Vec<RangeMethod>) -> ExportReport {
+pub fn run(
+    dims: &ModelDims,
+    futures: u16,
+    episodes: usize,
+    steps: usize,
+    methods: Vec<RangeMethod>,
+) -> ExportReport {
     let mut model = common::exercised_model(dims, 21);
     model.config.futures = futures;
     let data = common::random_walks(&model, episodes, steps, 5);
@@ -82,7 +90,12 @@ fn mid_model_round_trip_meets_parity_targets() {
 #[test]
 #[ignore = "release-mode measurement"]
 fn calibration_method_by_measurement() {
-    let methods = vec![RangeMethod::MinMax, RangeMethod::Percentile(99.99), RangeMethod::Percentile(99.9), RangeMethod::Percentile(99.0)];
+    let methods = vec![
+        RangeMethod::MinMax,
+        RangeMethod::Percentile(99.99),
+        RangeMethod::Percentile(99.9),
+        RangeMethod::Percentile(99.0),
+    ];
     let n_mid: u16 = std::env::var("MID_FUTURES").ok().and_then(|v| v.parse().ok()).unwrap_or(16);
     for (name, dims, n) in [("TINY", ModelDims::TINY, 32), ("MID", MID, n_mid)] {
         if std::env::var("ONLY").is_ok_and(|o| o != name) {
@@ -93,8 +106,14 @@ fn calibration_method_by_measurement() {
         for (m, s) in &r.candidates {
             println!(
                 "{name} {m:?}: agreement {:.4} IOU {:.4} ood-flag {:.4} fail-flag {:.4} OOD err mean {:.5} max {:.5} failure err mean {:.5} max {:.5}",
-                s.verdict_agreement, s.alarm_iou, s.ood_flag_agreement, s.failure_tick_agreement,
-                s.ood_mean_abs_error, s.ood_max_abs_error, s.failure_mean_abs_error, s.failure_max_abs_error
+                s.verdict_agreement,
+                s.alarm_iou,
+                s.ood_flag_agreement,
+                s.failure_tick_agreement,
+                s.ood_mean_abs_error,
+                s.ood_max_abs_error,
+                s.failure_mean_abs_error,
+                s.failure_max_abs_error
             );
         }
     }
@@ -116,8 +135,14 @@ fn mode_pick_divergence() {
         let s = &r.parity.summary;
         println!(
             "MID modes {}/{}: agreement {:.4} IOU {:.4} ood-flag {:.4} fail-flag {:.4} OOD err {:.5} failure err {:.5}",
-            dims.prior_modes, dims.policy_modes, s.verdict_agreement, s.alarm_iou, s.ood_flag_agreement,
-            s.failure_tick_agreement, s.ood_mean_abs_error, s.failure_mean_abs_error
+            dims.prior_modes,
+            dims.policy_modes,
+            s.verdict_agreement,
+            s.alarm_iou,
+            s.ood_flag_agreement,
+            s.failure_tick_agreement,
+            s.ood_mean_abs_error,
+            s.failure_mean_abs_error
         );
     }
 }

@@ -189,8 +189,7 @@ mod tests {
         let classes = classes_from_action_modes(&modes);
         let labels = intv_labels_from_classes(&modes, &classes);
         assert_eq!(labels, intv_labels(&modes));
-        let back: Vec<_> =
-            labels.iter().map(|&l| class_of_intv_label(l as i64).unwrap()).collect();
+        let back: Vec<_> = labels.iter().map(|&l| class_of_intv_label(l as i64).unwrap()).collect();
         assert_eq!(back, classes);
     }
 

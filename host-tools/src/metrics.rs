@@ -99,15 +99,13 @@ impl EpisodeShadow {
     /// Human failure steps are the pre-intervention steps of `classes`; interventions are the
     /// starts derived from `action_modes`. Panics if `predicted.len() != episode.len()`.
     pub fn of_episode(episode: &Episode, predicted: &[bool]) -> Self {
-        let human: Vec<bool> =
-            episode.classes.iter().map(|&c| c == StepClass::PreIntervention).collect();
+        let human: Vec<bool> = episode.classes.iter().map(|&c| c == StepClass::PreIntervention).collect();
         Self::new(predicted, &human, &labels::intervention_starts(&episode.action_modes))
     }
 
     /// From flags and intervention starts directly.
     pub fn new(predicted: &[bool], human_failure: &[bool], interventions: &[usize]) -> Self {
-        let steps: Vec<usize> =
-            predicted.iter().enumerate().filter(|(_, p)| **p).map(|(t, _)| t).collect();
+        let steps: Vec<usize> = predicted.iter().enumerate().filter(|(_, p)| **p).map(|(t, _)| t).collect();
         EpisodeShadow {
             iou: iou_counts(predicted, human_failure),
             dci_distances: dci_distances(predicted.len(), interventions, &steps),
@@ -148,8 +146,7 @@ impl ShadowReport {
         let (dci, dci_episodes) = mean(episodes.iter().filter_map(|e| e.dci()));
         let inter: usize = episodes.iter().map(|e| e.iou.intersection).sum();
         let union: usize = episodes.iter().map(|e| e.iou.union).sum();
-        let (dci_pooled, _) =
-            mean(episodes.iter().flat_map(|e| e.dci_distances.iter().map(|&d| d as f64)));
+        let (dci_pooled, _) = mean(episodes.iter().flat_map(|e| e.dci_distances.iter().map(|&d| d as f64)));
         ShadowReport {
             iou,
             iou_pooled: (union > 0).then(|| inter as f64 / union as f64),
@@ -189,13 +186,8 @@ pub struct RoundStats {
 
 impl RoundStats {
     pub fn of_episodes<'a>(episodes: impl IntoIterator<Item = &'a Episode>) -> Self {
-        let mut s = RoundStats {
-            episodes: 0,
-            successes: 0,
-            human_steps: 0,
-            total_steps: 0,
-            interventions: 0,
-        };
+        let mut s =
+            RoundStats { episodes: 0, successes: 0, human_steps: 0, total_steps: 0, interventions: 0 };
         for e in episodes {
             s.episodes += 1;
             s.successes += e.success as usize;

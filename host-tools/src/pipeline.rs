@@ -22,7 +22,11 @@ use crate::train::{self, TrainConfig, TrainOptions};
 
 /// Calibration data and demo latents from a training dataset, then the bundle and its parity
 /// report. Demo episodes (every step `action_modes == -1`) form the OOD bank.
-pub fn export_from_dataset(model: &FloatModel, data: &Dataset, options: &ExportOptions) -> Result<ExportOutput> {
+pub fn export_from_dataset(
+    model: &FloatModel,
+    data: &Dataset,
+    options: &ExportOptions,
+) -> Result<ExportOutput> {
     let calibration = CalibrationData {
         episodes: data
             .episodes
@@ -229,11 +233,18 @@ pub fn run_demo(out: &Path, plan: &DemoPlan) -> Result<String> {
         held_out.episodes.iter().map(|e| crate::labels::intervention_starts(&e.action_modes).len()).sum();
 
     stage("training encoder + dynamics + policy, then the classifier", t0);
-    let opts = TrainOptions { progress: true, checkpoint_dir: Some(out.join("model").join("checkpoints")), ..Default::default() };
+    let opts = TrainOptions {
+        progress: true,
+        checkpoint_dir: Some(out.join("model").join("checkpoints")),
+        ..Default::default()
+    };
     let trained = train::train_with(&train_data, &plan.train, &opts)?;
     let model_path = out.join("model").join("model.json");
     shadow::write_text(&model_path, &serde_json::to_string(&trained.model)?)?;
-    shadow::write_text(&out.join("model").join("train_report.json"), &serde_json::to_string_pretty(&trained.report)?)?;
+    shadow::write_text(
+        &out.join("model").join("train_report.json"),
+        &serde_json::to_string_pretty(&trained.report)?,
+    )?;
 
     stage("exporting the int8 bundle (calibration, demo bank, parity)", t0);
     let exported = export_from_dataset(&trained.model, &train_data, &plan.export)?;
@@ -325,7 +336,12 @@ pub fn run_demo(out: &Path, plan: &DemoPlan) -> Result<String> {
         "export parity (calibration episodes, {} ticks): verdict agreement {:.4}, alarm IOU {:.4}",
         p.ticks, p.verdict_agreement, p.alarm_iou
     );
-    let _ = writeln!(report, "\nshadowing, all {} held-out episodes (int8 core, {:.1} ms/tick):", held_out.episodes.len(), 1e3 * int8_s / ticks.max(1) as f64);
+    let _ = writeln!(
+        report,
+        "\nshadowing, all {} held-out episodes (int8 core, {:.1} ms/tick):",
+        held_out.episodes.len(),
+        1e3 * int8_s / ticks.max(1) as f64
+    );
     report.push_str(&format_table(&rows));
     let float_ticks: usize = float.iter().map(|v| v.steps.len()).sum();
     let _ = writeln!(
@@ -336,10 +352,17 @@ pub fn run_demo(out: &Path, plan: &DemoPlan) -> Result<String> {
         alarm_iou
     );
     report.push_str(&format_table(&float_rows));
-    let _ = writeln!(report, "\nIOU, DCI: per-episode means over episodes where defined; (p): pooled over all steps.");
-    let _ = writeln!(report, "anticipated: interventions with an alarm within {LEAD_WINDOW} steps before their start; mean lead in steps.");
+    let _ = writeln!(
+        report,
+        "\nIOU, DCI: per-episode means over episodes where defined; (p): pooled over all steps."
+    );
+    let _ = writeln!(
+        report,
+        "anticipated: interventions with an alarm within {LEAD_WINDOW} steps before their start; mean lead in steps."
+    );
     let _ = writeln!(report, "\nfiles in {}:", out.display());
-    let _ = writeln!(report, "  {} (float model), {} (int8 bundle)", model_path.display(), bundle_path.display());
+    let _ =
+        writeln!(report, "  {} (float model), {} (int8 bundle)", model_path.display(), bundle_path.display());
     let _ = writeln!(report, "  {} (held-out data), verdicts_int8.csv, report.txt", held_path.display());
     for p in &plotted {
         let _ = writeln!(report, "  {}", p.display());

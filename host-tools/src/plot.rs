@@ -85,15 +85,29 @@ pub fn plot_episode(path: &Path, t: &EpisodeTimeline) -> Result<()> {
             chart.draw_series(LineSeries::new(run, colour.stroke_width(2))).map_err(err)?;
         }
         chart
-            .draw_series(LineSeries::new([(0, threshold), (steps, threshold)], BLACK.mix(0.6).stroke_width(1)))
+            .draw_series(LineSeries::new(
+                [(0, threshold), (steps, threshold)],
+                BLACK.mix(0.6).stroke_width(1),
+            ))
             .map_err(err)?
             .label(format!("threshold {threshold}"))
             .legend(|(x, y)| PathElement::new([(x, y), (x + 16, y)], BLACK));
-        chart.configure_series_labels().border_style(BLACK).background_style(WHITE.mix(0.8)).draw().map_err(err)?;
+        chart
+            .configure_series_labels()
+            .border_style(BLACK)
+            .background_style(WHITE.mix(0.8))
+            .draw()
+            .map_err(err)?;
         Ok(())
     };
     score_panel(&panels[0], "OOD score (kNN to demo latents)", &t.ood_score, t.ood_threshold, BLUE)?;
-    score_panel(&panels[1], "failure score (fraction of futures)", &t.failure_score, t.failure_threshold, RED)?;
+    score_panel(
+        &panels[1],
+        "failure score (fraction of futures)",
+        &t.failure_score,
+        t.failure_threshold,
+        RED,
+    )?;
 
     let mut rows: Vec<(&str, &[bool], RGBColor)> = vec![
         ("monitor asks for help", &t.alarms, RED),
@@ -175,11 +189,14 @@ pub fn plot_rounds(path: &Path, title: &str, y_label: &str, series: &[RoundSerie
             .map_err(err)?
             .label(s.method.clone())
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], colour.stroke_width(2)));
-        chart
-            .draw_series(s.points.iter().map(|p| Circle::new(*p, 4, colour.filled())))
-            .map_err(err)?;
+        chart.draw_series(s.points.iter().map(|p| Circle::new(*p, 4, colour.filled()))).map_err(err)?;
     }
-    chart.configure_series_labels().border_style(BLACK).background_style(WHITE.mix(0.8)).draw().map_err(err)?;
+    chart
+        .configure_series_labels()
+        .border_style(BLACK)
+        .background_style(WHITE.mix(0.8))
+        .draw()
+        .map_err(err)?;
     root.present().with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }

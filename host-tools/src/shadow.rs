@@ -12,7 +12,9 @@ use std::path::Path;
 use anyhow::{Context, Result, anyhow, bail};
 use foresight_core::bundle::Bundle;
 use foresight_core::monitor::{Monitor, Reason, Verdict};
-use foresight_export::{AlignedBytes, FloatModel, FloatMonitor, FloatMonitorConfig, FloatStatus, FloatVerdict};
+use foresight_export::{
+    AlignedBytes, FloatModel, FloatMonitor, FloatMonitorConfig, FloatStatus, FloatVerdict,
+};
 
 use crate::data::{Dataset, Episode, StepClass, action_mode};
 use crate::labels;
@@ -218,8 +220,7 @@ pub fn alarm_agreement(a: &[EpisodeVerdicts], b: &[EpisodeVerdicts]) -> (f64, f6
     (agreement, iou)
 }
 
-const CSV_HEADER: &str =
-    "episode,step,action_mode,class,ask_for_help,reason,ood_score,failure_score,ood,failure_tick,gated,gate_count";
+const CSV_HEADER: &str = "episode,step,action_mode,class,ask_for_help,reason,ood_score,failure_score,ood,failure_tick,gated,gate_count";
 
 fn reason_name(r: Reason) -> &'static str {
     match r {
@@ -330,7 +331,10 @@ pub fn read_csv(path: &Path) -> Result<Vec<EpisodeVerdicts>> {
 }
 
 /// Matches verdicts to the dataset's episodes by name and checks the step counts.
-pub fn align<'a>(data: &'a Dataset, verdicts: &[EpisodeVerdicts]) -> Result<Vec<(&'a Episode, EpisodeVerdicts)>> {
+pub fn align<'a>(
+    data: &'a Dataset,
+    verdicts: &[EpisodeVerdicts],
+) -> Result<Vec<(&'a Episode, EpisodeVerdicts)>> {
     let mut out = Vec::with_capacity(verdicts.len());
     for v in verdicts {
         let ep = data

@@ -122,10 +122,12 @@ fn bad_files_name_the_demo_and_the_key() {
         ("num_samples", "actions"),
     ];
     for (name, key) in cases {
-        let err = hdf5::read(&fixture(&format!("bad_{name}.hdf5")), &ReadOptions::default())
-            .expect_err(name);
+        let err = hdf5::read(&fixture(&format!("bad_{name}.hdf5")), &ReadOptions::default()).expect_err(name);
         let msg = err.to_string();
-        assert!(msg.starts_with(&format!("demo_1/{key}")) || msg.starts_with("demo_1: missing"), "{name}: {msg}");
+        assert!(
+            msg.starts_with(&format!("demo_1/{key}")) || msg.starts_with("demo_1: missing"),
+            "{name}: {msg}"
+        );
         assert!(msg.contains(key), "{name}: {msg}");
         let kind_ok = match name {
             "missing_obs_key" | "missing_actions" => matches!(err, DataError::Missing { .. }),
@@ -183,7 +185,9 @@ fn h5py_available() -> bool {
 #[test]
 fn files_we_write_open_in_h5py() {
     if !h5py_available() {
-        eprintln!("NOTE: skipping files_we_write_open_in_h5py: python3 with h5py not found (pip install h5py==3.16.*)");
+        eprintln!(
+            "NOTE: skipping files_we_write_open_in_h5py: python3 with h5py not found (pip install h5py==3.16.*)"
+        );
         return;
     }
     let ds = small_built_in_dataset();

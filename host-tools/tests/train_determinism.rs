@@ -3,8 +3,8 @@
 
 use foresight_host::train::synthetic::{self, SyntheticSpec};
 use foresight_host::train::{
-    Interrupted, TrainConfig, TrainOptions, TrainOutput, TrainReport, checkpoint, encode_demo_frames, encode_latents,
-    train, train_with,
+    Interrupted, TrainConfig, TrainOptions, TrainOutput, TrainReport, checkpoint, encode_demo_frames,
+    encode_latents, train, train_with,
 };
 
 fn losses(r: &TrainReport) -> Vec<f64> {
@@ -89,7 +89,12 @@ fn an_interrupted_run_resumes_to_the_same_result() {
 
     let dir = std::env::temp_dir().join(format!("foresight-train-resume-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let opts = |budget| TrainOptions { progress: false, checkpoint_dir: Some(dir.clone()), resume: true, epoch_budget: budget };
+    let opts = |budget| TrainOptions {
+        progress: false,
+        checkpoint_dir: Some(dir.clone()),
+        resume: true,
+        epoch_budget: budget,
+    };
     // Stop once mid world model, once mid classifier, then finish.
     let err = train_with(&data, &cfg, &opts(Some(2))).unwrap_err();
     assert!(err.downcast_ref::<Interrupted>().is_some(), "{err}");
@@ -100,7 +105,10 @@ fn an_interrupted_run_resumes_to_the_same_result() {
     checkpoint::load_model(&dir).unwrap();
     let err = train_with(&data, &cfg, &opts(Some(2))).unwrap_err();
     assert!(err.downcast_ref::<Interrupted>().is_some(), "{err}");
-    assert_eq!(checkpoint::load(&dir).unwrap().unwrap().state.stage, foresight_host::train::Stage::Classifier);
+    assert_eq!(
+        checkpoint::load(&dir).unwrap().unwrap().state.stage,
+        foresight_host::train::Stage::Classifier
+    );
     let resumed = train_with(&data, &cfg, &opts(None)).unwrap();
     // The report rows of earlier epochs come back from state.json, and serde_json's default f64
     // parsing may be one ulp off; the weights (f32) and the later rows are exact.

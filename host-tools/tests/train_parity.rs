@@ -6,7 +6,9 @@ use burn::tensor::{Device, Tensor, TensorData};
 use foresight_export::FloatModel;
 use foresight_host::train::nets::{ClassifierNet, WorldModel};
 use foresight_host::train::synthetic::{self, SyntheticSpec};
-use foresight_host::train::{NetworkSizes, ResidualMlpWeights, TrainConfig, float_forward, random_model, train};
+use foresight_host::train::{
+    NetworkSizes, ResidualMlpWeights, TrainConfig, float_forward, random_model, train,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -59,7 +61,9 @@ fn check_parity(m: &FloatModel, posterior: &ResidualMlpWeights, seed: u64) {
     let obs = randn(&mut rng, n * d);
     let normed: Vec<f32> = obs
         .chunks(d)
-        .flat_map(|f| f.iter().zip(m.obs_norm.mean.iter().zip(&m.obs_norm.std)).map(|(v, (mu, s))| (v - mu) / s))
+        .flat_map(|f| {
+            f.iter().zip(m.obs_norm.mean.iter().zip(&m.obs_norm.std)).map(|(v, (mu, s))| (v - mu) / s)
+        })
         .collect();
     let burn_e = vals(wm.encode(Tensor::<2>::from_data(TensorData::new(normed, [n, d]), &device)));
     let float_e: Vec<f32> = obs.chunks(d).flat_map(|f| float_forward::encode(m, f)).collect();
@@ -67,7 +71,8 @@ fn check_parity(m: &FloatModel, posterior: &ResidualMlpWeights, seed: u64) {
 
     // Action embedding, prior, decoder on random conditions.
     let acts = randn(&mut rng, n * a);
-    let burn_ae = vals(wm.action_embed.forward(Tensor::<2>::from_data(TensorData::new(acts.clone(), [n, a]), &device)));
+    let burn_ae =
+        vals(wm.action_embed.forward(Tensor::<2>::from_data(TensorData::new(acts.clone(), [n, a]), &device)));
     let float_ae: Vec<f32> = acts.chunks(a).flat_map(|x| float_forward::action_embed(m, x)).collect();
     close("action_embed", &burn_ae, &float_ae);
     let cw = (h + 1) * e;
@@ -79,14 +84,18 @@ fn check_parity(m: &FloatModel, posterior: &ResidualMlpWeights, seed: u64) {
     close("prior", &burn_p, &float_p);
     let zt = Tensor::<2>::from_data(TensorData::new(z.clone(), [n, m.dynamics.z_dim]), &device);
     let burn_d = vals(wm.decode(ct(), zt));
-    let float_d: Vec<f32> =
-        cond.chunks(cw).zip(z.chunks(m.dynamics.z_dim)).flat_map(|(c, z)| float_forward::decode(m, c, z)).collect();
+    let float_d: Vec<f32> = cond
+        .chunks(cw)
+        .zip(z.chunks(m.dynamics.z_dim))
+        .flat_map(|(c, z)| float_forward::decode(m, c, z))
+        .collect();
     close("decoder", &burn_d, &float_d);
 
     // Policy over a 7-step sequence from a zero state.
     let t = 7;
     let seq = randn(&mut rng, n * t * e);
-    let burn_pol = vals(wm.policy_raw(Tensor::<3>::from_data(TensorData::new(seq.clone(), [n, t, e]), &device)));
+    let burn_pol =
+        vals(wm.policy_raw(Tensor::<3>::from_data(TensorData::new(seq.clone(), [n, t, e]), &device)));
     let float_pol: Vec<f32> = seq
         .chunks(t * e)
         .flat_map(|s| {
@@ -100,7 +109,8 @@ fn check_parity(m: &FloatModel, posterior: &ResidualMlpWeights, seed: u64) {
     let cls = ClassifierNet::from_float(&device, &m.classifier);
     let w = m.classifier.window;
     let win = randn(&mut rng, n * w * (e + a));
-    let burn_c = vals(cls.forward(Tensor::<3>::from_data(TensorData::new(win.clone(), [n, w, e + a]), &device)));
+    let burn_c =
+        vals(cls.forward(Tensor::<3>::from_data(TensorData::new(win.clone(), [n, w, e + a]), &device)));
     let float_c: Vec<f32> = win
         .chunks(w * (e + a))
         .flat_map(|s| {

@@ -55,7 +55,9 @@ impl ValueFormatter for CpuFormatter {
     fn scale_throughputs(&self, _typical: f64, throughput: &Throughput, values: &mut [f64]) -> &'static str {
         // Values are ns per iteration; elements (MACs) per ns is GMAC/s.
         let (per_iter, unit) = match *throughput {
-            Throughput::Elements(n) | Throughput::ElementsAndBytes { elements: n, .. } => (n as f64, "GMAC/s"),
+            Throughput::Elements(n) | Throughput::ElementsAndBytes { elements: n, .. } => {
+                (n as f64, "GMAC/s")
+            }
             Throughput::Bytes(n) | Throughput::BytesDecimal(n) => (n as f64, "GB/s"),
             Throughput::Bits(n) => (n as f64, "Gb/s"),
         };

@@ -53,10 +53,13 @@ fn main() {
             let mut times = Vec::new();
             // At most `n` ticks, and no more than about `BUDGET_NS` once `MIN_TICKS` are in (the
             // scalar build takes seconds per tick).
-            while times.len() < n as usize && !(times.len() >= MIN_TICKS && times.iter().sum::<f64>() > BUDGET_NS) {
+            while times.len() < n as usize
+                && !(times.len() >= MIN_TICKS && times.iter().sum::<f64>() > BUDGET_NS)
+            {
                 fixture::input(stream, t, AMPLITUDE, &mut obs, &mut act);
                 let mut verdict = None;
-                let ns = cpu_time_of(|| verdict = Some(monitor.step(black_box(&obs), black_box(&act)))).as_nanos() as f64;
+                let ns = cpu_time_of(|| verdict = Some(monitor.step(black_box(&obs), black_box(&act))))
+                    .as_nanos() as f64;
                 let verdict = full(verdict.expect("ran"));
                 // A fixed number of ticks, so builds that time different numbers of ticks agree.
                 if times.len() < MIN_TICKS {
@@ -93,6 +96,10 @@ fn main() {
 /// Exactly one monitor tick: the function callgrind's `--toggle-collect` counts.
 #[unsafe(no_mangle)]
 #[inline(never)]
-pub extern "Rust" fn foresight_bench_measured_tick(monitor: &mut Monitor<'_, '_>, obs: &[f32], act: &[f32]) -> Verdict {
+pub extern "Rust" fn foresight_bench_measured_tick(
+    monitor: &mut Monitor<'_, '_>,
+    obs: &[f32],
+    act: &[f32],
+) -> Verdict {
     monitor.step(black_box(obs), black_box(act))
 }

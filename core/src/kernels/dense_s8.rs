@@ -57,27 +57,20 @@ impl DenseParams<'_> {
             && self.weight_sums.len() == o
             && self.multiplier.len() == o
             && self.shift.len() == o;
-        let ranges =
-            self.multiplier
+        let ranges = self.multiplier.iter().all(|&m| m >= super::requantize::MULTIPLIER_MIN)
+            && self
+                .shift
                 .iter()
-                .all(|&m| m >= super::requantize::MULTIPLIER_MIN)
-                && self.shift.iter().all(|s| {
-                    (super::requantize::SHIFT_MIN..=super::requantize::SHIFT_MAX).contains(s)
-                })
-                && -128 <= self.lo
-                && self.lo <= self.hi
-                && self.hi <= 127
-                && self.weights.iter().all(|&w| w != i8::MIN);
+                .all(|s| (super::requantize::SHIFT_MIN..=super::requantize::SHIFT_MAX).contains(s))
+            && -128 <= self.lo
+            && self.lo <= self.hi
+            && self.hi <= 127
+            && self.weights.iter().all(|&w| w != i8::MIN);
         lens && ranges && weight_sums_match(self.weights, o, self.in_dim, self.weight_sums)
     }
 }
 
-pub(crate) fn weight_sums_match(
-    packed: &[i8],
-    out_dim: usize,
-    in_dim: usize,
-    sums: &[i32],
-) -> bool {
+pub(crate) fn weight_sums_match(packed: &[i8], out_dim: usize, in_dim: usize, sums: &[i32]) -> bool {
     let mut ok = true;
     for_each_row_sum(packed, out_dim, in_dim, |o, s| {
         ok &= sums.get(o) == Some(&s);
@@ -111,11 +104,7 @@ pub fn pack_weights(row_major: &[i8], out_dim: usize, in_dim: usize, packed: &mu
                 for (j, w) in lane.iter_mut().enumerate() {
                     let col = g * K_GROUP + j;
                     *w = if row < out_dim && col < in_dim {
-                        row_major
-                            .get(row * in_dim + col)
-                            .copied()
-                            .unwrap_or(0)
-                            .max(-127)
+                        row_major.get(row * in_dim + col).copied().unwrap_or(0).max(-127)
                     } else {
                         0
                     };
@@ -195,16 +184,9 @@ fn for_each_panel<T>(
     if panel_len == 0 {
         return;
     }
-    for (x, y) in input
-        .chunks_exact(p.in_dim)
-        .zip(output.chunks_exact_mut(p.out_dim))
-        .take(batch)
-    {
-        for ((panel, ys), first) in p
-            .weights
-            .chunks_exact(panel_len)
-            .zip(y.chunks_mut(PANEL_ROWS))
-            .zip((0..).step_by(PANEL_ROWS))
+    for (x, y) in input.chunks_exact(p.in_dim).zip(output.chunks_exact_mut(p.out_dim)).take(batch) {
+        for ((panel, ys), first) in
+            p.weights.chunks_exact(panel_len).zip(y.chunks_mut(PANEL_ROWS)).zip((0..).step_by(PANEL_ROWS))
         {
             f(ys, first, &panel_dot(panel, x));
         }
@@ -256,11 +238,7 @@ pub fn dense_s8(p: &DenseParams<'_>, input: &[i8], batch: usize, output: &mut [i
     }
     #[cfg(all(
         target_arch = "x86_64",
-        not(all(
-            target_feature = "avx512vnni",
-            target_feature = "avx512bw",
-            target_feature = "avx512vl"
-        )),
+        not(all(target_feature = "avx512vnni", target_feature = "avx512bw", target_feature = "avx512vl")),
         target_feature = "avx2",
         target_feature = "avxvnni"
     ))]
@@ -270,11 +248,7 @@ pub fn dense_s8(p: &DenseParams<'_>, input: &[i8], batch: usize, output: &mut [i
     }
     #[cfg(all(
         target_arch = "x86_64",
-        not(all(
-            target_feature = "avx512vnni",
-            target_feature = "avx512bw",
-            target_feature = "avx512vl"
-        )),
+        not(all(target_feature = "avx512vnni", target_feature = "avx512bw", target_feature = "avx512vl")),
         not(target_feature = "avxvnni"),
         target_feature = "avx2"
     ))]
@@ -302,11 +276,7 @@ pub fn dense_s8_acc(p: &DenseParams<'_>, input: &[i8], batch: usize, acc: &mut [
     }
     #[cfg(all(
         target_arch = "x86_64",
-        not(all(
-            target_feature = "avx512vnni",
-            target_feature = "avx512bw",
-            target_feature = "avx512vl"
-        )),
+        not(all(target_feature = "avx512vnni", target_feature = "avx512bw", target_feature = "avx512vl")),
         target_feature = "avx2",
         target_feature = "avxvnni"
     ))]
@@ -316,11 +286,7 @@ pub fn dense_s8_acc(p: &DenseParams<'_>, input: &[i8], batch: usize, acc: &mut [
     }
     #[cfg(all(
         target_arch = "x86_64",
-        not(all(
-            target_feature = "avx512vnni",
-            target_feature = "avx512bw",
-            target_feature = "avx512vl"
-        )),
+        not(all(target_feature = "avx512vnni", target_feature = "avx512bw", target_feature = "avx512vl")),
         not(target_feature = "avxvnni"),
         target_feature = "avx2"
     ))]
@@ -341,11 +307,7 @@ pub const DENSE_PATH: &str = if cfg!(all(
     target_feature = "avx512vl"
 )) {
     "avx512vnni"
-} else if cfg!(all(
-    target_arch = "x86_64",
-    target_feature = "avx2",
-    target_feature = "avxvnni"
-)) {
+} else if cfg!(all(target_arch = "x86_64", target_feature = "avx2", target_feature = "avxvnni")) {
     "avxvnni"
 } else if cfg!(all(target_arch = "x86_64", target_feature = "avx2")) {
     "avx2"
@@ -365,12 +327,8 @@ pub(crate) fn simd_shapes_ok(
     acc: bool,
 ) -> bool {
     let (o, k) = (p.out_dim, p.in_dim);
-    let per_channel = acc
-        || (p.multiplier.len() >= o
-            && p.shift.len() >= o
-            && -128 <= p.lo
-            && p.lo <= p.hi
-            && p.hi <= 127);
+    let per_channel =
+        acc || (p.multiplier.len() >= o && p.shift.len() >= o && -128 <= p.lo && p.lo <= p.hi && p.hi <= 127);
     o > 0
         && k > 0
         && p.weights.len() >= weights_len(o, k)

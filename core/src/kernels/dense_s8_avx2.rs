@@ -11,8 +11,7 @@
 //! min/max: they are built from logical shifts, compares and blends, exactly).
 
 use super::dense_s8::{
-    DenseParams, GROUP_BYTES, K_GROUP, PANEL_ROWS, dense_s8_acc_scalar, dense_s8_scalar,
-    simd_shapes_ok,
+    DenseParams, GROUP_BYTES, K_GROUP, PANEL_ROWS, dense_s8_acc_scalar, dense_s8_scalar, simd_shapes_ok,
 };
 
 const ROW_CHUNK: usize = 64;
@@ -59,13 +58,9 @@ macro_rules! dense_256 {
                 // Copies so a short last panel never reads past the channel slices.
                 let (mut b, mut m, mut sh) = ([0i32; 16], [0i32; 16], [0i32; 16]);
                 let ch = first..first + n;
-                b.iter_mut()
-                    .zip(p.bias.get(ch.clone()).unwrap_or(&[]))
-                    .for_each(|(d, s)| *d = *s);
+                b.iter_mut().zip(p.bias.get(ch.clone()).unwrap_or(&[])).for_each(|(d, s)| *d = *s);
                 if !acc {
-                    m.iter_mut()
-                        .zip(p.multiplier.get(ch.clone()).unwrap_or(&[]))
-                        .for_each(|(d, s)| *d = *s);
+                    m.iter_mut().zip(p.multiplier.get(ch.clone()).unwrap_or(&[])).for_each(|(d, s)| *d = *s);
                     sh.iter_mut()
                         .zip(p.shift.get(ch).unwrap_or(&[]))
                         .for_each(|(d, s)| *d = (*s).clamp(-30, 31) as i32);
@@ -200,10 +195,7 @@ macro_rules! dense_256 {
                 unsafe {
                     for g in 0..s.full {
                         let wp = w.add(g * GROUP_BYTES);
-                        let wv = [
-                            _mm256_loadu_si256(wp.cast()),
-                            _mm256_loadu_si256(wp.add(32).cast()),
-                        ];
+                        let wv = [_mm256_loadu_si256(wp.cast()), _mm256_loadu_si256(wp.add(32).cast())];
                         let mut xw = [0i32; R];
                         for r in 0..R {
                             xw[r] = x.add(r * s.k + g * K_GROUP).cast::<i32>().read_unaligned();
@@ -213,10 +205,7 @@ macro_rules! dense_256 {
                     if s.tail > 0 {
                         let g = s.full;
                         let wp = w.add(g * GROUP_BYTES);
-                        let wv = [
-                            _mm256_loadu_si256(wp.cast()),
-                            _mm256_loadu_si256(wp.add(32).cast()),
-                        ];
+                        let wv = [_mm256_loadu_si256(wp.cast()), _mm256_loadu_si256(wp.add(32).cast())];
                         let mut xw = [0i32; R];
                         for r in 0..R {
                             xw[r] = tail_word(x.add(r * s.k), g * K_GROUP, s.tail);
@@ -224,11 +213,7 @@ macro_rules! dense_256 {
                         step::<R>(&mut acc, wv, xw);
                     }
                     for r in 0..R {
-                        let corr = _mm256_set1_epi32(if VNNI {
-                            (*sums.add(r)).wrapping_mul(128)
-                        } else {
-                            0
-                        });
+                        let corr = _mm256_set1_epi32(if VNNI { (*sums.add(r)).wrapping_mul(128) } else { 0 });
                         let v0 = _mm256_sub_epi32(_mm256_add_epi32(acc[r][0], q.bias[0]), corr);
                         let v1 = _mm256_sub_epi32(_mm256_add_epi32(acc[r][1], q.bias[1]), corr);
                         let at = r * s.out + q.first;
@@ -247,12 +232,9 @@ macro_rules! dense_256 {
                             let y0 = requantize8(v0, q, 0);
                             let y1 = requantize8(v1, q, 1);
                             // Values are already within [lo, hi] (int8), so packing is exact.
-                            let t =
-                                _mm256_permute4x64_epi64(_mm256_packs_epi32(y0, y1), 0b11_01_10_00);
-                            let b = _mm_packs_epi16(
-                                _mm256_castsi256_si128(t),
-                                _mm256_extracti128_si256(t, 1),
-                            );
+                            let t = _mm256_permute4x64_epi64(_mm256_packs_epi32(y0, y1), 0b11_01_10_00);
+                            let b =
+                                _mm_packs_epi16(_mm256_castsi256_si128(t), _mm256_extracti128_si256(t, 1));
                             let dst = out.cast::<i8>().add(at);
                             if q.n == PANEL_ROWS {
                                 _mm_storeu_si128(dst.cast(), b);
@@ -345,12 +327,7 @@ pub unsafe fn dense_s8_avxvnni(p: &DenseParams<'_>, input: &[i8], batch: usize, 
 /// # Safety
 /// The CPU must support `avx2` and `avxvnni`.
 #[target_feature(enable = "avx2,avxvnni")]
-pub unsafe fn dense_s8_acc_avxvnni(
-    p: &DenseParams<'_>,
-    input: &[i8],
-    batch: usize,
-    acc: &mut [i32],
-) {
+pub unsafe fn dense_s8_acc_avxvnni(p: &DenseParams<'_>, input: &[i8], batch: usize, acc: &mut [i32]) {
     if !simd_shapes_ok(p, input.len(), batch, acc.len(), true) {
         return dense_s8_acc_scalar(p, input, batch, acc);
     }

@@ -15,8 +15,7 @@
 use core::arch::x86_64::*;
 
 use super::dense_s8::{
-    DenseParams, GROUP_BYTES, K_GROUP, PANEL_ROWS, dense_s8_acc_scalar, dense_s8_scalar,
-    simd_shapes_ok,
+    DenseParams, GROUP_BYTES, K_GROUP, PANEL_ROWS, dense_s8_acc_scalar, dense_s8_scalar, simd_shapes_ok,
 };
 
 const ROW_CHUNK: usize = 64;
@@ -62,10 +61,7 @@ unsafe fn panel_consts(p: &DenseParams<'_>, panel: usize, acc: bool) -> Panel {
                 _mm512_cvtepi8_epi32(_mm_maskz_loadu_epi8(mask, p.shift.as_ptr().add(first))),
             )
         };
-        let sh = _mm512_max_epi32(
-            _mm512_min_epi32(sh, _mm512_set1_epi32(31)),
-            _mm512_set1_epi32(-30),
-        );
+        let sh = _mm512_max_epi32(_mm512_min_epi32(sh, _mm512_set1_epi32(31)), _mm512_set1_epi32(-30));
         let r = _mm512_add_epi32(sh, _mm512_set1_epi32(31));
         let r_even = _mm512_and_si512(r, _mm512_set1_epi64(0xFFFF_FFFF));
         let r_odd = _mm512_srli_epi64(r, 32);
@@ -137,8 +133,7 @@ unsafe fn tile<const R: usize, const P: usize, const ACC: bool>(
                 );
             }
             for r in 0..R {
-                let xb =
-                    _mm512_set1_epi32(x.add(r * s.k + g * K_GROUP).cast::<i32>().read_unaligned());
+                let xb = _mm512_set1_epi32(x.add(r * s.k + g * K_GROUP).cast::<i32>().read_unaligned());
                 for p in 0..P {
                     acc[r][p] = _mm512_dpbusd_epi32(acc[r][p], wv[p], xb);
                 }
@@ -224,11 +219,7 @@ unsafe fn run<const ACC: bool>(p: &DenseParams<'_>, input: &[i8], batch: usize, 
         while pp < panels {
             let np = (panels - pp).min(2);
             let a = unsafe { panel_consts(p, pp, ACC) };
-            let b = if np == 2 {
-                unsafe { panel_consts(p, pp + 1, ACC) }
-            } else {
-                a
-            };
+            let b = if np == 2 { unsafe { panel_consts(p, pp + 1, ACC) } } else { a };
             let pair = [a, b];
             let w = unsafe { p.weights.as_ptr().add(pp * s.panel_len) };
             let mut rb = 0;
@@ -259,12 +250,7 @@ unsafe fn run<const ACC: bool>(p: &DenseParams<'_>, input: &[i8], batch: usize, 
 /// # Safety
 /// The CPU must support `avx512f`, `avx512bw`, `avx512vl` and `avx512vnni`.
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
-pub unsafe fn dense_s8_avx512vnni(
-    p: &DenseParams<'_>,
-    input: &[i8],
-    batch: usize,
-    output: &mut [i8],
-) {
+pub unsafe fn dense_s8_avx512vnni(p: &DenseParams<'_>, input: &[i8], batch: usize, output: &mut [i8]) {
     if !simd_shapes_ok(p, input.len(), batch, output.len(), false) {
         return dense_s8_scalar(p, input, batch, output);
     }
@@ -276,12 +262,7 @@ pub unsafe fn dense_s8_avx512vnni(
 /// # Safety
 /// The CPU must support `avx512f`, `avx512bw`, `avx512vl` and `avx512vnni`.
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
-pub unsafe fn dense_s8_acc_avx512vnni(
-    p: &DenseParams<'_>,
-    input: &[i8],
-    batch: usize,
-    acc: &mut [i32],
-) {
+pub unsafe fn dense_s8_acc_avx512vnni(p: &DenseParams<'_>, input: &[i8], batch: usize, acc: &mut [i32]) {
     if !simd_shapes_ok(p, input.len(), batch, acc.len(), true) {
         return dense_s8_acc_scalar(p, input, batch, acc);
     }

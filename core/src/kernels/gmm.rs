@@ -53,14 +53,7 @@ pub fn pick_mode(logits: &[i8], table: &[u32; 256], draw: u32) -> usize {
 /// component (purpose `PRIOR_EPS`, index = component), `(multiplier, shift)` stand for
 /// `STD_EPS_SCALE / latent_scale`. Writes `min` of the lengths. A multiply and a requantization
 /// per component.
-pub fn sample_z_s8(
-    means: &[i8],
-    std_raw: &[i8],
-    draws: &[u32],
-    multiplier: i32,
-    shift: i8,
-    z: &mut [i8],
-) {
+pub fn sample_z_s8(means: &[i8], std_raw: &[i8], draws: &[u32], multiplier: i32, shift: i8, z: &mut [i8]) {
     for (((o, &m), &s), &d) in z.iter_mut().zip(means).zip(std_raw).zip(draws) {
         let noise = softplus_q12(s) as i32 * gaussian_q12(d) as i32;
         let v = requantize(noise, multiplier, shift, -256, 256) + m as i32;
@@ -86,13 +79,7 @@ pub struct ModeActionParams<'a> {
 /// values). Writes `min` of the lengths; output clamp `[-127, 127]`.
 pub fn mode_action_s8(p: &ModeActionParams<'_>, means: &[i8], action: &mut [i8]) {
     for (((a, &m), &mul), &sh) in action.iter_mut().zip(means).zip(p.multiplier).zip(p.shift) {
-        let x = requantize(
-            m as i32,
-            p.q11_multiplier,
-            p.q11_shift,
-            i16::MIN as i32,
-            i16::MAX as i32,
-        );
+        let x = requantize(m as i32, p.q11_multiplier, p.q11_shift, i16::MIN as i32, i16::MAX as i32);
         *a = requantize(tanh_q11_to_q15(x as i16) as i32, mul, sh, -127, 127) as i8;
     }
 }

@@ -26,17 +26,9 @@ mod tests {
 
     #[test]
     fn exact_floor() {
-        for n in (0u64..10_000).chain([
-            u64::MAX,
-            (1 << 62) - 1,
-            1 << 62,
-            4_294_967_295 * 4_294_967_295,
-        ]) {
+        for n in (0u64..10_000).chain([u64::MAX, (1 << 62) - 1, 1 << 62, 4_294_967_295 * 4_294_967_295]) {
             let r = isqrt_u64(n);
-            assert!(
-                r * r <= n && (r + 1).checked_mul(r + 1).is_none_or(|s| s > n),
-                "{n}"
-            );
+            assert!(r * r <= n && (r + 1).checked_mul(r + 1).is_none_or(|s| s > n), "{n}");
         }
     }
 }

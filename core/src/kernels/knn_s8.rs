@@ -10,8 +10,8 @@
 //! query norm is common), and `|e|` enters once per query through an integer square root.
 
 use super::dense_s8::{
-    DenseParams, GROUP_BYTES, K_GROUP, PANEL_ROWS, dense_s8_acc, dense_s8_acc_scalar,
-    weight_sums_match, weights_len,
+    DenseParams, GROUP_BYTES, K_GROUP, PANEL_ROWS, dense_s8_acc, dense_s8_acc_scalar, weight_sums_match,
+    weights_len,
 };
 use super::isqrt::isqrt_u64;
 
@@ -80,11 +80,7 @@ pub(crate) struct TopK {
 
 impl TopK {
     pub(crate) fn new(k: usize) -> Self {
-        Self {
-            best: [i64::MIN; KNN_MAX_K],
-            k: k.clamp(1, KNN_MAX_K),
-            floor: i64::MIN,
-        }
+        Self { best: [i64::MIN; KNN_MAX_K], k: k.clamp(1, KNN_MAX_K), floor: i64::MIN }
     }
 
     #[inline(always)]
@@ -131,14 +127,8 @@ pub(crate) fn mean_distance(ee: u64, sum: i64, n: usize) -> u32 {
     }
     let num = sum.saturating_mul(4);
     // Round half up.
-    let q = num
-        .saturating_mul(2)
-        .saturating_add(den)
-        .checked_div_euclid(2 * den)
-        .unwrap_or(0);
-    (2 * DISTANCE_ONE as i64)
-        .saturating_sub(q)
-        .clamp(0, 4 * DISTANCE_ONE as i64) as u32
+    let q = num.saturating_mul(2).saturating_add(den).checked_div_euclid(2 * den).unwrap_or(0);
+    (2 * DISTANCE_ONE as i64).saturating_sub(q).clamp(0, 4 * DISTANCE_ONE as i64) as u32
 }
 
 /// Queries per block and bank vectors per chunk of the blocked kNN: the dot products of one
@@ -172,16 +162,11 @@ fn knn_with(
         return;
     }
     let mut dots = [0i32; QUERY_BLOCK * BANK_CHUNK];
-    let blocks = queries
-        .chunks(QUERY_BLOCK * dim)
-        .zip(out.chunks_mut(QUERY_BLOCK));
+    let blocks = queries.chunks(QUERY_BLOCK * dim).zip(out.chunks_mut(QUERY_BLOCK));
     for (qb, ob) in blocks {
         let nq = (qb.len() / dim).min(ob.len());
         let mut tops: [TopK; QUERY_BLOCK] = core::array::from_fn(|_| TopK::new(k.min(bank.count)));
-        let chunks = bank
-            .vectors
-            .chunks(chunk_bytes)
-            .zip(bank.inv_norm.chunks(BANK_CHUNK));
+        let chunks = bank.vectors.chunks(chunk_bytes).zip(bank.inv_norm.chunks(BANK_CHUNK));
         for ((vectors, inv), first) in chunks.zip((0..).step_by(BANK_CHUNK)) {
             let nc = inv.len();
             if nc == 0 {
@@ -218,26 +203,14 @@ fn knn_with(
 /// its `k` (`1..=16`, at most `count`) nearest bank vectors of `2 - 2 cos`, in Q16 (0 ..= 4.0).
 /// A zero query gets 2.0. Cost: `batch * count * dim` MACs plus a `k`-insertion per bank vector
 /// (usually one compare); 7 KiB of stack. Never allocates or panics.
-pub fn knn_distance_s8_scalar(
-    bank: &KnnBank<'_>,
-    queries: &[i8],
-    batch: usize,
-    k: usize,
-    out: &mut [u32],
-) {
+pub fn knn_distance_s8_scalar(bank: &KnnBank<'_>, queries: &[i8], batch: usize, k: usize, out: &mut [u32]) {
     knn_with(bank, queries, batch, k, out, dense_s8_acc_scalar)
 }
 
 /// kNN distances on the fastest dense path compiled in (see [`dense_s8`](super::dense_s8)), bit-identical to
 /// [`knn_distance_s8_scalar`].
 #[inline]
-pub fn knn_distance_s8(
-    bank: &KnnBank<'_>,
-    queries: &[i8],
-    batch: usize,
-    k: usize,
-    out: &mut [u32],
-) {
+pub fn knn_distance_s8(bank: &KnnBank<'_>, queries: &[i8], batch: usize, k: usize, out: &mut [u32]) {
     knn_with(bank, queries, batch, k, out, dense_s8_acc)
 }
 
@@ -255,9 +228,7 @@ pub unsafe fn knn_distance_s8_avx512vnni(
     out: &mut [u32],
 ) {
     // SAFETY: same features as this function's.
-    knn_with(bank, queries, batch, k, out, |p, x, b, a| unsafe {
-        super::dense_s8_acc_avx512vnni(p, x, b, a)
-    })
+    knn_with(bank, queries, batch, k, out, |p, x, b, a| unsafe { super::dense_s8_acc_avx512vnni(p, x, b, a) })
 }
 
 /// [`knn_distance_s8_scalar`] on AVX-VNNI (256-bit).
@@ -274,9 +245,7 @@ pub unsafe fn knn_distance_s8_avxvnni(
     out: &mut [u32],
 ) {
     // SAFETY: same features as this function's.
-    knn_with(bank, queries, batch, k, out, |p, x, b, a| unsafe {
-        super::dense_s8_acc_avxvnni(p, x, b, a)
-    })
+    knn_with(bank, queries, batch, k, out, |p, x, b, a| unsafe { super::dense_s8_acc_avxvnni(p, x, b, a) })
 }
 
 /// [`knn_distance_s8_scalar`] on AVX2.
@@ -293,7 +262,5 @@ pub unsafe fn knn_distance_s8_avx2(
     out: &mut [u32],
 ) {
     // SAFETY: same features as this function's.
-    knn_with(bank, queries, batch, k, out, |p, x, b, a| unsafe {
-        super::dense_s8_acc_avx2(p, x, b, a)
-    })
+    knn_with(bank, queries, batch, k, out, |p, x, b, a| unsafe { super::dense_s8_acc_avx2(p, x, b, a) })
 }

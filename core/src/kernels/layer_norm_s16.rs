@@ -55,11 +55,7 @@ pub fn layer_norm_s16(p: &LayerNormParams<'_>, input: &[i16], batch: usize, outp
     if n == 0 {
         return;
     }
-    for (x, y) in input
-        .chunks_exact(n)
-        .zip(output.chunks_exact_mut(n))
-        .take(batch)
-    {
+    for (x, y) in input.chunks_exact(n).zip(output.chunks_exact_mut(n)).take(batch) {
         let s: i64 = x.iter().fold(0i64, |a, &v| a.wrapping_add(v as i64));
         let nn = n as i64;
         // Exact for residual sums (|x| <= 256, n < 2^15); wrapping (garbage, no panic) beyond.
@@ -78,16 +74,15 @@ pub fn layer_norm_s16(p: &LayerNormParams<'_>, input: &[i16], batch: usize, outp
         };
         let sh = 62 - NORMALIZED_SHIFT - a;
         let half = 1i64 << (sh - 1);
-        let (Some(m), Some(shift), Some(bias)) =
-            (p.multiplier.get(..n), p.shift.get(..n), p.bias.get(..n))
+        let (Some(m), Some(shift), Some(bias)) = (p.multiplier.get(..n), p.shift.get(..n), p.bias.get(..n))
         else {
             return;
         };
         // Plain equal-length slices and branch-free lane math, so the loop vectorises.
         for ((((yo, &xi), &m), &shift), &b) in y.iter_mut().zip(x).zip(m).zip(shift).zip(bias) {
             let d = nn.wrapping_mul(xi as i64).wrapping_sub(s);
-            let z = (d.wrapping_mul(inv as i64).wrapping_add(half) >> sh)
-                .clamp(i32::MIN as i64, i32::MAX as i64);
+            let z =
+                (d.wrapping_mul(inv as i64).wrapping_add(half) >> sh).clamp(i32::MIN as i64, i32::MAX as i64);
             let r = 31 + shift.clamp(-30, 31) as i64;
             let q = (z * m as i64 + (1i64 << (r - 1))) >> r;
             let v = (q + b as i64).max(p.lo as i64).min(p.hi as i64);
@@ -122,25 +117,16 @@ pub fn layer_norm_fold(
     }
     let nf = n as f64;
     let unit = libm::sqrt(nf) / (out_scale as f64 * (1u64 << NORMALIZED_SHIFT) as f64);
-    for ((((g, b), m), s), o) in gamma
-        .iter()
-        .zip(beta)
-        .zip(multiplier.iter_mut())
-        .zip(shift.iter_mut())
-        .zip(bias.iter_mut())
+    for ((((g, b), m), s), o) in
+        gamma.iter().zip(beta).zip(multiplier.iter_mut()).zip(shift.iter_mut()).zip(bias.iter_mut())
     {
         let real = *g as f64 * unit;
         let (mm, ss) = quantize_multiplier(real.abs()).unwrap_or((0, 0));
         *m = if real < 0.0 { -mm } else { mm };
         *s = ss;
-        *o = libm::round(*b as f64 / out_scale as f64).clamp(i32::MIN as f64, i32::MAX as f64)
-            as i32;
+        *o = libm::round(*b as f64 / out_scale as f64).clamp(i32::MIN as f64, i32::MAX as f64) as i32;
     }
     let is = in_scale as f64;
     let e = libm::round(nf * nf * nf * eps as f64 / (is * is));
-    Some(if e >= u64::MAX as f64 {
-        u64::MAX
-    } else {
-        e as u64
-    })
+    Some(if e >= u64::MAX as f64 { u64::MAX } else { e as u64 })
 }

@@ -52,20 +52,11 @@ fn cell8(gi: __m256i, gf: __m256i, gg: __m256i, go: __m256i, c: __m256i) -> (__m
     };
     let a = _mm256_mullo_epi32(f, c);
     let b = _mm256_mullo_epi32(i, g);
-    let s = _mm256_add_epi32(
-        _mm256_add_epi32(a, _mm256_srai_epi32(b, 4)),
-        _mm256_set1_epi32(1 << 14),
-    );
+    let s = _mm256_add_epi32(_mm256_add_epi32(a, _mm256_srai_epi32(b, 4)), _mm256_set1_epi32(1 << 14));
     let nc = _mm256_srai_epi32(s, 15);
-    let nc = _mm256_max_epi32(
-        _mm256_min_epi32(nc, _mm256_set1_epi32(32767)),
-        _mm256_set1_epi32(-32768),
-    );
+    let nc = _mm256_max_epi32(_mm256_min_epi32(nc, _mm256_set1_epi32(32767)), _mm256_set1_epi32(-32768));
     // Interpolated tanh of the Q11 cell state.
-    let u = _mm256_max_epi32(
-        _mm256_min_epi32(nc, _mm256_set1_epi32(16383)),
-        _mm256_set1_epi32(-16384),
-    );
+    let u = _mm256_max_epi32(_mm256_min_epi32(nc, _mm256_set1_epi32(16383)), _mm256_set1_epi32(-16384));
     let u = _mm256_add_epi32(u, _mm256_set1_epi32(16384));
     let k = _mm256_srli_epi32(u, 6);
     let frac = _mm256_and_si256(u, _mm256_set1_epi32(63));
@@ -73,22 +64,13 @@ fn cell8(gi: __m256i, gf: __m256i, gg: __m256i, go: __m256i, c: __m256i) -> (__m
     let pair = unsafe { _mm256_i32gather_epi32::<4>(KNOT_PAIRS.as_ptr(), k) };
     let ta = _mm256_srai_epi32(_mm256_slli_epi32(pair, 16), 16);
     let tb = _mm256_srai_epi32(pair, 16);
-    let d = _mm256_add_epi32(
-        _mm256_mullo_epi32(_mm256_sub_epi32(tb, ta), frac),
-        _mm256_set1_epi32(32),
-    );
+    let d = _mm256_add_epi32(_mm256_mullo_epi32(_mm256_sub_epi32(tb, ta), frac), _mm256_set1_epi32(32));
     let t = _mm256_add_epi32(ta, _mm256_srai_epi32(d, 6));
     let p = _mm256_mullo_epi32(o, t);
     let k127 = _mm256_set1_epi32(127);
     let hi = _mm256_mullo_epi32(_mm256_srai_epi32(p, 8), k127);
-    let lo = _mm256_srli_epi32(
-        _mm256_mullo_epi32(_mm256_and_si256(p, _mm256_set1_epi32(255)), k127),
-        8,
-    );
-    let h = _mm256_srai_epi32(
-        _mm256_add_epi32(_mm256_add_epi32(hi, lo), _mm256_set1_epi32(1 << 21)),
-        22,
-    );
+    let lo = _mm256_srli_epi32(_mm256_mullo_epi32(_mm256_and_si256(p, _mm256_set1_epi32(255)), k127), 8);
+    let h = _mm256_srai_epi32(_mm256_add_epi32(_mm256_add_epi32(hi, lo), _mm256_set1_epi32(1 << 21)), 22);
     let h = _mm256_max_epi32(_mm256_min_epi32(h, k127), _mm256_set1_epi32(-127));
     (nc, h)
 }

@@ -36,11 +36,7 @@ impl LstmParams<'_> {
 
 /// Scratch bytes [`lstm_step_s8`] needs: `batch * ((in + H) + 4H)`.
 pub const fn lstm_scratch_len(batch: usize, input_dim: usize, hidden: usize) -> usize {
-    batch.saturating_mul(
-        input_dim
-            .saturating_add(hidden)
-            .saturating_add(hidden.saturating_mul(4)),
-    )
+    batch.saturating_mul(input_dim.saturating_add(hidden).saturating_add(hidden.saturating_mul(4)))
 }
 
 /// One step: reads `x` (`batch x in`), updates `h` (`batch x H`, int8 1/127) and `c`
@@ -68,21 +64,13 @@ pub fn lstm_step_s8(
     };
     let gates = rest.get_mut(..batch.wrapping_mul(gates_w)).unwrap_or(&mut []);
     // [x, h] per row.
-    for ((row, xr), hr) in cat
-        .chunks_exact_mut(cat_w)
-        .zip(x.chunks(n_in.max(1)))
-        .zip(h.chunks_exact(hd))
-    {
+    for ((row, xr), hr) in cat.chunks_exact_mut(cat_w).zip(x.chunks(n_in.max(1))).zip(h.chunks_exact(hd)) {
         let (a, b) = row.split_at_mut(n_in.min(row.len()));
         a.iter_mut().zip(xr).for_each(|(d, s)| *d = *s);
         b.iter_mut().zip(hr).for_each(|(d, s)| *d = *s);
     }
     dense_s8(&p.gates, cat, batch, gates);
-    for ((g, hr), cr) in gates
-        .chunks_exact(gates_w)
-        .zip(h.chunks_exact_mut(hd))
-        .zip(c.chunks_exact_mut(hd))
-    {
+    for ((g, hr), cr) in gates.chunks_exact(gates_w).zip(h.chunks_exact_mut(hd)).zip(c.chunks_exact_mut(hd)) {
         lstm_cells_s8(g, hr, cr);
     }
 }
@@ -108,19 +96,11 @@ pub fn lstm_cells_s8_scalar(gates: &[i8], h: &mut [i8], c: &mut [i16]) {
         return;
     }
     let mut parts = gates.chunks_exact(hd);
-    let (Some(gi), Some(gf), Some(gg), Some(go)) =
-        (parts.next(), parts.next(), parts.next(), parts.next())
+    let (Some(gi), Some(gf), Some(gg), Some(go)) = (parts.next(), parts.next(), parts.next(), parts.next())
     else {
         return;
     };
-    for (((((hv, cv), &i), &f), &g), &o) in h
-        .iter_mut()
-        .zip(c.iter_mut())
-        .zip(gi)
-        .zip(gf)
-        .zip(gg)
-        .zip(go)
-    {
+    for (((((hv, cv), &i), &f), &g), &o) in h.iter_mut().zip(c.iter_mut()).zip(gi).zip(gf).zip(gg).zip(go) {
         let (nc, nh) = lstm_cell(i, f, g, o, *cv);
         *cv = nc;
         *hv = nh;
@@ -131,12 +111,8 @@ pub fn lstm_cells_s8_scalar(gates: &[i8], h: &mut [i8], c: &mut [i16]) {
 /// returns `(c', h')`. Exposed so the float reference and tests can check it in isolation.
 #[inline(always)]
 pub fn lstm_cell(i: i8, f: i8, g: i8, o: i8, c: i16) -> (i16, i8) {
-    let (i, f, g, o) = (
-        sigmoid_q15(i) as i64,
-        sigmoid_q15(f) as i64,
-        tanh_q15(g) as i64,
-        sigmoid_q15(o) as i64,
-    );
+    let (i, f, g, o) =
+        (sigmoid_q15(i) as i64, sigmoid_q15(f) as i64, tanh_q15(g) as i64, sigmoid_q15(o) as i64);
     // f (Q15) * c (Q11) is Q26; i * g is Q30: sum in Q30, round once to Q11.
     let q30 = ((f * c as i64) << 4) + i * g;
     let nc = rounding_shift(q30, 19).clamp(i16::MIN as i64, i16::MAX as i64) as i16;

@@ -63,21 +63,19 @@ pub mod tables;
 pub use add_s8_to_s16::add_s8_to_s16;
 pub use argmax_s8::argmax_s8;
 pub use dense_s8::{
-    DENSE_PATH, DenseParams, GROUP_BYTES, K_GROUP, PANEL_ROWS, dense_s8, dense_s8_acc,
-    dense_s8_acc_scalar, dense_s8_scalar, fold_weight_sums, pack_weights, weights_len,
+    DENSE_PATH, DenseParams, GROUP_BYTES, K_GROUP, PANEL_ROWS, dense_s8, dense_s8_acc, dense_s8_acc_scalar,
+    dense_s8_scalar, fold_weight_sums, pack_weights, weights_len,
 };
 #[cfg(target_arch = "x86_64")]
 pub use dense_s8_avx2::{dense_s8_acc_avx2, dense_s8_acc_avxvnni, dense_s8_avx2, dense_s8_avxvnni};
 #[cfg(target_arch = "x86_64")]
 pub use dense_s8_avx512vnni::{dense_s8_acc_avx512vnni, dense_s8_avx512vnni};
 pub use gmm::{
-    ModeActionParams, STD_EPS_SCALE, TANH_INPUT_SCALE, mode_action_s8, mode_weight_table,
-    pick_mode, sample_z_s8,
+    ModeActionParams, STD_EPS_SCALE, TANH_INPUT_SCALE, mode_action_s8, mode_weight_table, pick_mode,
+    sample_z_s8,
 };
 pub use isqrt::isqrt_u64;
-pub use knn_s8::{
-    DISTANCE_ONE, KNN_MAX_K, KnnBank, bank_vector, knn_distance_s8, knn_distance_s8_scalar,
-};
+pub use knn_s8::{DISTANCE_ONE, KNN_MAX_K, KnnBank, bank_vector, knn_distance_s8, knn_distance_s8_scalar};
 #[cfg(target_arch = "x86_64")]
 pub use knn_s8::{knn_distance_s8_avx2, knn_distance_s8_avx512vnni, knn_distance_s8_avxvnni};
 pub use layer_norm_s16::{LayerNormParams, NORMALIZED_SHIFT, layer_norm_fold, layer_norm_s16};
@@ -91,10 +89,9 @@ pub use prng::{
     uniform_f32,
 };
 pub use requantize::{
-    MULTIPLIER_MIN, SHIFT_MAX, SHIFT_MIN, multiplier_value, quantize_multiplier, requantize,
-    rounding_shift,
+    MULTIPLIER_MIN, SHIFT_MAX, SHIFT_MIN, multiplier_value, quantize_multiplier, requantize, rounding_shift,
 };
 pub use tables::{
-    CELL_SCALE, GATE_SCALE, HIDDEN_SCALE, Q12_SCALE, Q15_SCALE, STD_RAW_SCALE, gaussian_f32,
-    gaussian_q12, sigmoid_q15, softplus_q12, tanh_q11_to_q15, tanh_q15,
+    CELL_SCALE, GATE_SCALE, HIDDEN_SCALE, Q12_SCALE, Q15_SCALE, STD_RAW_SCALE, gaussian_f32, gaussian_q12,
+    sigmoid_q15, softplus_q12, tanh_q11_to_q15, tanh_q15,
 };

@@ -49,12 +49,7 @@ pub const fn seed_key(seed: u64) -> [u32; 2] {
 
 /// The counter of block `block` (`index / 4`) of a draw.
 pub const fn draw_counter(tick: u64, future: u32, step: u32, purpose: u8, block: u32) -> [u32; 4] {
-    [
-        tick as u32,
-        (tick >> 32) as u32,
-        future,
-        (step << 8) | ((block & 63) << 2) | (purpose as u32 & 3),
-    ]
+    [tick as u32, (tick >> 32) as u32, future, (step << 8) | ((block & 63) << 2) | (purpose as u32 & 3)]
 }
 
 /// Draw `index` (`< 256`) of `(tick, future, step, purpose)`: one Philox block.
@@ -88,19 +83,13 @@ mod tests {
     #[test]
     fn known_answers() {
         // Random123 kat_vectors, philox4x32_10.
-        assert_eq!(
-            philox4x32([0, 0], [0; 4]),
-            [0x6627e8d5, 0xe169c58d, 0xbc57ac4c, 0x9b00dbd8]
-        );
+        assert_eq!(philox4x32([0, 0], [0; 4]), [0x6627e8d5, 0xe169c58d, 0xbc57ac4c, 0x9b00dbd8]);
         assert_eq!(
             philox4x32([u32::MAX; 2], [u32::MAX; 4]),
             [0x408f276d, 0x41c83b0e, 0xa20bc7c6, 0x6d5451fd]
         );
         assert_eq!(
-            philox4x32(
-                [0xa4093822, 0x299f31d0],
-                [0x243f6a88, 0x85a308d3, 0x13198a2e, 0x03707344]
-            ),
+            philox4x32([0xa4093822, 0x299f31d0], [0x243f6a88, 0x85a308d3, 0x13198a2e, 0x03707344]),
             [0xd16cfe09, 0x94fdcceb, 0x5001e420, 0x24126ea1]
         );
     }
@@ -113,9 +102,6 @@ mod tests {
         for (i, v) in out.iter().enumerate() {
             assert_eq!(*v, draw(key, 77, 3, 9, PRIOR_EPS, i as u32));
         }
-        assert_ne!(
-            draw(key, 77, 3, 9, PRIOR_MODE, 0),
-            draw(key, 77, 3, 9, POLICY_MODE, 0)
-        );
+        assert_ne!(draw(key, 77, 3, 9, PRIOR_MODE, 0), draw(key, 77, 3, 9, POLICY_MODE, 0));
     }
 }

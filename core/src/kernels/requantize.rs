@@ -104,14 +104,8 @@ mod tests {
         assert_eq!(requantize(1000, m, 0, -128, 127), 127);
         assert_eq!(requantize(-1000, m, 0, -128, 127), -128);
         assert_eq!(requantize(-1000, m, 0, 0, 127), 0);
-        assert_eq!(
-            requantize(i32::MAX, i32::MAX, SHIFT_MIN, i32::MIN, i32::MAX),
-            i32::MAX
-        );
-        assert_eq!(
-            requantize(i32::MIN, i32::MAX, SHIFT_MAX, i32::MIN, i32::MAX),
-            -1
-        );
+        assert_eq!(requantize(i32::MAX, i32::MAX, SHIFT_MIN, i32::MIN, i32::MAX), i32::MAX);
+        assert_eq!(requantize(i32::MIN, i32::MAX, SHIFT_MAX, i32::MIN, i32::MAX), -1);
         // lo > hi does not panic.
         let _ = requantize(5, m, 0, 10, -10);
     }
@@ -122,10 +116,7 @@ mod tests {
             let (m, s) = quantize_multiplier(real).unwrap();
             assert!((MULTIPLIER_MIN..=i32::MAX).contains(&m));
             let back = multiplier_value(m, s);
-            assert!(
-                ((back - real) / real).abs() <= 1.0 / 2147483648.0,
-                "{real} {back}"
-            );
+            assert!(((back - real) / real).abs() <= 1.0 / 2147483648.0, "{real} {back}");
         }
         assert_eq!(quantize_multiplier(0.0), None);
         assert_eq!(quantize_multiplier(-1.0), None);

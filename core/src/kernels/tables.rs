@@ -21,28 +21,19 @@ pub const Q12_SCALE: f64 = 1.0 / 4096.0;
 /// `sigmoid(q / 16)` in Q15 (one table load).
 #[inline(always)]
 pub fn sigmoid_q15(q: i8) -> i16 {
-    SIGMOID_Q15
-        .get((q as i32 + 128) as usize)
-        .copied()
-        .unwrap_or(0)
+    SIGMOID_Q15.get((q as i32 + 128) as usize).copied().unwrap_or(0)
 }
 
 /// `tanh(q / 16)` in Q15 (one table load).
 #[inline(always)]
 pub fn tanh_q15(q: i8) -> i16 {
-    TANH_Q15
-        .get((q as i32 + 128) as usize)
-        .copied()
-        .unwrap_or(0)
+    TANH_Q15.get((q as i32 + 128) as usize).copied().unwrap_or(0)
 }
 
 /// `softplus(q / 16) + 1e-4` in Q12 (one table load).
 #[inline(always)]
 pub fn softplus_q12(q: i8) -> u16 {
-    SOFTPLUS_Q12
-        .get((q as i32 + 128) as usize)
-        .copied()
-        .unwrap_or(0)
+    SOFTPLUS_Q12.get((q as i32 + 128) as usize).copied().unwrap_or(0)
 }
 
 /// `tanh(x)` for `x` in Q11 (`x / 2048`), in Q15: linear interpolation between the knots of
@@ -62,10 +53,7 @@ pub fn tanh_q11_to_q15(x: i16) -> i16 {
 /// The Q12 standard normal value of a 32-bit draw: `INV_NORMAL_Q12[draw >> 20]` (one load).
 #[inline(always)]
 pub fn gaussian_q12(draw: u32) -> i16 {
-    INV_NORMAL_Q12
-        .get((draw >> 20) as usize)
-        .copied()
-        .unwrap_or(0)
+    INV_NORMAL_Q12.get((draw >> 20) as usize).copied().unwrap_or(0)
 }
 
 /// The same normal value as an `f32` (`gaussian_q12(draw) / 4096`, exact), for the float

@@ -20,8 +20,20 @@ impl Gate {
     /// A gate of `count` of the last `window` ticks; `window` is clamped to `1..=64` and `count`
     /// to `1..=window` (the loader rejects bundles outside these).
     pub const fn new(count: usize, window: usize) -> Self {
-        let w = if window == 0 { 1 } else if window > GATE_CAPACITY { GATE_CAPACITY } else { window };
-        let c = if count == 0 { 1 } else if count > w { w } else { count };
+        let w = if window == 0 {
+            1
+        } else if window > GATE_CAPACITY {
+            GATE_CAPACITY
+        } else {
+            window
+        };
+        let c = if count == 0 {
+            1
+        } else if count > w {
+            w
+        } else {
+            count
+        };
         Self { bits: 0, window: w as u32, count: c as u32 }
     }
 
@@ -63,7 +75,13 @@ pub struct Smoothing {
 impl Smoothing {
     /// A moving window of `window` ticks, clamped to `1..=16`.
     pub const fn new(window: usize) -> Self {
-        let w = if window == 0 { 1 } else if window > SMOOTHING_CAPACITY { SMOOTHING_CAPACITY } else { window };
+        let w = if window == 0 {
+            1
+        } else if window > SMOOTHING_CAPACITY {
+            SMOOTHING_CAPACITY
+        } else {
+            window
+        };
         Self { ring: [0; SMOOTHING_CAPACITY], next: 0, len: 0, window: w }
     }
 

@@ -69,15 +69,15 @@ impl ScratchLayout {
             m(n, s.tmp_width)?,               // temporaries
             m(n, s.tmp_width)?,
             m(n, s.tmp_width)?,
-            m(n, s.policy_hidden_sum)?, // policy h
-            s.lstm_scratch,             // LSTM gate scratch
-            m(n, s.latent)?,            // e_{t+l} per future (OOD queries)
+            m(n, s.policy_hidden_sum)?,   // policy h
+            s.lstm_scratch,               // LSTM gate scratch
+            m(n, s.latent)?,              // e_{t+l} per future (OOD queries)
             m(m(s.lookahead, n)?, pair)?, // imagined classifier pairs, time-major
-            m(n, pair)?,                // broadcast real pairs
-            seq,                        // classifier layer outputs (ping)
-            seq,                        // (pong)
-            m(n, s.cls_hidden_max)?,    // classifier h
-            m(n, s.feature)?,           // classifier features
+            m(n, pair)?,                  // broadcast real pairs
+            seq,                          // classifier layer outputs (ping)
+            seq,                          // (pong)
+            m(n, s.cls_hidden_max)?,      // classifier h
+            m(n, s.feature)?,             // classifier features
             0,
             0,
         ];
@@ -307,7 +307,8 @@ impl<'a, 's> Monitor<'a, 's> {
             weights_len(d.out_dim.to_native() as usize, d.in_dim.to_native() as usize) as u64
         };
         let dy = &m.dynamics;
-        let mut imagine = macs(&dy.action_embed) + macs(&dy.prior_head) + macs(&dy.decoder_in) + macs(&dy.decoder_out);
+        let mut imagine =
+            macs(&dy.action_embed) + macs(&dy.prior_head) + macs(&dy.decoder_in) + macs(&dy.decoder_out);
         imagine += dy.prior.iter().map(macs).sum::<u64>();
         imagine += dy.decoder_blocks.iter().map(|b| macs(&b.first) + macs(&b.second)).sum::<u64>();
         imagine += m.policy.lstm.iter().map(|l| macs(&l.gates)).sum::<u64>() + macs(&m.policy.head);
@@ -398,7 +399,11 @@ impl<'a, 's> Monitor<'a, 's> {
                     let b = budget.min(n - next);
                     self.ood(next, b);
                     budget -= b;
-                    self.phase = if next + b == n { Phase::Classify { next: 0 } } else { Phase::Ood { next: next + b } };
+                    self.phase = if next + b == n {
+                        Phase::Classify { next: 0 }
+                    } else {
+                        Phase::Ood { next: next + b }
+                    };
                 }
                 Phase::Classify { next } => {
                     let b = budget.min(n - next);

@@ -89,7 +89,8 @@ impl Monitor<'_, '_> {
         for i in 0..b {
             let f = (f0 + i) as u32;
             let head = rows(s.tmp2, i, 1, hw_out);
-            let mode = pick_mode(head.get(..modes).unwrap_or(&[]), table, draw(key, tick, f, step, PRIOR_MODE, 0));
+            let mode =
+                pick_mode(head.get(..modes).unwrap_or(&[]), table, draw(key, tick, f, step, PRIOR_MODE, 0));
             let means = head.get(modes + mode * z..).unwrap_or(&[]);
             let std_raw = head.get(modes + modes * z + mode * z..).unwrap_or(&[]);
             let zd = s.zdraws.get_mut(..z).unwrap_or(&mut []);
@@ -97,14 +98,7 @@ impl Monitor<'_, '_> {
             let row = rows_mut(s.dec_in, f0 + i, 1, dw);
             let (c_part, z_part) = row.split_at_mut(cw.min(row.len()));
             copy(c_part, rows(s.cond, f0 + i, 1, cw));
-            sample_z_s8(
-                means.get(..z).unwrap_or(&[]),
-                std_raw.get(..z).unwrap_or(&[]),
-                zd,
-                zm,
-                zs,
-                z_part,
-            );
+            sample_z_s8(means.get(..z).unwrap_or(&[]), std_raw.get(..z).unwrap_or(&[]), zd, zm, zs, z_part);
         }
 
         // Decoder: Linear, residual blocks with LayerNorm, Linear -> e_{t+k} in tmp1.
@@ -177,7 +171,8 @@ impl Monitor<'_, '_> {
             let f = (f0 + i) as u32;
             let head = rows(s.tmp2, i, 1, head_w);
             let logits = head.get(pm * a..).unwrap_or(&[]);
-            let mode = pick_mode(logits.get(..pm).unwrap_or(&[]), table, draw(key, tick, f, step, POLICY_MODE, 0));
+            let mode =
+                pick_mode(logits.get(..pm).unwrap_or(&[]), table, draw(key, tick, f, step, POLICY_MODE, 0));
             let means = head.get(mode * a..).unwrap_or(&[]);
             mode_action_s8(&mp, means.get(..a).unwrap_or(&[]), rows_mut(s.a_cond, f0 + i, 1, a));
         }

@@ -53,7 +53,8 @@ impl Monitor<'_, '_> {
             let in_w = fp.input_dim;
             let last = li + 1 == layers;
             // Sequences of this chunk, time-major `[W][b][width]`: layer li reads `src`, writes `dst`.
-            let (src, dst): (&[i8], &mut [i8]) = if li % 2 == 1 { (&*s.seq_a, &mut *s.seq_b) } else { (&*s.seq_b, &mut *s.seq_a) };
+            let (src, dst): (&[i8], &mut [i8]) =
+                if li % 2 == 1 { (&*s.seq_a, &mut *s.seq_b) } else { (&*s.seq_b, &mut *s.seq_a) };
             for (dir, p) in [(0usize, &fp), (1usize, &bp)] {
                 let h = rows_mut(s.cls_h, 0, b, hc);
                 let cst = rows_mut(s.cls_c, 0, b, hc);

@@ -7,8 +7,8 @@
 
 use foresight_core::config::MonitorConfig;
 use foresight_core::format::{
-    Bank, Classifier, Dense, Dims, Dynamics, Encoder, FORMAT_VERSION, Header, InputQuant, LayerNorm,
-    Lstm, Model, ObsKey, Policy, ResidualBlock, bundle_len, write_bundle,
+    Bank, Classifier, Dense, Dims, Dynamics, Encoder, FORMAT_VERSION, Header, InputQuant, LayerNorm, Lstm,
+    Model, ObsKey, Policy, ResidualBlock, bundle_len, write_bundle,
 };
 use foresight_core::kernels::{
     STD_EPS_SCALE, bank_vector, fold_weight_sums, layer_norm_fold, mode_weight_table, pack_weights,
@@ -189,11 +189,18 @@ impl OwnedNorm {
         let gamma: Vec<f32> = (0..dim).map(|_| rng.float(0.5, 1.5)).collect();
         let beta: Vec<f32> = (0..dim).map(|_| rng.float(-0.2, 0.2)).collect();
         let (mut m, mut s, mut b) = (vec![0; dim], vec![0; dim], vec![0; dim]);
-        let eps_term = layer_norm_fold(&gamma, &beta, 1e-5, 1.0 / 32.0, 1.0 / 32.0, &mut m, &mut s, &mut b).unwrap();
+        let eps_term =
+            layer_norm_fold(&gamma, &beta, 1e-5, 1.0 / 32.0, 1.0 / 32.0, &mut m, &mut s, &mut b).unwrap();
         Self { dim: dim as u32, eps_term, multiplier: m, shift: s, bias: b }
     }
     fn view(&self) -> LayerNorm<'_> {
-        LayerNorm { dim: self.dim, eps_term: self.eps_term, multiplier: &self.multiplier, shift: &self.shift, bias: &self.bias }
+        LayerNorm {
+            dim: self.dim,
+            eps_term: self.eps_term,
+            multiplier: &self.multiplier,
+            shift: &self.shift,
+            bias: &self.bias,
+        }
     }
 }
 
@@ -206,7 +213,11 @@ pub struct OwnedLstm {
 
 impl OwnedLstm {
     pub fn random(rng: &mut Rng, in_dim: usize, hidden: usize) -> Self {
-        Self { in_dim: in_dim as u32, hidden: hidden as u32, gates: OwnedDense::random(rng, in_dim + hidden, 4 * hidden) }
+        Self {
+            in_dim: in_dim as u32,
+            hidden: hidden as u32,
+            gates: OwnedDense::random(rng, in_dim + hidden, 4 * hidden),
+        }
     }
     fn view(&self) -> Lstm<'_> {
         Lstm { in_dim: self.in_dim, hidden: self.hidden, gates: self.gates.view() }
@@ -270,7 +281,8 @@ impl OwnedModel {
         let (e, a, z, m) = (d.latent, d.action, d.z, d.prior_modes);
         let cond = (d.history + 1) * e;
         let latent_scale = 1.0 / 32.0;
-        let encoder = vec![OwnedDense::random(rng, d.obs, d.enc_hidden), OwnedDense::random(rng, d.enc_hidden, e)];
+        let encoder =
+            vec![OwnedDense::random(rng, d.obs, d.enc_hidden), OwnedDense::random(rng, d.enc_hidden, e)];
         let blocks = (0..d.blocks)
             .map(|_| OwnedBlock {
                 first: OwnedDense::random(rng, d.dec_hidden, d.dec_hidden),
@@ -278,11 +290,14 @@ impl OwnedModel {
                 norm: OwnedNorm::random(rng, d.dec_hidden),
             })
             .collect();
-        let policy_lstm =
-            (0..d.policy_layers).map(|i| OwnedLstm::random(rng, if i == 0 { e } else { d.policy_hidden }, d.policy_hidden)).collect();
+        let policy_lstm = (0..d.policy_layers)
+            .map(|i| OwnedLstm::random(rng, if i == 0 { e } else { d.policy_hidden }, d.policy_hidden))
+            .collect();
         let cls_in = |i: usize| if i == 0 { e + a } else { 2 * d.cls_hidden };
-        let cls_forward = (0..d.cls_layers).map(|i| OwnedLstm::random(rng, cls_in(i), d.cls_hidden)).collect();
-        let cls_backward = (0..d.cls_layers).map(|i| OwnedLstm::random(rng, cls_in(i), d.cls_hidden)).collect();
+        let cls_forward =
+            (0..d.cls_layers).map(|i| OwnedLstm::random(rng, cls_in(i), d.cls_hidden)).collect();
+        let cls_backward =
+            (0..d.cls_layers).map(|i| OwnedLstm::random(rng, cls_in(i), d.cls_hidden)).collect();
         let (qm, qs) = quantize_multiplier(STD_EPS_SCALE / latent_scale as f64).unwrap();
         let (q11m, q11s) = quantize_multiplier(2048.0 / 16.0).unwrap();
         let act_scale = ACTION_RANGE as f64 / 127.0;
@@ -299,7 +314,12 @@ impl OwnedModel {
         pack_weights(&rows, d.bank, e, &mut bank_vectors);
         let mut bank_sums = vec![0i32; d.bank];
         fold_weight_sums(&bank_vectors, d.bank, e, &mut bank_sums);
-        let quant = |range: f32, centre: f32| InputQuant { centre, inv_scale: 127.0 / range, lo: centre - range, hi: centre + range };
+        let quant = |range: f32, centre: f32| InputQuant {
+            centre,
+            inv_scale: 127.0 / range,
+            lo: centre - range,
+            hi: centre + range,
+        };
         Self {
             dims: Dims {
                 obs: d.obs as u16,
@@ -336,7 +356,10 @@ impl OwnedModel {
             action_shift,
             cls_forward,
             cls_backward,
-            cls_head: vec![OwnedDense::random(rng, 2 * d.cls_hidden, d.cls_head_hidden), OwnedDense::random(rng, d.cls_head_hidden, 3)],
+            cls_head: vec![
+                OwnedDense::random(rng, 2 * d.cls_hidden, d.cls_head_hidden),
+                OwnedDense::random(rng, d.cls_head_hidden, 3),
+            ],
             bank_count: d.bank as u32,
             bank_dim: e as u32,
             bank_vectors,
@@ -348,7 +371,8 @@ impl OwnedModel {
 
     /// The rkyv payload bytes.
     pub fn payload(&self) -> AlignedVec {
-        let keys: Vec<ObsKey<'_>> = self.obs_keys.iter().map(|(n, w)| ObsKey { name: n, width: *w }).collect();
+        let keys: Vec<ObsKey<'_>> =
+            self.obs_keys.iter().map(|(n, w)| ObsKey { name: n, width: *w }).collect();
         let encoder: Vec<Dense<'_>> = self.encoder.iter().map(OwnedDense::view).collect();
         let prior: Vec<Dense<'_>> = self.prior.iter().map(OwnedDense::view).collect();
         let blocks: Vec<ResidualBlock<'_>> = self
@@ -441,6 +465,7 @@ pub fn inputs(d: &Dims, t: usize, phase: f32) -> (Vec<f32>, Vec<f32>) {
             centre + 1.5 * ((t as f32 * 0.37 + i as f32 * 1.3 + phase).sin())
         })
         .collect();
-    let act = (0..d.action as usize).map(|i| 0.9 * ((t as f32 * 0.21 + i as f32 * 0.7 + phase).cos())).collect();
+    let act =
+        (0..d.action as usize).map(|i| 0.9 * ((t as f32 * 0.21 + i as f32 * 0.7 + phase).cos())).collect();
     (obs, act)
 }

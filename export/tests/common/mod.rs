@@ -1,9 +1,9 @@
 //! Shared test inputs: random-walk episodes in the calibrated range, demo latents from them.
 #![allow(dead_code)]
 
+use foresight_export::FloatModel;
 use foresight_export::calibrate::{CalibrationData, CalibrationEpisode};
 use foresight_export::float_monitor::{FloatMonitor, FloatMonitorConfig, FloatNets, NoRecord};
-use foresight_export::FloatModel;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -80,7 +80,11 @@ pub fn random_walks(model: &FloatModel, episodes: usize, steps: usize, seed: u64
 pub fn latents(model: &FloatModel, data: &CalibrationData) -> Vec<f32> {
     let nets = FloatNets { model };
     let d = model.obs_dim();
-    data.episodes.iter().flat_map(|e| e.obs.chunks_exact(d)).flat_map(|o| nets.encode(o, &mut NoRecord)).collect()
+    data.episodes
+        .iter()
+        .flat_map(|e| e.obs.chunks_exact(d))
+        .flat_map(|o| nets.encode(o, &mut NoRecord))
+        .collect()
 }
 
 /// Float OOD and failure scores over `data` (scored ticks), with the given bank.

@@ -15,7 +15,11 @@ use crate::train::{TrainConfig, TrainOptions};
 
 fn read_data(path: &Path, keys: Option<Vec<String>>) -> Result<Dataset> {
     // Plain robomimic demo files have no action_modes: their steps are demonstrations.
-    let opts = hdf5::ReadOptions { obs_keys: keys, default_action_mode: Some(action_mode::DEMO), ..Default::default() };
+    let opts = hdf5::ReadOptions {
+        obs_keys: keys,
+        default_action_mode: Some(action_mode::DEMO),
+        ..Default::default()
+    };
     Ok(hdf5::read(path, &opts)?)
 }
 
@@ -89,7 +93,9 @@ pub fn data_info(path: &Path) -> Result<()> {
 pub fn generate(a: GenerateArgs) -> Result<()> {
     let ds = match a.kind {
         EpisodeKind::Demos => sim::generate_demos(a.episodes, a.seed, 0.02, sim::HORIZON),
-        EpisodeKind::Supervised => sim::generate_supervised(a.episodes, a.seed, SupervisorRules::default(), sim::HORIZON),
+        EpisodeKind::Supervised => {
+            sim::generate_supervised(a.episodes, a.seed, SupervisorRules::default(), sim::HORIZON)
+        }
         EpisodeKind::Robot => sim::generate_robot(a.episodes, a.seed, sim::HORIZON),
     };
     hdf5::write(&a.out, &ds, &Default::default())?;
@@ -109,7 +115,12 @@ pub fn train(a: TrainArgs) -> Result<()> {
     }
     let data = read_all(&a.data, a.keys.clone())?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    let opts = TrainOptions { progress: true, checkpoint_dir: Some(a.out.join("checkpoints")), resume: true, ..Default::default() };
+    let opts = TrainOptions {
+        progress: true,
+        checkpoint_dir: Some(a.out.join("checkpoints")),
+        resume: true,
+        ..Default::default()
+    };
     let out = crate::train::train_with(&data, &cfg, &opts)?;
     let model_path = a.out.join("model.json");
     shadow::write_text(&model_path, &serde_json::to_string(&out.model)?)?;

@@ -51,9 +51,7 @@ pub struct DemoArgs {
 #[derive(Debug, Subcommand)]
 pub enum DataCommand {
     /// Demos, steps, keys, shapes and label counts of an HDF5 file.
-    Info {
-        file: PathBuf,
-    },
+    Info { file: PathBuf },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

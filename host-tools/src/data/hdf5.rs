@@ -124,8 +124,8 @@ fn sort_demos(names: &mut [String]) {
 }
 
 fn open(path: &Path) -> Result<File> {
-    let bytes = std::fs::read(path)
-        .map_err(|source| DataError::Io { path: path.display().to_string(), source })?;
+    let bytes =
+        std::fs::read(path).map_err(|source| DataError::Io { path: path.display().to_string(), source })?;
     File::from_bytes(bytes).map_err(|source| DataError::Open { path: path.display().to_string(), source })
 }
 
@@ -136,8 +136,8 @@ pub fn read(path: &Path, opts: &ReadOptions) -> Result<Dataset> {
 
 /// Read from bytes already in memory.
 pub fn read_bytes(bytes: Vec<u8>, opts: &ReadOptions) -> Result<Dataset> {
-    let file = File::from_bytes(bytes)
-        .map_err(|source| DataError::Open { path: "<bytes>".into(), source })?;
+    let file =
+        File::from_bytes(bytes).map_err(|source| DataError::Open { path: "<bytes>".into(), source })?;
     read_file(&file, opts)
 }
 
@@ -172,8 +172,7 @@ impl Ctx<'_> {
     }
 
     fn require(&self, key: &str) -> Result<hdf5_pure::Dataset> {
-        self.dataset(key)?
-            .ok_or_else(|| DataError::Missing { demo: self.demo.into(), key: key.into() })
+        self.dataset(key)?.ok_or_else(|| DataError::Missing { demo: self.demo.into(), key: key.into() })
     }
 
     /// A float dataset of `rows` rows as `[rows x width]`; 1-D counts as width 1.
@@ -210,7 +209,12 @@ impl Ctx<'_> {
             }
         };
         if n != rows {
-            return Err(DataError::Ragged { demo: self.demo.into(), key: key.into(), rows: n, expected: rows });
+            return Err(DataError::Ragged {
+                demo: self.demo.into(),
+                key: key.into(),
+                rows: n,
+                expected: rows,
+            });
         }
         Ok(width)
     }
@@ -233,10 +237,14 @@ impl Ctx<'_> {
             });
         }
         match dtype {
-            DType::I8 | DType::I16 | DType::I32 | DType::I64 | DType::U8 | DType::U16 | DType::U32
-            | DType::U64 => {
-                ds.read_i64().map_err(|e| self.err(key, e))
-            }
+            DType::I8
+            | DType::I16
+            | DType::I32
+            | DType::I64
+            | DType::U8
+            | DType::U16
+            | DType::U32
+            | DType::U64 => ds.read_i64().map_err(|e| self.err(key, e)),
             DType::F32 | DType::F64 => {
                 let v = ds.read_f64().map_err(|e| self.err(key, e))?;
                 v.iter()
@@ -245,7 +253,12 @@ impl Ctx<'_> {
                         if x.fract() == 0.0 && x.abs() < 1e9 {
                             Ok(x as i64)
                         } else {
-                            Err(DataError::BadValue { demo: self.demo.into(), key: key.into(), step, value: x })
+                            Err(DataError::BadValue {
+                                demo: self.demo.into(),
+                                key: key.into(),
+                                step,
+                                value: x,
+                            })
                         }
                     })
                     .collect()
@@ -283,20 +296,15 @@ fn attr_string(v: Option<&AttrValue>) -> Option<String> {
         AttrValue::StringSized { value, .. } | AttrValue::AsciiStringSized { value, .. } => {
             Some(value.clone())
         }
-        AttrValue::StringArray(v) | AttrValue::VarLenStringArray(v) if v.len() == 1 => {
-            Some(v[0].clone())
-        }
+        AttrValue::StringArray(v) | AttrValue::VarLenStringArray(v) if v.len() == 1 => Some(v[0].clone()),
         _ => None,
     }
 }
 
 fn demo_names(file: &File) -> Result<Vec<String>> {
-    let data = file
-        .group("data")
-        .map_err(|_| DataError::Missing { demo: "/".into(), key: "data".into() })?;
-    let mut demos = data
-        .groups()
-        .map_err(|source| DataError::Hdf5 { demo: "/".into(), key: "data".into(), source })?;
+    let data = file.group("data").map_err(|_| DataError::Missing { demo: "/".into(), key: "data".into() })?;
+    let mut demos =
+        data.groups().map_err(|source| DataError::Hdf5 { demo: "/".into(), key: "data".into(), source })?;
     sort_demos(&mut demos);
     Ok(demos)
 }
@@ -336,10 +344,11 @@ fn read_file(file: &File, opts: &ReadOptions) -> Result<Dataset> {
             k
         }
     };
-    let data_attrs = file
-        .group("data")
-        .and_then(|g| g.attrs())
-        .map_err(|source| DataError::Hdf5 { demo: "data".into(), key: "attrs".into(), source })?;
+    let data_attrs = file.group("data").and_then(|g| g.attrs()).map_err(|source| DataError::Hdf5 {
+        demo: "data".into(),
+        key: "attrs".into(),
+        source,
+    })?;
     let env_args = attr_string(data_attrs.get("env_args")).unwrap_or_default();
 
     let mut widths: Option<Vec<usize>> = None;
@@ -349,10 +358,8 @@ fn read_file(file: &File, opts: &ReadOptions) -> Result<Dataset> {
         let cx = Ctx { file, demo };
         let actions_ds = cx.require("actions")?;
         let shape = actions_ds.shape().map_err(|e| cx.err("actions", e))?;
-        let attrs: HashMap<String, AttrValue> = file
-            .group(&format!("data/{demo}"))
-            .and_then(|g| g.attrs())
-            .map_err(|e| cx.err("attrs", e))?;
+        let attrs: HashMap<String, AttrValue> =
+            file.group(&format!("data/{demo}")).and_then(|g| g.attrs()).map_err(|e| cx.err("attrs", e))?;
         let steps = shape.first().copied().unwrap_or(0) as usize;
         if let Some(n) = attr_int(attrs.get("num_samples")) {
             if n != steps as i64 {
@@ -455,15 +462,7 @@ fn read_file(file: &File, opts: &ReadOptions) -> Result<Dataset> {
             Some(s) => s != 0,
             None => rewards.iter().any(|&r| r >= 1.0),
         };
-        episodes.push(Episode {
-            name: demo.clone(),
-            obs,
-            actions,
-            action_modes,
-            classes,
-            rewards,
-            success,
-        });
+        episodes.push(Episode { name: demo.clone(), obs, actions, action_modes, classes, rewards, success });
     }
     let widths = widths.unwrap_or_default();
     Ok(Dataset {
@@ -489,7 +488,8 @@ pub fn info(path: &Path) -> Result<FileInfo> {
     if let Some(d) = demos.first() {
         let mut stack = vec![String::new()];
         while let Some(prefix) = stack.pop() {
-            let gpath = format!("data/{d}{}", if prefix.is_empty() { String::new() } else { format!("/{prefix}") });
+            let gpath =
+                format!("data/{d}{}", if prefix.is_empty() { String::new() } else { format!("/{prefix}") });
             let Ok(g) = file.group(&gpath) else { continue };
             let join = |n: &str| if prefix.is_empty() { n.to_string() } else { format!("{prefix}/{n}") };
             for n in g.datasets().unwrap_or_default() {
@@ -538,7 +538,11 @@ pub fn to_bytes(ds: &Dataset, opts: &WriteOptions) -> Result<Vec<u8>> {
     for ep in &ds.episodes {
         let t = ep.len();
         let check = |what: &str, n: usize, want: usize| {
-            if n == want { Ok(()) } else { Err(werr(format!("{}/{what}: {n} values, expected {want}", ep.name))) }
+            if n == want {
+                Ok(())
+            } else {
+                Err(werr(format!("{}/{what}: {n} values, expected {want}", ep.name)))
+            }
         };
         check("obs", ep.obs.len(), t * obs_dim)?;
         check("actions", ep.actions.len(), t * ds.action_dim)?;

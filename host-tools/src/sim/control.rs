@@ -4,8 +4,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use super::task::{
-    ACTION_DIM, CLEARANCE, HOLE_TOP, PEG_LEN, POS_SCALE, ROT_SCALE, SLIP_DROP, State, V_SAFE,
-    View,
+    ACTION_DIM, CLEARANCE, HOLE_TOP, PEG_LEN, POS_SCALE, ROT_SCALE, SLIP_DROP, State, V_SAFE, View,
 };
 
 /// Standard normal draw (Box-Muller; rand 0.9 has no normal distribution without rand_distr).
@@ -359,7 +358,11 @@ impl Supervisor {
 
     /// Watch one state while the robot is in control; `true` when it takes over now.
     pub fn watch(&mut self, s: &State) -> bool {
-        if self.observe(s).is_some() { self.flagged += 1 } else { self.flagged = 0 }
+        if self.observe(s).is_some() {
+            self.flagged += 1
+        } else {
+            self.flagged = 0
+        }
         if self.flagged >= self.rules.reaction {
             self.take_over();
             true
@@ -378,7 +381,11 @@ impl Supervisor {
     /// The supervisor's action in control, and whether it keeps control after this step.
     pub fn control<R: Rng>(&mut self, s: &State, rng: &mut R) -> ([f32; ACTION_DIM], bool) {
         let risk = self.observe(s);
-        if risk.is_some() { self.quiet = 0 } else { self.quiet += 1 }
+        if risk.is_some() {
+            self.quiet = 0
+        } else {
+            self.quiet += 1
+        }
         let mut a = expert_action(&View::of_state(s), &ExpertParams::default(), [0.0; 2]);
         add_noise(&mut a, self.rules.noise, rng);
         let speed = (s.vel[0] * s.vel[0] + s.vel[1] * s.vel[1] + s.vel[2] * s.vel[2]).sqrt();

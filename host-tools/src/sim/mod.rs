@@ -44,10 +44,7 @@ pub enum Supervision<'a> {
     /// executed); when it returns `true` on a robot step, the supervisor takes control from the
     /// next step on and hands back by its rules (`min_takeover`, `clear`, `max_takeover`). The
     /// supervisor's own risk rules do not trigger takeovers in this mode.
-    Monitor {
-        rules: SupervisorRules,
-        ask: &'a mut dyn FnMut(&[f32], &[f32], bool) -> bool,
-    },
+    Monitor { rules: SupervisorRules, ask: &'a mut dyn FnMut(&[f32], &[f32], bool) -> bool },
 }
 
 /// One episode and how it ended.
@@ -332,10 +329,15 @@ mod tests {
         let alone = generate_robot(n, 9, HORIZON);
         let rate = |d: &Dataset| d.episodes.iter().filter(|e| e.success).count() as f64 / n as f64;
         assert!(rate(&sup) > rate(&alone) + 0.15, "supervised {} vs alone {}", rate(&sup), rate(&alone));
-        let with_intv = sup.episodes.iter().filter(|e| !labels::intervention_starts(&e.action_modes).is_empty()).count();
+        let with_intv =
+            sup.episodes.iter().filter(|e| !labels::intervention_starts(&e.action_modes).is_empty()).count();
         assert!(with_intv * 4 >= n, "{with_intv} episodes with interventions");
         // Pre-intervention windows exist and are robot steps.
-        let pre: usize = sup.episodes.iter().map(|e| e.classes.iter().filter(|&&c| c == StepClass::PreIntervention).count()).sum();
+        let pre: usize = sup
+            .episodes
+            .iter()
+            .map(|e| e.classes.iter().filter(|&&c| c == StepClass::PreIntervention).count())
+            .sum();
         assert!(pre > 100, "{pre}");
         for e in &sup.episodes {
             for (c, m) in e.classes.iter().zip(&e.action_modes) {
@@ -377,7 +379,12 @@ mod tests {
         assert_eq!(humans, r.episode.action_modes.iter().filter(|&&m| m == action_mode::HUMAN).count());
         // A monitor that never asks: the robot alone, same as Supervision::None.
         let mut never = |_: &[f32], _: &[f32], _: bool| false;
-        let quiet = run_episode(s, &mut robot_policy(s), Supervision::Monitor { rules: SupervisorRules::default(), ask: &mut never }, HORIZON);
+        let quiet = run_episode(
+            s,
+            &mut robot_policy(s),
+            Supervision::Monitor { rules: SupervisorRules::default(), ask: &mut never },
+            HORIZON,
+        );
         let alone = run_episode(s, &mut robot_policy(s), Supervision::None, HORIZON);
         assert_eq!(quiet.episode, alone.episode);
     }

@@ -134,11 +134,7 @@ impl State {
         let peg = [rng.random_range(-0.16..-0.06), rng.random_range(-0.14..0.14), PEG_LEN];
         let hole = [rng.random_range(0.06..0.18), rng.random_range(-0.14..0.14), HOLE_TOP];
         State {
-            eef: [
-                rng.random_range(-0.03..0.03),
-                rng.random_range(-0.03..0.03),
-                rng.random_range(0.18..0.22),
-            ],
+            eef: [rng.random_range(-0.03..0.03), rng.random_range(-0.03..0.03), rng.random_range(0.18..0.22)],
             rpy: [0.0; 3],
             vel: [0.0; 3],
             opening: 1.0,
@@ -158,11 +154,7 @@ impl State {
 
     /// Peg tilt (roll, pitch): the hand's tilt plus the swing in the hand.
     pub fn peg_tilt(&self) -> [f32; 2] {
-        if self.grasped {
-            [self.rpy[0] + self.swing[0], self.rpy[1] + self.swing[1]]
-        } else {
-            [0.0, 0.0]
-        }
+        if self.grasped { [self.rpy[0] + self.swing[0], self.rpy[1] + self.swing[1]] } else { [0.0, 0.0] }
     }
 
     /// Peg tip position.
@@ -301,9 +293,9 @@ impl State {
             let near = norm2([self.eef[0] - p[0], self.eef[1] - p[1]]);
             if near < 0.015 && self.opening < 0.4 && (self.eef[2] - p[2]).abs() < 0.012 {
                 self.grasped = true;
-                self.quality = (1.0 - near / 0.03 - (self.eef[2] - p[2]).abs() / 0.03
-                    - self.rpy[2].abs() / 0.5)
-                    .clamp(0.3, 1.0);
+                self.quality =
+                    (1.0 - near / 0.03 - (self.eef[2] - p[2]).abs() / 0.03 - self.rpy[2].abs() / 0.5)
+                        .clamp(0.3, 1.0);
                 self.slip = 0.0;
                 self.swing = [0.0; 2];
             }
@@ -325,9 +317,7 @@ impl State {
                 || self.eef[2] > WORKSPACE_Z
             {
                 Status::Failed(Failure::OutOfWorkspace)
-            } else if self.grasped && self.in_hole && self.depth() >= SUCCESS_DEPTH
-                && self.tilt() < 0.1
-            {
+            } else if self.grasped && self.in_hole && self.depth() >= SUCCESS_DEPTH && self.tilt() < 0.1 {
                 Status::Success
             } else if self.steps >= horizon {
                 Status::Failed(Failure::Timeout)

@@ -86,7 +86,11 @@ fn samples(data: &Dataset, episodes: &[usize], w: usize) -> Vec<Sample> {
         .iter()
         .flat_map(|&e| {
             let ep = &data.episodes[e];
-            (w.saturating_sub(1)..ep.len()).map(move |end| Sample { episode: e, end, class: ep.classes[end] as usize })
+            (w.saturating_sub(1)..ep.len()).map(move |end| Sample {
+                episode: e,
+                end,
+                class: ep.classes[end] as usize,
+            })
         })
         .collect()
 }
@@ -118,13 +122,18 @@ fn batch(
 
 /// Argmax per row of `[N, 3]` logits.
 fn argmax3(logits: &[f32]) -> Vec<usize> {
-    logits
-        .chunks_exact(3)
-        .map(|r| (0..3).fold(0, |best, c| if r[c] > r[best] { c } else { best }))
-        .collect()
+    logits.chunks_exact(3).map(|r| (0..3).fold(0, |best, c| if r[c] > r[best] { c } else { best })).collect()
 }
 
-fn validate(net: &ClassifierNet, data: &Dataset, latents: &[Vec<f32>], val: &[Sample], w: usize, e: usize, bs: usize) -> Option<ClassifierVal> {
+fn validate(
+    net: &ClassifierNet,
+    data: &Dataset,
+    latents: &[Vec<f32>],
+    val: &[Sample],
+    w: usize,
+    e: usize,
+    bs: usize,
+) -> Option<ClassifierVal> {
     if val.is_empty() {
         return None;
     }
@@ -136,7 +145,8 @@ fn validate(net: &ClassifierNet, data: &Dataset, latents: &[Vec<f32>], val: &[Sa
     for chunk in val.chunks(bs) {
         let (x, y) = batch(data, latents, chunk, w, e, &device);
         let logits = net.forward(x);
-        let per: Vec<f32> = (log_softmax(logits.clone(), 1) * y).sum_dim(1).neg().to_data().try_to_vec::<f32>().expect("f32");
+        let per: Vec<f32> =
+            (log_softmax(logits.clone(), 1) * y).sum_dim(1).neg().to_data().try_to_vec::<f32>().expect("f32");
         let pred = argmax3(&logits.to_data().try_to_vec::<f32>().expect("f32"));
         for ((s, ce), p) in chunk.iter().zip(per).zip(pred) {
             ce_sum[s.class] += f64::from(ce);
@@ -148,7 +158,8 @@ fn validate(net: &ClassifierNet, data: &Dataset, latents: &[Vec<f32>], val: &[Sa
     let recall = [0, 1, 2].map(|c| if counts[c] > 0 { hits[c] as f64 / counts[c] as f64 } else { 0.0 });
     Some(ClassifierVal {
         cross_entropy: ce_sum.iter().sum::<f64>() / val.len() as f64,
-        balanced_cross_entropy: present.iter().map(|&c| ce_sum[c] / counts[c] as f64).sum::<f64>() / present.len() as f64,
+        balanced_cross_entropy: present.iter().map(|&c| ce_sum[c] / counts[c] as f64).sum::<f64>()
+            / present.len() as f64,
         recall,
         balanced_accuracy: present.iter().map(|&c| recall[c]).sum::<f64>() / present.len() as f64,
         counts,
@@ -185,9 +196,12 @@ pub fn train_classifier(
 
     let device = Device::flex().autodiff();
     let mut net = ClassifierNet::from_float(&device, &model.classifier);
-    let mut optim = AdamConfig::new().with_grad_clipping(s.grad_clip_norm.map(GradientClippingConfig::Norm)).init();
+    let mut optim =
+        AdamConfig::new().with_grad_clipping(s.grad_clip_norm.map(GradientClippingConfig::Norm)).init();
     if let Some(state) = hooks.optimizer_state.take() {
-        optim = optim.from_bytes(Bytes::from_bytes_vec(state)).map_err(|e| anyhow::anyhow!("loading the optimizer state: {e:?}"))?;
+        optim = optim
+            .from_bytes(Bytes::from_bytes_vec(state))
+            .map_err(|e| anyhow::anyhow!("loading the optimizer state: {e:?}"))?;
     }
     let per_epoch = s.samples_per_epoch.unwrap_or(train.len()).div_ceil(s.batch_size).max(1);
 
@@ -211,7 +225,8 @@ pub fn train_classifier(
             let (x, y) = batch(data, &latents, &picked, w, e, &device);
             let logits = net.forward(x);
             let pred = argmax3(&logits.to_data().try_to_vec::<f32>().expect("f32"));
-            acc += pred.iter().zip(&picked).filter(|(p, smp)| **p == smp.class).count() as f64 / picked.len() as f64;
+            acc += pred.iter().zip(&picked).filter(|(p, smp)| **p == smp.class).count() as f64
+                / picked.len() as f64;
             let loss = cross_entropy(logits, y);
             let grads = GradientsParams::from_grads(loss.backward(), &net);
             net = optim.step(s.learning_rate, net, grads);
@@ -219,13 +234,26 @@ pub fn train_classifier(
             let n = (i + 1) as f64;
             bar.tick(format!("ce {:.4} acc {:.3}", ce / n, acc / n));
         }
-        let train_l = ClassifierLosses { cross_entropy: ce / per_epoch as f64, accuracy: acc / per_epoch as f64 };
+        let train_l =
+            ClassifierLosses { cross_entropy: ce / per_epoch as f64, accuracy: acc / per_epoch as f64 };
         let v = validate(&net, data, &latents, &val, w, e, s.batch_size.max(256));
-        let row = ClassifierEpoch { epoch, batches: per_epoch, train: train_l, val: v, seconds: started.elapsed().as_secs_f64() };
+        let row = ClassifierEpoch {
+            epoch,
+            batches: per_epoch,
+            train: train_l,
+            val: v,
+            seconds: started.elapsed().as_secs_f64(),
+        };
         bar.finish(match &v {
             Some(v) => format!(
                 "train ce {:.4} | val ce {:.4} balanced acc {:.3} (recall {:.2}/{:.2}/{:.2}) | {:.1}s",
-                train_l.cross_entropy, v.cross_entropy, v.balanced_accuracy, v.recall[0], v.recall[1], v.recall[2], row.seconds
+                train_l.cross_entropy,
+                v.cross_entropy,
+                v.balanced_accuracy,
+                v.recall[0],
+                v.recall[1],
+                v.recall[2],
+                row.seconds
             ),
             None => format!("train ce {:.4} | {:.1}s", train_l.cross_entropy, row.seconds),
         });

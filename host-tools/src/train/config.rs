@@ -244,7 +244,8 @@ impl TrainConfig {
     /// Controller sizes on a short schedule for `foresight demo --quick`: the TOML file
     /// `host-tools/presets/quick.toml`, compiled in.
     pub fn quick() -> Self {
-        let mut c = Self::from_toml_str(include_str!("../../presets/quick.toml")).expect("presets/quick.toml is valid");
+        let mut c = Self::from_toml_str(include_str!("../../presets/quick.toml"))
+            .expect("presets/quick.toml is valid");
         c.preset = "quick".into();
         c
     }
@@ -312,7 +313,11 @@ impl TrainConfig {
             bail!("world_model.window ({}) must exceed sizes.history ({})", w.window, self.sizes.history);
         }
         if w.policy_chunk == 0 || !w.window.is_multiple_of(w.policy_chunk) {
-            bail!("world_model.policy_chunk ({}) must divide world_model.window ({})", w.policy_chunk, w.window);
+            bail!(
+                "world_model.policy_chunk ({}) must divide world_model.window ({})",
+                w.policy_chunk,
+                w.window
+            );
         }
         if w.batch_size == 0 || self.classifier.batch_size == 0 {
             bail!("batch sizes must be > 0");

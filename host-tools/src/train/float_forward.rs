@@ -79,7 +79,11 @@ fn lstm_stack(layers: &[LstmLayer], seq: &[Vec<f32>]) -> Vec<Vec<f32>> {
 
 /// The latent of one raw (unnormalised) observation.
 pub fn encode(m: &FloatModel, obs: &[f32]) -> Vec<f32> {
-    let x: Vec<f32> = obs.iter().zip(m.obs_norm.mean.iter().zip(&m.obs_norm.std)).map(|(v, (mu, s))| (v - mu) / s).collect();
+    let x: Vec<f32> = obs
+        .iter()
+        .zip(m.obs_norm.mean.iter().zip(&m.obs_norm.std))
+        .map(|(v, (mu, s))| (v - mu) / s)
+        .collect();
     mlp(&m.encoder.layers, &x)
 }
 

@@ -15,7 +15,13 @@ fn mlp(widths: &[usize], rng: &mut impl Rng) -> Vec<Linear> {
     widths.windows(2).map(|w| Linear::random(w[0], w[1], rng)).collect()
 }
 
-fn residual(input: usize, hidden: usize, blocks: usize, output: usize, rng: &mut impl Rng) -> ResidualMlpWeights {
+fn residual(
+    input: usize,
+    hidden: usize,
+    blocks: usize,
+    output: usize,
+    rng: &mut impl Rng,
+) -> ResidualMlpWeights {
     let mut norm = LayerNorm::identity(hidden);
     norm.eps = LAYER_NORM_EPS;
     ResidualMlpWeights {

@@ -35,7 +35,8 @@ pub fn gaussian_log_prob(x: Tensor<2>, mean: Tensor<2>, std: Tensor<2>) -> Tenso
 pub fn gmm_log_prob(x: Tensor<2>, logits: Tensor<2>, means: Tensor<3>, stds: Tensor<3>) -> Tensor<1> {
     let [n, m] = logits.dims();
     let z = (x.unsqueeze_dim::<3>(1) - means) / stds.clone();
-    let per_mode = (z.square().mul_scalar(-0.5) - stds.log()).sub_scalar(HALF_LN_2PI).sum_dim(2).reshape([n, m]);
+    let per_mode =
+        (z.square().mul_scalar(-0.5) - stds.log()).sub_scalar(HALF_LN_2PI).sum_dim(2).reshape([n, m]);
     logsumexp(log_softmax(logits, 1) + per_mode, 1).reshape([n])
 }
 

@@ -117,8 +117,17 @@ pub struct TrainOutput {
 
 /// What a stage reports after each epoch (for checkpoints).
 pub enum EpochState<'a> {
-    World { row: WorldEpoch, model: &'a FloatModel, posterior: &'a ResidualMlpWeights, optimizer: Vec<u8> },
-    Classifier { row: ClassifierEpoch, classifier: &'a foresight_export::float_model::Classifier, optimizer: Vec<u8> },
+    World {
+        row: WorldEpoch,
+        model: &'a FloatModel,
+        posterior: &'a ResidualMlpWeights,
+        optimizer: Vec<u8>,
+    },
+    Classifier {
+        row: ClassifierEpoch,
+        classifier: &'a foresight_export::float_model::Classifier,
+        optimizer: Vec<u8>,
+    },
 }
 
 /// How a stage starts and what it calls after each epoch.
@@ -189,7 +198,8 @@ pub fn train_with(data: &Dataset, cfg: &TrainConfig, opts: &TrainOptions) -> Res
             if split.train.is_empty() {
                 bail!("no training episodes");
             }
-            let (mut model, posterior) = init::random_model(&cfg.sizes, &data.obs_keys, data.action_dim, &mut rng);
+            let (mut model, posterior) =
+                init::random_model(&cfg.sizes, &data.obs_keys, data.action_dim, &mut rng);
             model.obs_norm = obs_normalization(data, &split.train);
             model.check().context("initial model")?;
             let report = TrainReport {
@@ -198,7 +208,12 @@ pub fn train_with(data: &Dataset, cfg: &TrainConfig, opts: &TrainOptions) -> Res
                 split: Some(split),
                 ..TrainReport::default()
             };
-            (CheckpointState { config: cfg.clone(), stage: Stage::WorldModel, report }, model, posterior, None)
+            (
+                CheckpointState { config: cfg.clone(), stage: Stage::WorldModel, report },
+                model,
+                posterior,
+                None,
+            )
         }
     };
     let split = state.report.split.clone().context("checkpoint without a split")?;

@@ -56,7 +56,8 @@ impl<'a> ParamFactory<'a> {
     fn lstm(&mut self, l: &fm::LstmLayer) -> LstmCell {
         let g = 4 * l.hidden;
         let input = fm::Linear { in_dim: l.in_dim, out_dim: g, weight: l.w_ih.clone(), bias: l.b_ih.clone() };
-        let hidden = fm::Linear { in_dim: l.hidden, out_dim: g, weight: l.w_hh.clone(), bias: l.b_hh.clone() };
+        let hidden =
+            fm::Linear { in_dim: l.hidden, out_dim: g, weight: l.w_hh.clone(), bias: l.b_hh.clone() };
         LstmCell { input: self.linear(&input), hidden: self.linear(&hidden) }
     }
 }
@@ -150,7 +151,11 @@ impl ResidualMlp {
             blocks: w
                 .blocks
                 .iter()
-                .map(|b| ResidualBlock { first: f.linear(&b.first), second: f.linear(&b.second), norm: f.layer_norm(&b.norm) })
+                .map(|b| ResidualBlock {
+                    first: f.linear(&b.first),
+                    second: f.linear(&b.second),
+                    norm: f.layer_norm(&b.norm),
+                })
                 .collect(),
             output: f.linear(&w.output),
         }
@@ -199,7 +204,14 @@ impl LstmCell {
     pub fn to_float(&self) -> fm::LstmLayer {
         let i = linear_to_float(&self.input);
         let h = linear_to_float(&self.hidden);
-        fm::LstmLayer { in_dim: i.in_dim, hidden: h.in_dim, w_ih: i.weight, w_hh: h.weight, b_ih: i.bias, b_hh: h.bias }
+        fm::LstmLayer {
+            in_dim: i.in_dim,
+            hidden: h.in_dim,
+            w_ih: i.weight,
+            w_hh: h.weight,
+            b_ih: i.bias,
+            b_hh: h.bias,
+        }
     }
 
     /// Runs over `x: [batch, time, in]` from a zero state, in time order or reversed; returns the

@@ -20,8 +20,8 @@ pub struct Split {
 /// Every stratum with at least two episodes gives `round(val_fraction * n)` (at least one when the
 /// fraction is > 0) to validation; the order within each side is ascending.
 pub fn split_episodes(data: &Dataset, val_fraction: f64, rng: &mut impl Rng) -> Split {
-    let (mut with, mut without): (Vec<usize>, Vec<usize>) = (0..data.episodes.len())
-        .partition(|&i| data.episodes[i].classes.contains(&StepClass::Intervention));
+    let (mut with, mut without): (Vec<usize>, Vec<usize>) =
+        (0..data.episodes.len()).partition(|&i| data.episodes[i].classes.contains(&StepClass::Intervention));
     let mut split = Split { train: Vec::new(), val: Vec::new() };
     for stratum in [&mut with, &mut without] {
         stratum.shuffle(rng);

@@ -30,7 +30,8 @@ impl SyntheticSpec {
     pub const REALISTIC: Self =
         Self { episodes: 50, steps: 300, obs_dim: 32, action_dim: 7, intervention_every: 2, seed: 11 };
     /// Small enough for debug-build tests.
-    pub const SMALL: Self = Self { episodes: 8, steps: 80, obs_dim: 6, action_dim: 3, intervention_every: 2, seed: 5 };
+    pub const SMALL: Self =
+        Self { episodes: 8, steps: 80, obs_dim: 6, action_dim: 3, intervention_every: 2, seed: 5 };
 }
 
 fn gaussian(rng: &mut impl Rng) -> f32 {
@@ -54,7 +55,8 @@ pub fn dataset(spec: &SyntheticSpec) -> Dataset {
     let mut episodes = Vec::new();
     for e in 0..spec.episodes {
         let deployed = spec.intervention_every > 0 && e % spec.intervention_every == 1;
-        let takeover = if deployed { spec.steps / 3 + rng.random_range(0..spec.steps / 3) } else { usize::MAX };
+        let takeover =
+            if deployed { spec.steps / 3 + rng.random_range(0..spec.steps / 3) } else { usize::MAX };
         let mut o: Vec<f32> = (0..d).map(|_| gaussian(&mut rng)).collect();
         let (mut obs, mut actions, mut modes, mut classes) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for t in 0..spec.steps {
@@ -63,7 +65,13 @@ pub fn dataset(spec: &SyntheticSpec) -> Dataset {
             let act: Vec<f32> = (0..a)
                 .map(|i| {
                     let u: f32 = (0..d).map(|j| k[i * d + j] * o[j]).sum();
-                    let push = if drifting { 0.8 } else if human { -0.8 } else { 0.0 };
+                    let push = if drifting {
+                        0.8
+                    } else if human {
+                        -0.8
+                    } else {
+                        0.0
+                    };
                     (u + push + 0.1 * gaussian(&mut rng)).tanh()
                 })
                 .collect();
@@ -84,7 +92,11 @@ pub fn dataset(spec: &SyntheticSpec) -> Dataset {
                 StepClass::Normal
             });
             o = (0..d)
-                .map(|j| 0.9 * o[j] + (0..a).map(|i| b[j * a + i] * act[i]).sum::<f32>() + 0.05 * gaussian(&mut rng))
+                .map(|j| {
+                    0.9 * o[j]
+                        + (0..a).map(|i| b[j * a + i] * act[i]).sum::<f32>()
+                        + 0.05 * gaussian(&mut rng)
+                })
                 .collect();
         }
         episodes.push(Episode {

@@ -28,8 +28,8 @@ use std::time::Instant;
 
 use anyhow::{Result, bail};
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams};
 use burn::optim::grad_clipping::GradientClippingConfig;
+use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Bytes, Device, Tensor, TensorData};
 use foresight_export::FloatModel;
 use rand::Rng;
@@ -172,7 +172,10 @@ fn losses(model: &WorldModel, batch: &Batch, s: &WorldModelSchedule, d: &Dims) -
         let q_std = std_from_raw(post.narrow(1, d.z, d.z));
         let z = q_mean.clone() + q_std.clone() * batch.eps[k].clone();
         let (logits, means, stds) = split_prior(model.prior_raw(cond.clone()), d.prior_modes, d.z);
-        kl.push((gaussian_log_prob(z.clone(), q_mean, q_std) - gmm_log_prob(z.clone(), logits, means, stds)).mean());
+        kl.push(
+            (gaussian_log_prob(z.clone(), q_mean, q_std) - gmm_log_prob(z.clone(), logits, means, stds))
+                .mean(),
+        );
         let predicted = model.decode(cond, z);
         mse.push((predicted.clone() - target.clone()).square().mean());
         window.remove(0);
@@ -187,7 +190,8 @@ fn losses(model: &WorldModel, batch: &Batch, s: &WorldModelSchedule, d: &Dims) -
     let raw = model.policy_raw(latents.reshape([chunks, s.policy_chunk, d.latent]));
     let width = raw.dims()[2];
     let (logits, means, stds) = split_policy(raw.reshape([b * t, width]), d.policy_modes, d.action);
-    let nll = gmm_log_prob(batch.actions.clone().reshape([b * t, d.action]), logits, means, stds).mean().neg();
+    let nll =
+        gmm_log_prob(batch.actions.clone().reshape([b * t, d.action]), logits, means, stds).mean().neg();
 
     let total = mse.clone()
         + kl.clone().mul_scalar(s.kl_weight)
@@ -316,9 +320,12 @@ pub fn train_world_model(
 
     let device = Device::flex().autodiff();
     let mut model = WorldModel::from_float(&device, &float, &posterior);
-    let mut optim = AdamConfig::new().with_grad_clipping(s.grad_clip_norm.map(GradientClippingConfig::Norm)).init();
+    let mut optim =
+        AdamConfig::new().with_grad_clipping(s.grad_clip_norm.map(GradientClippingConfig::Norm)).init();
     if let Some(state) = hooks.optimizer_state.take() {
-        optim = optim.from_bytes(Bytes::from_bytes_vec(state)).map_err(|e| anyhow::anyhow!("loading the optimizer state: {e:?}"))?;
+        optim = optim
+            .from_bytes(Bytes::from_bytes_vec(state))
+            .map_err(|e| anyhow::anyhow!("loading the optimizer state: {e:?}"))?;
     }
     let per_epoch = {
         let all = train_windows.len().div_ceil(s.batch_size);
@@ -358,7 +365,8 @@ pub fn train_world_model(
         }
         let train = scale(sums, 1.0 / per_epoch as f64);
         let val = validate(&model, data, &normalized, &val_windows, cfg, &dims, epoch);
-        let row = WorldEpoch { epoch, batches: per_epoch, train, val, seconds: started.elapsed().as_secs_f64() };
+        let row =
+            WorldEpoch { epoch, batches: per_epoch, train, val, seconds: started.elapsed().as_secs_f64() };
         bar.finish(match &row.val {
             Some(v) => format!(
                 "train {:.4} | val {:.4} (mse {:.4}, prior-rollout mse {:.4}, nll {:.3}) | {:.1}s",

@@ -10,7 +10,8 @@ use core::hint::black_box;
 use foresight_core::bundle::{AlignedBundle, Bundle};
 use foresight_core::monitor::{Monitor, Reason, VERDICT_BYTES, Verdict};
 
-static BUNDLE: &AlignedBundle<{ include_bytes!("../tiny.fsgt").len() }> = foresight_core::include_bundle!("../tiny.fsgt");
+static BUNDLE: &AlignedBundle<{ include_bytes!("../tiny.fsgt").len() }> =
+    foresight_core::include_bundle!("../tiny.fsgt");
 
 /// Ticks of the input sequence (must match `core/tests/firmware_bundle.rs`).
 pub const TICKS: usize = 12;
