@@ -174,8 +174,10 @@ pub struct DemoPlan {
     pub demo_noise: f32,
     pub train: TrainConfig,
     pub export: ExportOptions,
-    /// Held-out episodes the float monitor also runs on (it is much slower than the core).
+    /// Held-out episodes the float monitor also runs on, and at most how many of their first steps
+    /// (it evaluates one future at a time in f32, far slower than the core).
     pub float_episodes: usize,
+    pub float_steps: usize,
     /// Episodes plotted.
     pub plots: usize,
 }
@@ -185,6 +187,11 @@ impl DemoPlan {
         let mut train = if quick { TrainConfig::quick() } else { TrainConfig::controller() };
         train.seed = seed;
         let mut export = ExportOptions::default();
+        // The parity run steps the float monitor too: bound its ticks.
+        export.parity = Some(foresight_export::ParityOptions {
+            max_ticks: if quick { 60 } else { 200 },
+            ..Default::default()
+        });
         if quick {
             export.bank_size = 1024;
         }
@@ -197,9 +204,25 @@ impl DemoPlan {
             demo_noise: 0.02,
             train,
             export,
-            float_episodes: if quick { 2 } else { 6 },
+            float_episodes: if quick { 1 } else { 2 },
+            float_steps: if quick { 120 } else { 200 },
             plots: if quick { 4 } else { 8 },
         }
+    }
+}
+
+/// The first `n` steps of an episode (still a valid monitor input: the monitor only looks back).
+fn truncated(e: &crate::data::Episode, n: usize) -> crate::data::Episode {
+    let n = n.min(e.len());
+    let (d, a) = (e.obs.len() / e.len().max(1), e.actions.len() / e.len().max(1));
+    crate::data::Episode {
+        name: e.name.clone(),
+        obs: e.obs[..n * d].to_vec(),
+        actions: e.actions[..n * a].to_vec(),
+        action_modes: e.action_modes[..n].to_vec(),
+        classes: e.classes[..n].to_vec(),
+        rewards: e.rewards[..n].to_vec(),
+        success: e.success,
     }
 }
 
@@ -260,11 +283,21 @@ pub fn run_demo(out: &Path, plan: &DemoPlan) -> Result<String> {
 
     stage("shadowing the first held-out episodes with the float monitor", t0);
     let n_float = plan.float_episodes.min(held_out.episodes.len());
-    let float_subset = Dataset { episodes: held_out.episodes[..n_float].to_vec(), ..held_out.clone() };
+    let float_subset = Dataset {
+        episodes: held_out.episodes[..n_float].iter().map(|e| truncated(e, plan.float_steps)).collect(),
+        ..held_out.clone()
+    };
+    let int8_subset: Vec<EpisodeVerdicts> = int8[..n_float]
+        .iter()
+        .map(|v| EpisodeVerdicts {
+            name: v.name.clone(),
+            steps: v.steps.iter().take(plan.float_steps).copied().collect(),
+        })
+        .collect();
     let t_float = Instant::now();
     let float = shadow::run_float(&trained.model, &float_config(&trained.model, &exported), &float_subset);
     let float_s = t_float.elapsed().as_secs_f64();
-    let (agreement, alarm_iou) = shadow::alarm_agreement(&int8[..n_float], &float);
+    let (agreement, alarm_iou) = shadow::alarm_agreement(&int8_subset, &float);
 
     stage("metrics and plots", t0);
     let verdict_flags: Vec<Vec<bool>> = int8.iter().map(|v| v.flags(AlarmSource::Verdict)).collect();
@@ -286,7 +319,7 @@ pub fn run_demo(out: &Path, plan: &DemoPlan) -> Result<String> {
         method_row(
             "foresight int8",
             &float_subset,
-            &int8[..n_float].iter().map(|v| v.flags(AlarmSource::Verdict)).collect::<Vec<_>>(),
+            &int8_subset.iter().map(|v| v.flags(AlarmSource::Verdict)).collect::<Vec<_>>(),
         ),
         method_row(
             "foresight float",
@@ -301,7 +334,7 @@ pub fn run_demo(out: &Path, plan: &DemoPlan) -> Result<String> {
     order.sort_by_key(|&i| crate::labels::intervention_starts(&held_out.episodes[i].action_modes).is_empty());
     for &i in order.iter().take(plan.plots) {
         let ep = &held_out.episodes[i];
-        let other = (i < n_float).then(|| ("float monitor asks for help", &float[i]));
+        let other = None;
         let title = format!("held-out {} ({})", ep.name, if ep.success { "success" } else { "failure" });
         let path = out.join("plots").join(format!("{}.png", ep.name));
         plot_episode(&path, &timeline(title, ep, &int8[i], &cfg, other))?;
@@ -346,7 +379,8 @@ pub fn run_demo(out: &Path, plan: &DemoPlan) -> Result<String> {
     let float_ticks: usize = float.iter().map(|v| v.steps.len()).sum();
     let _ = writeln!(
         report,
-        "\nint8 vs float on the first {n_float} held-out episodes ({float_ticks} ticks, float {:.1} ms/tick): alarm agreement {:.4}, alarm IOU {:.4}",
+        "\nint8 vs float on the first {} steps of {n_float} held-out episode(s) ({float_ticks} ticks, float {:.1} ms/tick): alarm agreement {:.4}, alarm IOU {:.4}",
+        plan.float_steps,
         1e3 * float_s / float_ticks.max(1) as f64,
         agreement,
         alarm_iou
