@@ -22,7 +22,7 @@ build_and_run() {
     dir=$2
     flags=${3:-}
     echo "== building $bin (profile fw${flags:+, RUSTFLAGS=$flags})"
-    if ! CARGO_TARGET_DIR="$dir" RUSTFLAGS="$flags" cargo build --offline --profile fw --bin "$bin"; then
+    if ! CARGO_TARGET_DIR="$dir" RUSTFLAGS="$flags" cargo build --profile fw --bin "$bin"; then
         [ "$bin" = fw-no-panic ] && echo "a panic path survives; where: ./panic-sites.sh (README.md)" >&2
         exit 1
     fi
