@@ -369,6 +369,15 @@ pub fn run_demo(out: &Path, plan: &DemoPlan) -> Result<String> {
         "export parity (calibration episodes, {} ticks): verdict agreement {:.4}, alarm IOU {:.4}",
         p.ticks, p.verdict_agreement, p.alarm_iou
     );
+    let untrusted = int8
+        .iter()
+        .flat_map(|v| &v.steps)
+        .filter(|s| s.reason == foresight_core::monitor::Reason::UntrustedInput)
+        .count();
+    let _ = writeln!(
+        report,
+        "untrusted-input ticks (outside the calibrated range; they ask for help): {untrusted}"
+    );
     let _ = writeln!(
         report,
         "\nshadowing, all {} held-out episodes (int8 core, {:.1} ms/tick):",
