@@ -6,7 +6,7 @@
 //! robot's, or the human's during an intervention), as it would on the controller.
 
 use std::fmt::Write as _;
-use std::io::{BufRead, BufReader, Write};
+use std::io::{BufRead, BufReader};
 use std::path::Path;
 
 use anyhow::{Context, Result, anyhow, bail};
@@ -270,9 +270,7 @@ pub fn write_csv(path: &Path, data: &Dataset, verdicts: &[EpisodeVerdicts]) -> R
             );
         }
     }
-    let tmp = path.with_extension("csv.tmp");
-    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
+    write_text(path, &text)?;
     Ok(())
 }
 
@@ -350,14 +348,10 @@ pub fn align<'a>(
     Ok(out)
 }
 
-/// Writes `text` to `path` (atomically).
+/// Writes `text` to `path` atomically (the exporter's temp-file, fsync, rename).
 pub fn write_text(path: &Path, text: &str) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    let mut f = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-    f.write_all(text.as_bytes())?;
-    f.sync_all()?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
+    foresight_export::write_bundle_atomic(path, text.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 #[cfg(test)]
