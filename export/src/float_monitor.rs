@@ -5,8 +5,10 @@
 //! that the difference between this monitor and the int8 core is quantization error alone, plus
 //! the few mode picks whose uniform falls between the float and the int8 cumulative weights.
 //!
-//! Cost: one tick is `N * l` imagination steps of plain scalar f32 loops (no batching, no SIMD):
-//! this is a reference and a host-side tool, not the product.
+//! Cost: the `N` futures of a tick advance together, so every layer is one f32 matrix product
+//! over the batch of futures (`matrixmultiply`'s sgemm); element-wise steps are plain loops. It
+//! is a reference and a host-side tool, not the product, but it is fast enough to shadow whole
+//! episodes.
 
 use std::collections::{BTreeMap, VecDeque};
 
@@ -180,8 +182,67 @@ pub fn dot(a: &[f32], b: &[f32]) -> f32 {
     (acc[0] + acc[4]) + (acc[1] + acc[5]) + (acc[2] + acc[6]) + (acc[3] + acc[7]) + tail
 }
 
-fn linear(l: &Linear, x: &[f32]) -> Vec<f32> {
-    (0..l.out_dim).map(|o| l.bias[o] + dot(&l.weight[o * l.in_dim..(o + 1) * l.in_dim], x)).collect()
+/// `y = x W^T + b` for `rows` inputs (`x` is `rows x in_dim` row-major; `y` `rows x out_dim`).
+///
+/// One sgemm from `matrixmultiply` (the crate nalgebra's own products use): the reference must
+/// be fast enough to shadow whole episodes, and a batched product is what makes it so.
+fn linear_rows(l: &Linear, x: &[f32], rows: usize) -> Vec<f32> {
+    let mut y: Vec<f32> = Vec::with_capacity(rows * l.out_dim);
+    for _ in 0..rows {
+        y.extend_from_slice(&l.bias);
+    }
+    accumulate(x, rows, l.in_dim, &l.weight, l.out_dim, &mut y);
+    y
+}
+
+/// `y += x W^T` with `x` `rows x k`, `W` `n x k`, `y` `rows x n`, all row-major.
+fn accumulate(x: &[f32], rows: usize, k: usize, w: &[f32], n: usize, y: &mut [f32]) {
+    assert!(x.len() == rows * k && w.len() == n * k && y.len() == rows * n, "matrix shapes");
+    if rows == 0 || k == 0 || n == 0 {
+        return;
+    }
+    // SAFETY: the assertion above makes every strided access of the three operands (row-major
+    // `x`, `W` read transposed, row-major `y`) fall inside its slice.
+    unsafe {
+        matrixmultiply::sgemm(
+            rows,
+            k,
+            n,
+            1.0,
+            x.as_ptr(),
+            k as isize,
+            1,
+            w.as_ptr(),
+            1,
+            k as isize,
+            1.0,
+            y.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+}
+
+/// Hands every row of a batched layer application to `rec`.
+fn record_rows(rec: &mut dyn Recorder, name: &str, x: &[f32], y: &[f32], rows: usize) {
+    if !rec.enabled() || rows == 0 {
+        return;
+    }
+    let (iw, ow) = (x.len() / rows, y.len() / rows);
+    for r in 0..rows {
+        rec.record(name, &x[r * iw..(r + 1) * iw], &y[r * ow..(r + 1) * ow]);
+    }
+}
+
+/// Row-wise concatenation `[a_r | b_r]` of two batches of `rows` rows.
+fn concat_rows(a: &[f32], b: &[f32], rows: usize) -> Vec<f32> {
+    let (aw, bw) = (a.len() / rows.max(1), b.len() / rows.max(1));
+    let mut out = Vec::with_capacity(a.len() + b.len());
+    for r in 0..rows {
+        out.extend_from_slice(&a[r * aw..(r + 1) * aw]);
+        out.extend_from_slice(&b[r * bw..(r + 1) * bw]);
+    }
+    out
 }
 
 fn layer_norm(n: &LayerNorm, x: &mut [f32]) {
@@ -194,37 +255,56 @@ fn layer_norm(n: &LayerNorm, x: &mut [f32]) {
     }
 }
 
-/// The state of one LSTM layer.
+/// The states of one LSTM layer for a batch of rows (`rows x hidden` each).
 #[derive(Clone, Debug)]
-struct LstmState {
+struct LstmRows {
     h: Vec<f32>,
     c: Vec<f32>,
 }
 
-impl LstmState {
-    fn zero(hidden: usize) -> Self {
-        Self { h: vec![0.0; hidden], c: vec![0.0; hidden] }
+impl LstmRows {
+    fn zero(rows: usize, hidden: usize) -> Self {
+        Self { h: vec![0.0; rows * hidden], c: vec![0.0; rows * hidden] }
     }
 }
 
-/// One LSTM cell step; returns the gate pre-activations (`[i, f, g, o]`, for tracing).
-fn lstm_step(l: &LstmLayer, x: &[f32], s: &mut LstmState) -> Vec<f32> {
-    let hs = l.hidden;
-    let mut gates = vec![0.0f32; 4 * hs];
-    for (r, g) in gates.iter_mut().enumerate() {
-        let wi = &l.w_ih[r * l.in_dim..(r + 1) * l.in_dim];
-        let wh = &l.w_hh[r * hs..(r + 1) * hs];
-        *g = l.b_ih[r] + l.b_hh[r] + dot(wi, x) + dot(wh, &s.h);
-    }
+/// The element-wise LSTM cell of one row: gate pre-activations `[i, f, g, o]` (`4H`) update `h`
+/// and `c` (`H` each) in place.
+pub fn lstm_cells(gates: &[f32], h: &mut [f32], c: &mut [f32]) {
+    let hs = h.len();
     for j in 0..hs {
         let i = sigmoid(gates[j]);
         let f = sigmoid(gates[hs + j]);
         let g = gates[2 * hs + j].tanh();
         let o = sigmoid(gates[3 * hs + j]);
-        s.c[j] = f * s.c[j] + i * g;
-        s.h[j] = o * s.c[j].tanh();
+        c[j] = f * c[j] + i * g;
+        h[j] = o * c[j].tanh();
     }
-    gates
+}
+
+/// One LSTM step for `rows` inputs; returns the gate pre-activations (`[i, f, g, o]` per row,
+/// for tracing) and records them with their input `[x, h]` and the new `h` when `rec` wants.
+fn lstm_rows(l: &LstmLayer, x: &[f32], rows: usize, s: &mut LstmRows, name: &str, rec: &mut dyn Recorder) {
+    let hs = l.hidden;
+    let mut gates: Vec<f32> = Vec::with_capacity(rows * 4 * hs);
+    let bias: Vec<f32> = l.b_ih.iter().zip(&l.b_hh).map(|(a, b)| a + b).collect();
+    for _ in 0..rows {
+        gates.extend_from_slice(&bias);
+    }
+    accumulate(x, rows, l.in_dim, &l.w_ih, 4 * hs, &mut gates);
+    accumulate(&s.h, rows, hs, &l.w_hh, 4 * hs, &mut gates);
+    let xin = if rec.enabled() { concat_rows(x, &s.h, rows) } else { Vec::new() };
+    for (g, (h, c)) in gates.chunks_exact(4 * hs).zip(s.h.chunks_exact_mut(hs).zip(s.c.chunks_exact_mut(hs)))
+    {
+        lstm_cells(g, h, c);
+    }
+    if rec.enabled() {
+        record_rows(rec, &format!("{name}.gates"), &xin, &gates, rows);
+        let empty = vec![0.0f32; 0];
+        for r in 0..rows {
+            rec.record(&format!("{name}.h"), &empty, &s.h[r * hs..(r + 1) * hs]);
+        }
+    }
 }
 
 /// Index of the first largest value.
@@ -244,151 +324,132 @@ pub fn l2_normalised(x: &[f32]) -> Vec<f32> {
     if n > 0.0 { x.iter().map(|v| v / n).collect() } else { x.to_vec() }
 }
 
-/// The model's networks as float functions, with optional tracing.
+/// The model's networks as float functions over batches of rows (`rows x width` row-major),
+/// with optional tracing (one record per row).
 pub struct FloatNets<'m> {
     pub model: &'m FloatModel,
 }
 
 impl<'m> FloatNets<'m> {
-    /// `e = E((o - mean) / std)`.
+    /// `e = E((o - mean) / std)` for one observation.
     pub fn encode(&self, obs: &[f32], rec: &mut dyn Recorder) -> Vec<f32> {
         let n = &self.model.obs_norm;
         let mut x: Vec<f32> = obs.iter().zip(&n.mean).zip(&n.std).map(|((o, m), s)| (o - m) / s).collect();
         let layers = &self.model.encoder.layers;
         for (i, l) in layers.iter().enumerate() {
-            let mut y = linear(l, &x);
+            let mut y = linear_rows(l, &x, 1);
             if i + 1 < layers.len() {
                 relu(&mut y);
             }
-            if rec.enabled() {
-                rec.record(&format!("encoder.{i}"), &x, &y);
-            }
+            record_rows(rec, &format!("encoder.{i}"), &x, &y, 1);
             x = y;
         }
         x
     }
 
-    pub fn action_embed(&self, a: &[f32], rec: &mut dyn Recorder) -> Vec<f32> {
-        let y = linear(&self.model.dynamics.action_embed, a);
-        if rec.enabled() {
-            rec.record("dynamics.action_embed", a, &y);
-        }
+    pub fn action_embed(&self, a: &[f32], rows: usize, rec: &mut dyn Recorder) -> Vec<f32> {
+        let y = linear_rows(&self.model.dynamics.action_embed, a, rows);
+        record_rows(rec, "dynamics.action_embed", a, &y, rows);
         y
     }
 
-    /// The prior head's raw output `[logits (M) | means (M Z) | std_raw (M Z)]`.
-    pub fn prior(&self, cond: &[f32], rec: &mut dyn Recorder) -> Vec<f32> {
+    /// The prior head's raw output `[logits (M) | means (M Z) | std_raw (M Z)]` per row.
+    pub fn prior(&self, cond: &[f32], rows: usize, rec: &mut dyn Recorder) -> Vec<f32> {
         let dy = &self.model.dynamics;
         let mut x = cond.to_vec();
         for (i, l) in dy.prior.iter().enumerate() {
-            let mut y = linear(l, &x);
+            let mut y = linear_rows(l, &x, rows);
             relu(&mut y);
-            if rec.enabled() {
-                rec.record(&format!("dynamics.prior.{i}"), &x, &y);
-            }
+            record_rows(rec, &format!("dynamics.prior.{i}"), &x, &y, rows);
             x = y;
         }
-        let y = linear(&dy.prior_head, &x);
-        if rec.enabled() {
-            rec.record("dynamics.prior_head", &x, &y);
-        }
+        let y = linear_rows(&dy.prior_head, &x, rows);
+        record_rows(rec, "dynamics.prior_head", &x, &y, rows);
         y
     }
 
-    /// The next latent from `[cond, z]`.
-    pub fn decode(&self, cond_z: &[f32], rec: &mut dyn Recorder) -> Vec<f32> {
+    /// The next latents from `[cond, z]` rows.
+    pub fn decode(&self, cond_z: &[f32], rows: usize, rec: &mut dyn Recorder) -> Vec<f32> {
         let dy = &self.model.dynamics;
-        let mut x = linear(&dy.decoder_in, cond_z);
-        if rec.enabled() {
-            rec.record("dynamics.decoder_in", cond_z, &x);
-        }
+        let mut x = linear_rows(&dy.decoder_in, cond_z, rows);
+        record_rows(rec, "dynamics.decoder_in", cond_z, &x, rows);
         for (i, b) in dy.decoder_blocks.iter().enumerate() {
-            let mut r = linear(&b.first, &x);
+            let mut r = linear_rows(&b.first, &x, rows);
             relu(&mut r);
-            if rec.enabled() {
-                rec.record(&format!("dynamics.decoder_blocks.{i}.first"), &x, &r);
-            }
-            let mut r2 = linear(&b.second, &r);
+            record_rows(rec, &format!("dynamics.decoder_blocks.{i}.first"), &x, &r, rows);
+            let mut r2 = linear_rows(&b.second, &r, rows);
             relu(&mut r2);
-            if rec.enabled() {
-                rec.record(&format!("dynamics.decoder_blocks.{i}.second"), &r, &r2);
-            }
+            record_rows(rec, &format!("dynamics.decoder_blocks.{i}.second"), &r, &r2, rows);
             let mut y: Vec<f32> = x.iter().zip(&r2).map(|(a, b)| a + b).collect();
-            let sum = y.clone();
-            layer_norm(&b.norm, &mut y);
-            if rec.enabled() {
-                rec.record(&format!("dynamics.decoder_blocks.{i}.norm"), &sum, &y);
+            let sum = if rec.enabled() { y.clone() } else { Vec::new() };
+            for row in y.chunks_exact_mut(b.norm.gamma.len().max(1)) {
+                layer_norm(&b.norm, row);
             }
+            record_rows(rec, &format!("dynamics.decoder_blocks.{i}.norm"), &sum, &y, rows);
             x = y;
         }
-        let y = linear(&dy.decoder_out, &x);
-        if rec.enabled() {
-            rec.record("dynamics.decoder_out", &x, &y);
-        }
+        let y = linear_rows(&dy.decoder_out, &x, rows);
+        record_rows(rec, "dynamics.decoder_out", &x, &y, rows);
         y
     }
 
-    /// One policy step on a latent; returns the head's raw output `[means | scales_raw | logits]`.
-    fn policy_step(&self, e: &[f32], state: &mut [LstmState], rec: &mut dyn Recorder) -> Vec<f32> {
+    /// One policy step on latent rows; returns the head's raw output `[means | scales_raw |
+    /// logits]` per row.
+    fn policy_step(
+        &self,
+        e: &[f32],
+        rows: usize,
+        state: &mut [LstmRows],
+        rec: &mut dyn Recorder,
+    ) -> Vec<f32> {
         let p = &self.model.policy;
         let mut x = e.to_vec();
         for (i, (l, s)) in p.lstm.iter().zip(state.iter_mut()).enumerate() {
-            let xin: Vec<f32> = x.iter().chain(&s.h).copied().collect();
-            let gates = lstm_step(l, &x, s);
-            if rec.enabled() {
-                rec.record(&format!("policy.lstm.{i}.gates"), &xin, &gates);
-                rec.record(&format!("policy.lstm.{i}.h"), &[], &s.h);
-            }
+            lstm_rows(l, &x, rows, s, &format!("policy.lstm.{i}"), rec);
             x = s.h.clone();
         }
-        let y = linear(&p.head, &x);
-        if rec.enabled() {
-            rec.record("policy.head", &x, &y);
-        }
+        let y = linear_rows(&p.head, &x, rows);
+        record_rows(rec, "policy.head", &x, &y, rows);
         y
     }
 
-    /// Classifier logits for a window of `[e_j, a_j]` pairs (`[W x (E + A)]`).
-    pub fn classify(&self, window: &[f32], rec: &mut dyn Recorder) -> Vec<f32> {
+    /// Classifier logits for `rows` windows; `steps[j]` is the `rows x (E + A)` batch of pair `j`
+    /// of every window (`W` of them).
+    pub fn classify(&self, steps: &[Vec<f32>], rows: usize, rec: &mut dyn Recorder) -> Vec<f32> {
         let c = &self.model.classifier;
-        let w = c.window;
-        let mut xs: Vec<Vec<f32>> = window.chunks(window.len() / w).map(<[f32]>::to_vec).collect();
+        let w = steps.len();
+        let mut xs: Vec<Vec<f32>> = steps.to_vec();
         for (li, (fl, bl)) in c.forward.iter().zip(&c.backward).enumerate() {
             let mut fwd = vec![Vec::new(); w];
-            let mut s = LstmState::zero(fl.hidden);
+            let mut s = LstmRows::zero(rows, fl.hidden);
             for j in 0..w {
-                let xin: Vec<f32> = xs[j].iter().chain(&s.h).copied().collect();
-                let gates = lstm_step(fl, &xs[j], &mut s);
-                if rec.enabled() {
-                    rec.record(&format!("classifier.forward.{li}.gates"), &xin, &gates);
-                    rec.record(&format!("classifier.forward.{li}.h"), &[], &s.h);
-                }
+                lstm_rows(fl, &xs[j], rows, &mut s, &format!("classifier.forward.{li}"), rec);
                 fwd[j] = s.h.clone();
             }
             let mut bwd = vec![Vec::new(); w];
-            let mut s = LstmState::zero(bl.hidden);
+            let mut s = LstmRows::zero(rows, bl.hidden);
             for j in (0..w).rev() {
-                let xin: Vec<f32> = xs[j].iter().chain(&s.h).copied().collect();
-                let gates = lstm_step(bl, &xs[j], &mut s);
-                if rec.enabled() {
-                    rec.record(&format!("classifier.backward.{li}.gates"), &xin, &gates);
-                    rec.record(&format!("classifier.backward.{li}.h"), &[], &s.h);
-                }
+                lstm_rows(bl, &xs[j], rows, &mut s, &format!("classifier.backward.{li}"), rec);
                 bwd[j] = s.h.clone();
             }
-            xs = (0..w).map(|j| fwd[j].iter().chain(&bwd[j]).copied().collect()).collect();
+            xs = (0..w).map(|j| concat_rows(&fwd[j], &bwd[j], rows)).collect();
         }
         // Feature: [fwd_out_{W-1}, bwd_out_0] of the last layer.
         let hf = c.forward.last().map_or(0, |l| l.hidden);
-        let mut x: Vec<f32> = xs[w - 1][..hf].iter().chain(&xs[0][hf..]).copied().collect();
+        let hb = c.backward.last().map_or(0, |l| l.hidden);
+        let (last, first) = (&xs[w - 1], &xs[0]);
+        let width = hf + hb;
+        let mut x = Vec::with_capacity(rows * width);
+        for r in 0..rows {
+            x.extend_from_slice(&last[r * width..r * width + hf]);
+            x.extend_from_slice(&first[r * width + hf..(r + 1) * width]);
+        }
         for (i, l) in c.head.iter().enumerate() {
-            let mut y = linear(l, &x);
+            let mut y = linear_rows(l, &x, rows);
             if i + 1 < c.head.len() {
                 relu(&mut y);
             }
-            if rec.enabled() {
-                rec.record(&format!("classifier.head.{i}"), &x, &y);
-            }
+            record_rows(rec, &format!("classifier.head.{i}"), &x, &y, rows);
             x = y;
         }
         x
@@ -500,16 +561,11 @@ impl<'m> FloatMonitor<'m> {
         }
 
         let n = usize::from(self.config.futures);
-        let mut ood_sum = 0.0f64;
-        let mut failures = 0usize;
-        for f in 0..n {
-            let (last, imagined) = self.imagine(tick, f as u32, act, rec);
-            ood_sum += f64::from(self.knn_distance(&last));
-            let logits = self.classify_future(&imagined, rec);
-            if argmax(&logits) == 1 {
-                failures += 1;
-            }
-        }
+        let (last, imagined) = self.imagine(tick, n, act, rec);
+        let ood_sum: f64 = self.knn_distances(&last, n).iter().map(|&d| f64::from(d)).sum();
+        let logits = self.classify_futures(&imagined, n, rec);
+        let classes = logits.len() / n.max(1);
+        let failures = logits.chunks_exact(classes.max(1)).filter(|l| argmax(l) == 1).count();
         let ood_raw = (ood_sum / n as f64) as f32;
         let s = usize::from(self.config.ood_smoothing);
         if self.ood_window.len() == s {
@@ -539,11 +595,13 @@ impl<'m> FloatMonitor<'m> {
         }
     }
 
-    /// One imagined future: its last latent `e_{t+l}` and the imagined pairs up to the look-ahead.
+    /// The `n` imagined futures of a tick, advanced together: their last latents `e_{t+l}`
+    /// (`n x E`) and, per imagination step up to the look-ahead, the `n x E` latents and `n x A`
+    /// actions.
     fn imagine(
         &self,
         tick: u64,
-        f: u32,
+        n: usize,
         a_t: &[f32],
         rec: &mut dyn Recorder,
     ) -> (Vec<f32>, Vec<(Vec<f32>, Vec<f32>)>) {
@@ -554,72 +612,102 @@ impl<'m> FloatMonitor<'m> {
         let l = usize::from(self.config.horizon);
         let la = usize::from(self.config.classifier_lookahead);
         let seed = self.config.seed;
-        let mut window: Vec<f32> = self
+        let real: Vec<f32> = self
             .history
             .iter()
             .skip(self.history.len() - hist)
             .flat_map(|(e, _)| e.iter().copied())
             .collect();
-        let mut a_cond = a_t.to_vec();
-        let mut pstate: Vec<LstmState> = m.policy.lstm.iter().map(|l| LstmState::zero(l.hidden)).collect();
+        let hw = hist * e;
+        let mut window: Vec<f32> = (0..n).flat_map(|_| real.iter().copied()).collect();
+        let mut a_cond: Vec<f32> = (0..n).flat_map(|_| a_t.iter().copied()).collect();
+        let mut pstate: Vec<LstmRows> = m.policy.lstm.iter().map(|l| LstmRows::zero(n, l.hidden)).collect();
         let mut imagined = Vec::with_capacity(la);
         for k in 1..=l {
-            let emb = self.nets.action_embed(&a_cond, rec);
-            let mut cond = window.clone();
-            cond.extend_from_slice(&emb);
-            let head = self.nets.prior(&cond, rec);
-            let logits = &head[..modes];
-            let mode = draws::pick_mode(logits, draws::draw(seed, tick, f, k as u32, PRIOR_MODE, 0));
-            let mean = &head[modes + mode * z_dim..modes + (mode + 1) * z_dim];
-            let std_raw = &head[modes + modes * z_dim + mode * z_dim..][..z_dim];
-            let eps = draws::gaussians(seed, tick, f, k as u32, z_dim);
-            let z: Vec<f32> = (0..z_dim).map(|i| mean[i] + (softplus(std_raw[i]) + 1e-4) * eps[i]).collect();
-            if rec.enabled() {
-                rec.record("dynamics.z", &[], &z);
+            let emb = self.nets.action_embed(&a_cond, n, rec);
+            let cond = concat_rows(&window, &emb, n);
+            let head = self.nets.prior(&cond, n, rec);
+            let hw_out = head.len() / n.max(1);
+            let mut z = Vec::with_capacity(n * z_dim);
+            for f in 0..n {
+                let head = &head[f * hw_out..(f + 1) * hw_out];
+                let logits = &head[..modes];
+                let f32_ = f as u32;
+                let mode = draws::pick_mode(logits, draws::draw(seed, tick, f32_, k as u32, PRIOR_MODE, 0));
+                let mean = &head[modes + mode * z_dim..modes + (mode + 1) * z_dim];
+                let std_raw = &head[modes + modes * z_dim + mode * z_dim..][..z_dim];
+                let eps = draws::gaussians(seed, tick, f32_, k as u32, z_dim);
+                z.extend((0..z_dim).map(|i| mean[i] + (softplus(std_raw[i]) + 1e-4) * eps[i]));
             }
-            cond.extend_from_slice(&z);
-            let e_next = self.nets.decode(&cond, rec);
-            window.drain(..e);
-            window.extend_from_slice(&e_next);
+            record_rows(rec, "dynamics.z", &[], &z, n);
+            let e_next = self.nets.decode(&concat_rows(&cond, &z, n), n, rec);
+            for (win, new) in window.chunks_exact_mut(hw).zip(e_next.chunks_exact(e)) {
+                win.copy_within(e.., 0);
+                win[hw - e..].copy_from_slice(new);
+            }
             // The policy's action at k = l matters only if the classifier window reaches it.
             if k < l || la == l {
-                let head = self.nets.policy_step(&e_next, &mut pstate, rec);
-                let logits = &head[2 * p_modes * a_dim..];
-                let pm = draws::pick_mode(logits, draws::draw(seed, tick, f, k as u32, POLICY_MODE, 0));
-                a_cond = head[pm * a_dim..(pm + 1) * a_dim].iter().map(|v| v.tanh()).collect();
-                if rec.enabled() {
-                    rec.record("policy.action", &[], &a_cond);
+                let head = self.nets.policy_step(&e_next, n, &mut pstate, rec);
+                let hw_p = head.len() / n.max(1);
+                for f in 0..n {
+                    let head = &head[f * hw_p..(f + 1) * hw_p];
+                    let logits = &head[2 * p_modes * a_dim..];
+                    let pm =
+                        draws::pick_mode(logits, draws::draw(seed, tick, f as u32, k as u32, POLICY_MODE, 0));
+                    let mean = &head[pm * a_dim..(pm + 1) * a_dim];
+                    for (o, v) in a_cond[f * a_dim..(f + 1) * a_dim].iter_mut().zip(mean) {
+                        *o = v.tanh();
+                    }
                 }
+                record_rows(rec, "policy.action", &[], &a_cond, n);
             }
             if k <= la {
-                imagined.push((e_next.clone(), a_cond.clone()));
+                imagined.push((e_next, a_cond.clone()));
             }
         }
-        (window[(hist - 1) * e..].to_vec(), imagined)
+        let last = window.chunks_exact(hw).flat_map(|w| w[hw - e..].iter().copied()).collect();
+        (last, imagined)
     }
 
-    /// Mean of `2 - 2 cos` over the `k` nearest bank vectors.
-    fn knn_distance(&self, latent: &[f32]) -> f32 {
+    /// Per latent row: the mean of `2 - 2 cos` over the `k` nearest bank vectors.
+    fn knn_distances(&self, latents: &[f32], n: usize) -> Vec<f32> {
         let e = self.nets.model.latent_dim;
-        let q = l2_normalised(latent);
-        let mut d: Vec<f32> = self.bank.chunks(e).map(|b| 2.0 - 2.0 * dot(b, &q)).collect();
-        if d.is_empty() {
-            return 2.0; // no bank: cosine 0 to everything, as the core's zero query
+        let count = self.bank.len() / e.max(1);
+        if count == 0 {
+            return vec![2.0; n]; // no bank: cosine 0 to everything, as the core's zero query
         }
-        let k = usize::from(self.config.knn_k).min(d.len()).max(1);
-        d.select_nth_unstable_by(k - 1, f32::total_cmp);
-        d[..k].iter().sum::<f32>() / k as f32
+        let q: Vec<f32> = latents.chunks_exact(e).flat_map(l2_normalised).collect();
+        let mut cos = vec![0.0f32; n * count];
+        accumulate(&q, n, e, &self.bank, count, &mut cos);
+        let k = usize::from(self.config.knn_k).min(count).max(1);
+        cos.chunks_exact_mut(count)
+            .map(|row| {
+                row.iter_mut().for_each(|c| *c = 2.0 - 2.0 * *c);
+                row.select_nth_unstable_by(k - 1, f32::total_cmp);
+                row[..k].iter().sum::<f32>() / k as f32
+            })
+            .collect()
     }
 
-    fn classify_future(&self, imagined: &[(Vec<f32>, Vec<f32>)], rec: &mut dyn Recorder) -> Vec<f32> {
+    /// Classifier logits of every future: its window is the last `W - C` real pairs followed by
+    /// its `C` imagined pairs.
+    fn classify_futures(
+        &self,
+        imagined: &[(Vec<f32>, Vec<f32>)],
+        n: usize,
+        rec: &mut dyn Recorder,
+    ) -> Vec<f32> {
         let w = self.nets.model.classifier.window;
         let real = w - imagined.len();
-        let mut x = Vec::new();
-        for (e, a) in self.history.iter().skip(self.history.len() - real).chain(imagined.iter()) {
-            x.extend_from_slice(e);
-            x.extend_from_slice(a);
+        let mut steps: Vec<Vec<f32>> = Vec::with_capacity(w);
+        for (e, a) in self.history.iter().skip(self.history.len() - real) {
+            let pair: Vec<f32> = e.iter().chain(a).copied().collect();
+            steps.push((0..n).flat_map(|_| pair.iter().copied()).collect());
         }
-        self.nets.classify(&x, rec)
+        for (e, a) in imagined {
+            steps.push(concat_rows(e, a, n));
+        }
+        self.nets.classify(&steps, n, rec)
     }
 }
 

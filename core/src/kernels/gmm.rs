@@ -30,20 +30,21 @@ pub fn mode_weight_table(logit_scale: f64) -> [u32; 256] {
 }
 
 /// Picks a mixture mode from int8 logits with a 32-bit draw (ties of the cumulative sum go to
-/// the lower index; an empty `logits` gives 0). Cost: two passes over `logits`.
+/// the lower index; an empty `logits` gives 0). Cost: two full passes over `logits` whatever the
+/// draw (the mode is the count of cumulative sums at or below the target, not an early exit), so
+/// the instruction count does not depend on the data.
 pub fn pick_mode(logits: &[i8], table: &[u32; 256], draw: u32) -> usize {
     let max = logits.iter().copied().max().unwrap_or(0) as i32;
     let w = |l: i8| table.get((max - l as i32) as usize).copied().unwrap_or(0) as u64;
     let total: u64 = logits.iter().map(|&l| w(l)).sum();
     let target = ((draw >> 8) as u64 * total) >> 24;
     let mut cum = 0u64;
-    for (j, &l) in logits.iter().enumerate() {
+    let mut below = 0usize;
+    for &l in logits {
         cum += w(l);
-        if cum > target {
-            return j;
-        }
+        below += (cum <= target) as usize;
     }
-    logits.len().saturating_sub(1)
+    below.min(logits.len().saturating_sub(1))
 }
 
 /// Samples the prior's `z` for one future from its picked mode:

@@ -1,20 +1,18 @@
 //! Integer square root (deterministic, no libm).
 
-/// `floor(sqrt(n))`, bit by bit: at most 32 iterations of a compare, subtract and two shifts.
+/// `floor(sqrt(n))`, bit by bit: always 32 iterations of a compare, a masked subtract and two
+/// shifts, with no data-dependent branch, so its instruction count is the same for every `n`
+/// (the tick's instruction count does not depend on its inputs).
 pub const fn isqrt_u64(n: u64) -> u64 {
     let mut rem = n;
     let mut root = 0u64;
     let mut bit = 1u64 << 62;
-    while bit > n {
-        bit >>= 2;
-    }
     while bit != 0 {
-        if rem >= root + bit {
-            rem -= root + bit;
-            root = (root >> 1) + bit;
-        } else {
-            root >>= 1;
-        }
+        let t = root + bit;
+        // All ones when `rem >= t`, else zero.
+        let take = ((rem >= t) as u64).wrapping_neg();
+        rem -= t & take;
+        root = (root >> 1) + (bit & take);
         bit >>= 2;
     }
     root

@@ -1,8 +1,8 @@
 //! LayerNorm over i16 rows (the residual sum `x + r` of two int8 tensors at one scale), int8 out.
 //!
 //! Per row of width `n`: `S = sum x`, `d_i = n x_i - S` (exact), `V = sum d_i^2` (exact),
-//! `z'_i = d_i / sqrt(V + eps_term)` in Q24 with an integer inverse square root (deterministic,
-//! no libm). Since `(x_i - mean) / sqrt(var + eps) = sqrt(n) z'_i` when
+//! `z'_i = d_i / sqrt(V + eps_term)` in Q24 with an integer inverse square root (31 bits;
+//! deterministic, no libm). Since `(x_i - mean) / sqrt(var + eps) = sqrt(n) z'_i` when
 //! `eps_term = n^3 eps / s_in^2`, the per-channel `gamma_c sqrt(n) / (2^24 s_out)` is one
 //! requantization multiplier and `beta_c / s_out` an output bias:
 //! `y = clamp(requantize(z'_q24, m_c, shift_c) + bias_c, lo, hi)`.
@@ -55,24 +55,22 @@ pub fn layer_norm_s16(p: &LayerNormParams<'_>, input: &[i16], batch: usize, outp
     if n == 0 {
         return;
     }
+    let n32 = n as i32;
     for (x, y) in input.chunks_exact(n).zip(output.chunks_exact_mut(n)).take(batch) {
-        let s: i64 = x.iter().fold(0i64, |a, &v| a.wrapping_add(v as i64));
-        let nn = n as i64;
-        // Exact for residual sums (|x| <= 256, n < 2^15); wrapping (garbage, no panic) beyond.
-        let v = x.iter().fold(0i64, |acc, &xi| {
-            let d = nn.wrapping_mul(xi as i64).wrapping_sub(s);
-            acc.wrapping_add(d.wrapping_mul(d))
-        }) as u64;
+        let s = x.iter().fold(0i32, |a, &v| a.wrapping_add(v as i32));
+        // d_i = n x_i - S: exact in i32 for residual sums (|x| <= 256, n <= 2^21), wrapping
+        // (garbage, no panic) beyond. Every product below is i32 x i32 -> i64, which the
+        // compiler vectorises as `vpmuldq`.
+        let dev = |xi: i16| n32.wrapping_mul(xi as i32).wrapping_sub(s) as i64;
+        let v = x.iter().fold(0u64, |acc, &xi| acc.wrapping_add((dev(xi) * dev(xi)) as u64));
         let q = v.saturating_add(p.eps_term).min((1u64 << 62) - 1);
-        // Normalise q << 2a into [2^60, 2^62): sqrt in [2^30, 2^31), inverse in (2^31, 2^32].
-        let (inv, a) = if q == 0 {
-            (0u64, 0u32)
-        } else {
-            let a = q.leading_zeros().saturating_sub(2) / 2;
-            let r = isqrt_u64(q << (2 * a)).max(1);
-            ((1u64 << 62) / r, a)
-        };
-        let sh = 62 - NORMALIZED_SHIFT - a;
+        // Normalise q << 2a into [2^60, 2^62): sqrt r in [2^30, 2^31), inverse 2^61 / r in
+        // (2^30, 2^31], kept below 2^31 so that it is an i32 factor. No branch: q = 0 gives
+        // a = 31 and an inverse that multiplies only zeros (every d_i is 0).
+        let a = q.leading_zeros().saturating_sub(2) / 2;
+        let r = isqrt_u64(q << (2 * a)).max(1);
+        let inv = ((1u64 << 61) / r).min(i32::MAX as u64) as i64;
+        let sh = 61 - NORMALIZED_SHIFT - a;
         let half = 1i64 << (sh - 1);
         let (Some(m), Some(shift), Some(bias)) = (p.multiplier.get(..n), p.shift.get(..n), p.bias.get(..n))
         else {
@@ -80,11 +78,10 @@ pub fn layer_norm_s16(p: &LayerNormParams<'_>, input: &[i16], batch: usize, outp
         };
         // Plain equal-length slices and branch-free lane math, so the loop vectorises.
         for ((((yo, &xi), &m), &shift), &b) in y.iter_mut().zip(x).zip(m).zip(shift).zip(bias) {
-            let d = nn.wrapping_mul(xi as i64).wrapping_sub(s);
-            let z =
-                (d.wrapping_mul(inv as i64).wrapping_add(half) >> sh).clamp(i32::MIN as i64, i32::MAX as i64);
+            // |z| <= 2^24 since |d_i| <= sqrt(V); the cast only truncates garbage.
+            let z = ((dev(xi) * inv + half) >> sh) as i32;
             let r = 31 + shift.clamp(-30, 31) as i64;
-            let q = (z * m as i64 + (1i64 << (r - 1))) >> r;
+            let q = (z as i64 * m as i64 + (1i64 << (r - 1))) >> r;
             let v = (q + b as i64).max(p.lo as i64).min(p.hi as i64);
             *yo = v as i8;
         }

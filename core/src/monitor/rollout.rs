@@ -48,29 +48,35 @@ impl Monitor<'_, '_> {
         let s = &mut self.s;
         let (key, tick, step) = (self.key, self.tick, k as u32);
 
+        // At k = 1 every future has the same condition (the real window and a_t), so the action
+        // embedding, the prior MLP and its head run once and are broadcast: the kernels are
+        // exact per row, so no bit changes.
+        let shared = k == 1;
+        let bp = if shared { 1 } else { b };
+
         // cond[.., H E ..] = action_embed(a_cond).
-        dense_s8(&dense(&dy.action_embed, false), rows(s.a_cond, f0, b, a), b, s.tmp0);
+        dense_s8(&dense(&dy.action_embed, false), rows(s.a_cond, f0, bp, a), bp, s.tmp0);
         for i in 0..b {
             let row = rows_mut(s.cond, f0 + i, 1, cw);
-            copy(row.get_mut(hw..).unwrap_or(&mut []), rows(s.tmp0, i, 1, e));
+            copy(row.get_mut(hw..).unwrap_or(&mut []), rows(s.tmp0, if shared { 0 } else { i }, 1, e));
         }
 
         // Prior MLP (ReLU after every layer) then the head into tmp2.
-        let cond = rows(s.cond, f0, b, cw);
+        let cond = rows(s.cond, f0, bp, cw);
         let mut in_t0 = None::<bool>; // None: the input is `cond`; Some(true): tmp0; Some(false): tmp1
         for d in dy.prior.iter() {
             let p = dense(d, true);
             in_t0 = Some(match in_t0 {
                 None => {
-                    dense_s8(&p, cond, b, s.tmp0);
+                    dense_s8(&p, cond, bp, s.tmp0);
                     true
                 }
                 Some(true) => {
-                    dense_s8(&p, s.tmp0, b, s.tmp1);
+                    dense_s8(&p, s.tmp0, bp, s.tmp1);
                     false
                 }
                 Some(false) => {
-                    dense_s8(&p, s.tmp1, b, s.tmp0);
+                    dense_s8(&p, s.tmp1, bp, s.tmp0);
                     true
                 }
             });
@@ -80,10 +86,14 @@ impl Monitor<'_, '_> {
             Some(true) => s.tmp0,
             Some(false) => s.tmp1,
         };
-        dense_s8(&dense(&dy.prior_head, false), head_in, b, s.tmp2);
+        let (modes, hw_out) = (sh.prior_modes, dy.prior_head.out_dim.to_native() as usize);
+        dense_s8(&dense(&dy.prior_head, false), head_in, bp, s.tmp2);
+        if shared {
+            let (first, rest) = s.tmp2.split_at_mut(hw_out.min(s.tmp2.len()));
+            rest.chunks_exact_mut(hw_out.max(1)).take(b - 1).for_each(|r| copy(r, first));
+        }
 
         // Per future: pick a mode, sample z, build the decoder input [cond | z].
-        let (modes, hw_out) = (sh.prior_modes, dy.prior_head.out_dim.to_native() as usize);
         let table = mode_table(&dy.prior_mode_table);
         let (zm, zs) = (dy.z_multiplier.to_native(), dy.z_shift);
         for i in 0..b {

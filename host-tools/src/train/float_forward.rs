@@ -35,10 +35,6 @@ fn layer_norm(n: &LayerNorm, x: &[f32]) -> Vec<f32> {
     x.iter().zip(n.gamma.iter().zip(&n.beta)).map(|(v, (g, b))| (v - mean) * inv * g + b).collect()
 }
 
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
-}
-
 /// One LSTM step: updates `h` and `c` in place.
 pub fn lstm_step(l: &LstmLayer, x: &[f32], h: &mut [f32], c: &mut [f32]) {
     let hs = l.hidden;
@@ -51,14 +47,7 @@ pub fn lstm_step(l: &LstmLayer, x: &[f32], h: &mut [f32], c: &mut [f32]) {
             + wi.iter().zip(x).map(|(w, v)| w * v).sum::<f32>()
             + wh.iter().zip(h.iter()).map(|(w, v)| w * v).sum::<f32>();
     }
-    for k in 0..hs {
-        let i = sigmoid(gates[k]);
-        let f = sigmoid(gates[hs + k]);
-        let g = gates[2 * hs + k].tanh();
-        let o = sigmoid(gates[3 * hs + k]);
-        c[k] = f * c[k] + i * g;
-        h[k] = o * c[k].tanh();
-    }
+    foresight_export::float_monitor::lstm_cells(&gates, h, c);
 }
 
 /// Runs an LSTM stack over a sequence from a zero state; returns the top layer's outputs.
