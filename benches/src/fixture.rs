@@ -166,7 +166,8 @@ pub fn controller_bundle() -> Vec<u8> {
     // bundle is written with the header sized for the real payload length and CRC: postcard
     // encodes those as varints, and `QuantModel::to_bundle` currently sizes its buffer before
     // filling them in (OutputTooSmall at this scale).
-    let cal = calibrate(&model, &CalibrationData { episodes }, &options).expect("calibration");
+    let cal = calibrate(&model, &CalibrationData { episodes, ..Default::default() }, &options)
+        .expect("calibration");
     let bank = build_bank(&latents, DIMS.latent_dim, BANK);
     let q = quantize(&model, &cal, &bank).expect("quantization");
     let payload = q.payload().expect("payload");

@@ -225,6 +225,13 @@ proptest! {
         } else {
             eprintln!("skipping avx2: not supported here");
         }
+        if avx512bw() {
+            let (mut h, mut cc) = (vec![0i8; hd], c.clone());
+            // SAFETY: the CPU supports avx512f and avx512bw (checked above).
+            unsafe { lstm_cells_s8_avx512(&gates, &mut h, &mut cc) };
+            prop_assert_eq!(&h, &h_want);
+            prop_assert_eq!(&cc, &c_want);
+        }
         let (mut h, mut cc) = (vec![0i8; hd], c.clone());
         lstm_cells_s8(&gates, &mut h, &mut cc);
         prop_assert_eq!(&h, &h_want);
@@ -246,7 +253,18 @@ fn lstm_cell_exhaustive_gates() {
         let (mut hw, mut cw) = (vec![0i8; hd], c.clone());
         lstm_cells_s8_scalar(&gates, &mut hw, &mut cw);
         let (mut h, mut cc) = (vec![0i8; hd], c.clone());
+        // SAFETY: the CPU supports avx2 (checked above).
         unsafe { lstm_cells_s8_avx2(&gates, &mut h, &mut cc) };
-        assert_eq!((h, cc), (hw, cw), "c0 = {c0}");
+        assert_eq!((&h, &cc), (&hw, &cw), "avx2, c0 = {c0}");
+        if avx512bw() {
+            let (mut h, mut cc) = (vec![0i8; hd], c.clone());
+            // SAFETY: the CPU supports avx512f and avx512bw (checked above).
+            unsafe { lstm_cells_s8_avx512(&gates, &mut h, &mut cc) };
+            assert_eq!((h, cc), (hw, cw), "avx512, c0 = {c0}");
+        }
     }
+}
+
+fn avx512bw() -> bool {
+    std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx512bw")
 }

@@ -36,6 +36,11 @@ pub struct CalibrationEpisode {
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CalibrationData {
     pub episodes: Vec<CalibrationEpisode>,
+    /// In-distribution episodes that the demo bank was *not* built from (held-out
+    /// demonstrations): the OOD threshold may be calibrated on them
+    /// ([`OodThreshold::InDistribution`](crate::OodThreshold::InDistribution)).
+    #[serde(default)]
+    pub in_distribution: Vec<CalibrationEpisode>,
 }
 
 /// How an activation range is taken from its samples.
@@ -381,6 +386,7 @@ mod tests {
     pub(crate) fn data(model: &FloatModel, episodes: usize, steps: usize) -> CalibrationData {
         let (d, a) = (model.obs_dim(), model.action_dim);
         CalibrationData {
+            in_distribution: Vec::new(),
             episodes: (0..episodes)
                 .map(|e| CalibrationEpisode {
                     obs: (0..steps * d).map(|i| ((i + 7 * e) as f32 * 0.013).sin() * 2.0).collect(),

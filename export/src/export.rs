@@ -6,10 +6,12 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use foresight_core::bundle::{Bundle, LoadError};
+use foresight_core::monitor::{Monitor, Reason};
 
 use crate::bank::{DemoBank, build_bank};
 use crate::calibrate::{
-    Calibration, CalibrationData, CalibrationError, CalibrationOptions, RangeMethod, calibrate,
+    Calibration, CalibrationData, CalibrationEpisode, CalibrationError, CalibrationOptions, RangeMethod,
+    calibrate,
 };
 use crate::float_model::FloatModel;
 use crate::parity::{ParityError, ParityOptions, ParityReport, parity};
@@ -30,6 +32,95 @@ pub struct ExportOptions {
     pub bank_size: usize,
     /// `None` skips the parity run (the report is then empty).
     pub parity: Option<ParityOptions>,
+    /// How the bundle's OOD threshold alpha is chosen.
+    #[serde(default)]
+    pub ood_threshold: OodThreshold,
+}
+
+/// How the bundle's OOD threshold alpha is chosen.
+///
+/// The paper's alpha (0.06, `MonitorConfig::PAPER`) belongs to the paper's latent space: the same
+/// number means little in another encoder's geometry (a well-trained 64-D latent of the built-in
+/// task puts held-out *expert demonstrations* above 0.06 on most ticks). Calibrating alpha on
+/// demonstrations the bank was not built from makes the OOD test mean what the paper means
+/// ("farther from the demonstrations than demonstrations are"), whatever the geometry.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub enum OodThreshold {
+    /// The model's configured alpha, unchanged.
+    #[default]
+    Configured,
+    /// `max(configured alpha, q-quantile of the int8 monitor's smoothed OOD score)` over the
+    /// scored ticks of the calibration data's in-distribution episodes: the paper's value is a
+    /// floor, and in-distribution behaviour trips the test on at most a `1 - q` fraction of
+    /// ticks. Without in-distribution episodes it falls back to the configured alpha.
+    InDistribution { quantile: f32 },
+}
+
+/// What [`OodThreshold`] chose, for the report.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct OodCalibration {
+    /// The configured alpha.
+    pub configured: f32,
+    /// The alpha written into the bundle.
+    pub chosen: f32,
+    /// Scored in-distribution ticks the quantile was taken over (0: not calibrated).
+    pub ticks: usize,
+    /// The quantile asked for, and the in-distribution score at that quantile.
+    pub quantile: f32,
+    pub score_at_quantile: f32,
+    /// Fraction of the in-distribution ticks above the configured alpha.
+    pub above_configured: f32,
+}
+
+/// The int8 monitor's smoothed OOD score on every scored tick of `episodes`.
+fn in_distribution_scores(bytes: &[u8], episodes: &[CalibrationEpisode]) -> Result<Vec<f32>, ExportError> {
+    let aligned = AlignedBytes::new(bytes);
+    let bundle = Bundle::load(aligned.as_slice()).map_err(ExportError::Validation)?;
+    let mut scratch = vec![0u8; Monitor::scratch_bytes(&bundle)];
+    let mut monitor =
+        Monitor::new(&bundle, &mut scratch).map_err(|e| ExportError::Monitor(format!("{e:?}")))?;
+    let dims = bundle.header().dims;
+    let (d, a) = (usize::from(dims.obs), usize::from(dims.action));
+    let mut scores = Vec::new();
+    for ep in episodes {
+        monitor.reset();
+        for (o, act) in ep.obs.chunks_exact(d).zip(ep.actions.chunks_exact(a)) {
+            let v = monitor.step(o, act);
+            if !matches!(v.reason, Reason::WarmingUp | Reason::UntrustedInput) {
+                scores.push(v.ood_score);
+            }
+        }
+    }
+    Ok(scores)
+}
+
+/// Applies `choice` to the candidate bundle `q` (rewriting its header's alpha).
+fn choose_ood_threshold(
+    q: &mut QuantModel,
+    bytes: &mut Vec<u8>,
+    choice: OodThreshold,
+    calibration: &CalibrationData,
+) -> Result<OodCalibration, ExportError> {
+    let configured = q.header.config.ood_threshold;
+    let mut out = OodCalibration { configured, chosen: configured, ..Default::default() };
+    let OodThreshold::InDistribution { quantile } = choice else { return Ok(out) };
+    let mut scores = in_distribution_scores(bytes, &calibration.in_distribution)?;
+    if scores.is_empty() {
+        return Ok(out);
+    }
+    scores.sort_by(f32::total_cmp);
+    let q01 = quantile.clamp(0.0, 1.0);
+    let at = ((scores.len() - 1) as f64 * f64::from(q01)).round() as usize;
+    out.ticks = scores.len();
+    out.quantile = q01;
+    out.score_at_quantile = scores[at.min(scores.len() - 1)];
+    out.above_configured = scores.iter().filter(|&&s| s > configured).count() as f32 / scores.len() as f32;
+    out.chosen = configured.max(out.score_at_quantile);
+    if out.chosen != configured {
+        q.header.config.ood_threshold = out.chosen;
+        *bytes = q.to_bundle()?;
+    }
+    Ok(out)
 }
 
 impl Default for ExportOptions {
@@ -39,6 +130,7 @@ impl Default for ExportOptions {
             range_methods: vec![RangeMethod::Percentile(99.99)],
             bank_size: DEFAULT_BANK_SIZE,
             parity: Some(ParityOptions::default()),
+            ood_threshold: OodThreshold::Configured,
         }
     }
 }
@@ -58,6 +150,8 @@ pub enum ExportError {
     Validation(LoadError),
     #[error("parity: {0}")]
     Parity(#[from] ParityError),
+    #[error("the monitor rejects the exported bundle: {0}")]
+    Monitor(String),
     #[error("no range method given")]
     NoRangeMethod,
     #[error("writing {path}: {source}")]
@@ -71,6 +165,7 @@ pub struct ExportTimings {
     pub bank_s: f64,
     pub quantize_s: f64,
     pub validate_s: f64,
+    pub ood_threshold_s: f64,
     pub parity_s: f64,
 }
 
@@ -89,6 +184,8 @@ pub struct ExportReport {
     pub bank_radius: f32,
     pub latent_scale: f32,
     pub imagined_calibration_ticks: usize,
+    /// How the OOD threshold was chosen.
+    pub ood_threshold: OodCalibration,
     pub timings: ExportTimings,
 }
 
@@ -117,6 +214,21 @@ impl fmt::Display for ExportReport {
             "calibration: {:?} over {} imagined ticks",
             self.range_method, self.imagined_calibration_ticks
         )?;
+        let o = &self.ood_threshold;
+        if o.ticks == 0 {
+            writeln!(f, "OOD threshold alpha = {} (configured)", o.chosen)?;
+        } else {
+            writeln!(
+                f,
+                "OOD threshold alpha = {:.4}: max(configured {}, P{:.0} {:.4} of {} in-distribution ticks, {:.1} % of which exceed the configured alpha)",
+                o.chosen,
+                o.configured,
+                100.0 * o.quantile,
+                o.score_at_quantile,
+                o.ticks,
+                100.0 * o.above_configured
+            )?;
+        }
         if self.parity.summary.ticks == 0 {
             return write!(
                 f,
@@ -217,19 +329,22 @@ pub fn export(
     let bank = build_bank(demo_latents, e, options.bank_size);
     timings.bank_s = t.elapsed().as_secs_f64();
 
-    let mut best: Option<(Vec<u8>, QuantModel, Calibration, ParityReport)> = None;
+    let mut best: Option<(Vec<u8>, QuantModel, Calibration, ParityReport, OodCalibration)> = None;
     let mut candidates = Vec::new();
     for &method in &options.range_methods {
         let mut cal = base.clone();
         cal.method = method;
         let t = Instant::now();
-        let q = quantize(model, &cal, &bank)?;
-        let bytes = q.to_bundle()?;
+        let mut q = quantize(model, &cal, &bank)?;
+        let mut bytes = q.to_bundle()?;
         timings.quantize_s += t.elapsed().as_secs_f64();
         let t = Instant::now();
-        let aligned = AlignedBytes::new(&bytes);
-        Bundle::load(aligned.as_slice()).map_err(ExportError::Validation)?;
+        Bundle::load(AlignedBytes::new(&bytes).as_slice()).map_err(ExportError::Validation)?;
         timings.validate_s += t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let ood = choose_ood_threshold(&mut q, &mut bytes, options.ood_threshold, calibration)?;
+        timings.ood_threshold_s += t.elapsed().as_secs_f64();
+        let aligned = AlignedBytes::new(&bytes);
         let t = Instant::now();
         let report = match &options.parity {
             Some(p) => parity(model, &q, aligned.as_slice(), &bank, &cal.trusted, calibration, p)?,
@@ -239,13 +354,13 @@ pub fn export(
         candidates.push((method, report.summary));
         let better = match &best {
             None => true,
-            Some((_, _, _, b)) => rank(&report.summary) > rank(&b.summary),
+            Some((_, _, _, b, _)) => rank(&report.summary) > rank(&b.summary),
         };
         if better {
-            best = Some((bytes, q, cal, report));
+            best = Some((bytes, q, cal, report, ood));
         }
     }
-    let (bundle_bytes, quantized, cal, parity) = best.ok_or(ExportError::NoRangeMethod)?;
+    let (bundle_bytes, quantized, cal, parity, ood_threshold) = best.ok_or(ExportError::NoRangeMethod)?;
     candidates.sort_by_key(|(m, _)| *m != cal.method);
     let report = ExportReport {
         range_method: cal.method,
@@ -258,6 +373,7 @@ pub fn export(
         bank_radius: bank.radius,
         latent_scale: quantized.latent_scale,
         imagined_calibration_ticks: cal.imagined_ticks,
+        ood_threshold,
         timings,
     };
     Ok(ExportOutput { bundle_bytes, report, quantized, calibration: cal, bank })

@@ -22,7 +22,9 @@ pub use bank::{DemoBank, build_bank};
 pub use calibrate::{
     Calibration, CalibrationData, CalibrationEpisode, CalibrationOptions, RangeMethod, calibrate,
 };
-pub use export::{ExportError, ExportOptions, ExportOutput, ExportReport, export};
+pub use export::{
+    ExportError, ExportOptions, ExportOutput, ExportReport, OodCalibration, OodThreshold, export,
+};
 pub use float_model::{FloatModel, ModelDims};
 pub use float_monitor::{FloatMonitor, FloatMonitorConfig, FloatStatus, FloatVerdict, TrustedRanges};
 pub use inspect::{InspectError, InspectReport, inspect};

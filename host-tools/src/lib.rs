@@ -6,6 +6,7 @@ pub mod labels;
 pub mod metrics;
 pub mod pipeline;
 pub mod plot;
+pub mod rounds;
 pub mod shadow;
 pub mod sim;
 pub mod train;

@@ -9,6 +9,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, anyhow};
 use foresight_export::{
     CalibrationData, CalibrationEpisode, ExportOptions, ExportOutput, FloatModel, FloatMonitorConfig,
+    OodThreshold,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -27,24 +28,51 @@ pub fn export_from_dataset(
     data: &Dataset,
     options: &ExportOptions,
 ) -> Result<ExportOutput> {
-    let calibration = CalibrationData {
-        episodes: data
-            .episodes
-            .iter()
-            .map(|e| CalibrationEpisode { obs: e.obs.clone(), actions: e.actions.clone() })
-            .collect(),
-    };
-    let demo: Vec<f32> = train::encode_demo_frames(model, data).concat();
-    if demo.is_empty() {
+    let episode =
+        |e: &crate::data::Episode| CalibrationEpisode { obs: e.obs.clone(), actions: e.actions.clone() };
+    let demos: Vec<&crate::data::Episode> =
+        data.episodes.iter().filter(|e| train::samples::is_demo(e)).collect();
+    if demos.is_empty() {
         anyhow::bail!("the data has no demonstration episodes (action_modes -1) to build the OOD bank from");
     }
-    Ok(foresight_export::export(model, &calibration, &demo, options)?)
+    // With an in-distribution OOD threshold, every `HELD_OUT_DEMO_EVERY`-th demonstration is
+    // held out of the bank and the threshold is calibrated on it.
+    let calibrate_alpha = matches!(options.ood_threshold, OodThreshold::InDistribution { .. })
+        && demos.len() >= HELD_OUT_DEMO_EVERY;
+    let held_out = |i: usize| calibrate_alpha && i % HELD_OUT_DEMO_EVERY == HELD_OUT_DEMO_EVERY - 1;
+    let bank_demos: Vec<f32> = demos
+        .iter()
+        .enumerate()
+        .filter(|&(i, _)| !held_out(i))
+        .flat_map(|(_, e)| train::encode_frames(model, &e.obs))
+        .collect();
+    let calibration = CalibrationData {
+        episodes: data.episodes.iter().map(episode).collect(),
+        in_distribution: demos
+            .iter()
+            .enumerate()
+            .filter(|&(i, _)| held_out(i))
+            .map(|(_, e)| episode(e))
+            .collect(),
+    };
+    Ok(foresight_export::export(model, &calibration, &bank_demos, options)?)
 }
 
-/// The float monitor's configuration that matches an export (same bank, ranges, hyperparameters).
-pub fn float_config(model: &FloatModel, out: &ExportOutput) -> FloatMonitorConfig {
+/// With [`OodThreshold::InDistribution`], one demonstration in this many is held out of the
+/// bank to calibrate the OOD threshold on (fewer demonstrations than this: no calibration).
+pub const HELD_OUT_DEMO_EVERY: usize = 5;
+
+/// The export options of the CLI and the demo: the defaults, with the OOD threshold calibrated
+/// on held-out demonstrations at the 99th percentile.
+pub fn default_export_options() -> ExportOptions {
+    ExportOptions { ood_threshold: OodThreshold::InDistribution { quantile: 0.99 }, ..Default::default() }
+}
+
+/// The float monitor's configuration that matches an export (same bank, ranges, hyperparameters,
+/// including the chosen OOD threshold).
+pub fn float_config(out: &ExportOutput) -> FloatMonitorConfig {
     FloatMonitorConfig {
-        monitor: model.config,
+        monitor: out.quantized.header.config,
         bank: out.bank.vectors.clone(),
         trusted: Some(out.calibration.trusted.clone()),
     }
@@ -186,7 +214,7 @@ impl DemoPlan {
     pub fn new(quick: bool, seed: u64) -> Self {
         let mut train = if quick { TrainConfig::quick() } else { TrainConfig::controller() };
         train.seed = seed;
-        let mut export = ExportOptions::default();
+        let mut export = default_export_options();
         // The parity run steps the float monitor too: bound its ticks.
         export.parity = Some(foresight_export::ParityOptions {
             max_ticks: if quick { 60 } else { 200 },
@@ -295,7 +323,7 @@ pub fn run_demo(out: &Path, plan: &DemoPlan) -> Result<String> {
         })
         .collect();
     let t_float = Instant::now();
-    let float = shadow::run_float(&trained.model, &float_config(&trained.model, &exported), &float_subset);
+    let float = shadow::run_float(&trained.model, &float_config(&exported), &float_subset);
     let float_s = t_float.elapsed().as_secs_f64();
     let (agreement, alarm_iou) = shadow::alarm_agreement(&int8_subset, &float);
 
@@ -327,7 +355,7 @@ pub fn run_demo(out: &Path, plan: &DemoPlan) -> Result<String> {
             &float.iter().map(|v| v.flags(AlarmSource::Verdict)).collect::<Vec<_>>(),
         ),
     ];
-    let cfg = trained.model.config;
+    let cfg = exported.quantized.header.config;
     let mut plotted = Vec::new();
     // Episodes with interventions first: they are the interesting ones.
     let mut order: Vec<usize> = (0..held_out.episodes.len()).collect();
@@ -363,6 +391,18 @@ pub fn run_demo(out: &Path, plan: &DemoPlan) -> Result<String> {
         cfg.gate_window,
         exported.bundle_bytes.len()
     );
+    let o = &exported.report.ood_threshold;
+    if o.ticks > 0 {
+        let _ = writeln!(
+            report,
+            "OOD threshold: alpha = max(paper {}, P{:.0} {:.4} of {} held-out demonstration ticks); {:.1} % of those ticks exceed the paper's alpha",
+            o.configured,
+            100.0 * o.quantile,
+            o.score_at_quantile,
+            o.ticks,
+            100.0 * o.above_configured
+        );
+    }
     let p = &exported.report.parity.summary;
     let _ = writeln!(
         report,

@@ -4,6 +4,7 @@
 use foresight_core::monitor::Reason;
 use foresight_host::data::hdf5;
 use foresight_host::pipeline::{concat, export_from_dataset};
+use foresight_host::rounds::{Asker, deploy_monitored};
 use foresight_host::shadow::{self, AlarmSource};
 use foresight_host::sim::{self, SupervisorRules};
 use foresight_host::train::{TrainConfig, train};
@@ -72,6 +73,21 @@ fn tiny_train_export_monitor_round_trip() {
     assert_eq!(shadow::read_csv(&csv).unwrap(), verdicts);
     let report = shadow::shadow_report(&held_out, &verdicts, AlarmSource::Verdict);
     assert_eq!(report.episodes.len(), held_out.episodes.len());
+
+    // Deployment with the monitor deciding takeovers (the rounds): the monitor sees every step,
+    // a takeover follows a request, nobody asking leaves the robot alone, and a run is
+    // reproducible from its seed.
+    let ours = deploy_monitored(&bytes, Asker::Monitor, 2, 11, rules, sim::HORIZON).unwrap();
+    assert_eq!(ours.data.episodes.len(), 2);
+    assert!(ours.takeovers <= ours.asks, "{} takeovers from {} requests", ours.takeovers, ours.asks);
+    let human = ours.stats().human_steps;
+    assert_eq!(human > 0, ours.takeovers > 0);
+    let again = deploy_monitored(&bytes, Asker::Monitor, 2, 11, rules, sim::HORIZON).unwrap();
+    assert_eq!(again.data.episodes, ours.data.episodes);
+    let alone = deploy_monitored(&bytes, Asker::Nobody, 2, 11, rules, sim::HORIZON).unwrap();
+    assert_eq!((alone.takeovers, alone.stats().human_steps, alone.asks), (0, 0, 0));
+    let always = deploy_monitored(&bytes, Asker::Random { p: 1.0 }, 2, 11, rules, sim::HORIZON).unwrap();
+    assert!(always.takeovers >= 2 && always.stats().human_steps > 0);
 
     // The observation layout is recorded in the bundle: data with other keys is refused.
     let mut other = held_out.clone();

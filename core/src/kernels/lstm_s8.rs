@@ -79,7 +79,16 @@ pub fn lstm_step_s8(
 /// `target_feature = "avx2"`), bit-identical to [`lstm_cells_s8_scalar`].
 #[inline]
 pub fn lstm_cells_s8(gates: &[i8], h: &mut [i8], c: &mut [i16]) {
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f", target_feature = "avx512bw"))]
+    // SAFETY: the features were enabled at compile time.
+    unsafe {
+        super::lstm_cells_s8_avx512(gates, h, c)
+    }
+    #[cfg(all(
+        target_arch = "x86_64",
+        not(all(target_feature = "avx512f", target_feature = "avx512bw")),
+        target_feature = "avx2"
+    ))]
     // SAFETY: the feature was enabled at compile time.
     unsafe {
         super::lstm_cells_s8_avx2(gates, h, c)

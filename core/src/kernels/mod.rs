@@ -32,7 +32,7 @@
 //! |---|---|
 //! | dense | [`dense_s8_avx512vnni`], [`dense_s8_avxvnni`], [`dense_s8_avx2`] (+ `_acc_` forms) |
 //! | kNN | [`knn_distance_s8_avx512vnni`], [`knn_distance_s8_avxvnni`], [`knn_distance_s8_avx2`] |
-//! | LSTM cell | [`lstm_cells_s8_avx2`] |
+//! | LSTM cell | [`lstm_cells_s8_avx512`] (with `avx512bw`), [`lstm_cells_s8_avx2`] |
 //!
 //! The plain names ([`dense_s8`], [`dense_s8_acc`], [`knn_distance_s8`], [`lstm_cells_s8`] and
 //! through them [`lstm_step_s8`]) pick a path at compile time by `cfg(target_feature)`: AVX-512
@@ -55,6 +55,8 @@ mod knn_s8;
 mod layer_norm_s16;
 #[cfg(target_arch = "x86_64")]
 mod lstm_cell_avx2;
+#[cfg(target_arch = "x86_64")]
+mod lstm_cell_avx512;
 mod lstm_s8;
 mod prng;
 mod requantize;
@@ -81,6 +83,8 @@ pub use knn_s8::{knn_distance_s8_avx2, knn_distance_s8_avx512vnni, knn_distance_
 pub use layer_norm_s16::{LayerNormParams, NORMALIZED_SHIFT, layer_norm_fold, layer_norm_s16};
 #[cfg(target_arch = "x86_64")]
 pub use lstm_cell_avx2::lstm_cells_s8_avx2;
+#[cfg(target_arch = "x86_64")]
+pub use lstm_cell_avx512::lstm_cells_s8_avx512;
 pub use lstm_s8::{
     LstmParams, lstm_cell, lstm_cells_s8, lstm_cells_s8_scalar, lstm_scratch_len, lstm_step_s8,
 };

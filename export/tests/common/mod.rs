@@ -73,7 +73,7 @@ pub fn random_walks(model: &FloatModel, episodes: usize, steps: usize, seed: u64
         }
         eps.push(CalibrationEpisode { obs, actions });
     }
-    CalibrationData { episodes: eps }
+    CalibrationData { episodes: eps, ..Default::default() }
 }
 
 /// The encoder's latent of every observation (the "demo latents").

@@ -3,9 +3,9 @@
 use std::path::Path;
 
 use anyhow::{Context, Result, anyhow, bail};
-use foresight_export::{ExportOptions, FloatModel};
+use foresight_export::{ExportOptions, FloatModel, OodThreshold};
 
-use super::{DemoArgs, EpisodeKind, EvalArgs, ExportArgs, GenerateArgs, MonitorArgs, TrainArgs};
+use super::{DemoArgs, EpisodeKind, EvalArgs, ExportArgs, GenerateArgs, MonitorArgs, RoundsArgs, TrainArgs};
 use crate::data::{Dataset, StepClass, action_mode, hdf5};
 use crate::pipeline::{self, DemoPlan};
 use crate::plot::plot_episode;
@@ -40,9 +40,30 @@ fn read_bundle(path: &Path) -> Result<Vec<u8>> {
     std::fs::read(path).with_context(|| format!("reading {}", path.display()))
 }
 
+/// What the CLI reads from a bundle's validated contents.
+struct BundleFacts {
+    obs_keys: Vec<String>,
+    config: foresight_core::config::MonitorConfig,
+}
+
+/// Validates `bytes` (read from `path`) as a bundle.
+fn loaded(path: &Path, bytes: &[u8]) -> Result<BundleFacts> {
+    let aligned = foresight_export::AlignedBytes::new(bytes);
+    let b = foresight_core::bundle::Bundle::load(aligned.as_slice())
+        .map_err(|e| anyhow!("{}: bundle does not load: {e:?}", path.display()))?;
+    Ok(BundleFacts { obs_keys: b.obs_keys().map(|(k, _)| k.to_string()).collect(), config: *b.config() })
+}
+
 pub fn demo(a: DemoArgs) -> Result<()> {
     let plan = DemoPlan::new(a.quick, a.seed);
     let report = pipeline::run_demo(&a.out, &plan)?;
+    println!("{report}");
+    Ok(())
+}
+
+pub fn rounds(a: RoundsArgs) -> Result<()> {
+    let plan = crate::rounds::RoundsPlan::new(a.quick, a.seed);
+    let report = crate::rounds::run_rounds(&a.out, &plan)?;
     println!("{report}");
     Ok(())
 }
@@ -133,7 +154,15 @@ pub fn export(a: ExportArgs) -> Result<()> {
     let model = read_model(&a.model)?;
     let keys = model.obs_keys.iter().map(|k| k.name.clone()).collect();
     let data = read_all(&a.data, Some(keys))?;
-    let options = ExportOptions { bank_size: a.bank, ..Default::default() };
+    if !(0.0..=1.0).contains(&a.ood_quantile) {
+        anyhow::bail!("--ood-quantile {} is not in [0, 1]", a.ood_quantile);
+    }
+    let ood_threshold = if a.ood_quantile > 0.0 {
+        OodThreshold::InDistribution { quantile: a.ood_quantile }
+    } else {
+        OodThreshold::Configured
+    };
+    let options = ExportOptions { bank_size: a.bank, ood_threshold, ..pipeline::default_export_options() };
     let out = pipeline::export_from_dataset(&model, &data, &options)?;
     let report = out.save(&a.out)?;
     println!("{}", out.report);
@@ -154,12 +183,7 @@ pub fn inspect(path: &Path) -> Result<()> {
 
 pub fn monitor(a: MonitorArgs) -> Result<()> {
     let bytes = read_bundle(&a.bundle)?;
-    let keys = {
-        let aligned = foresight_export::AlignedBytes::new(&bytes);
-        let b = foresight_core::bundle::Bundle::load(aligned.as_slice())
-            .map_err(|e| anyhow!("{}: bundle does not load: {e:?}", a.bundle.display()))?;
-        b.obs_keys().map(|(k, _)| k.to_string()).collect::<Vec<_>>()
-    };
+    let keys = loaded(&a.bundle, &bytes)?.obs_keys;
     let data = read_data(&a.data, Some(keys))?;
     let verdicts = shadow::run_int8(&bytes, &data)?;
     shadow::write_csv(&a.out, &data, &verdicts)?;
@@ -199,8 +223,11 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         stats.human_steps,
         stats.total_steps
     ));
-    // Thresholds are not in the CSV: the plots draw the paper's defaults.
-    let cfg = foresight_core::config::MonitorConfig::default();
+    // Thresholds are not in the CSV: the bundle's if given, else the paper's defaults.
+    let cfg = match &a.bundle {
+        Some(p) => loaded(p, &read_bundle(p)?)?.config,
+        None => foresight_core::config::MonitorConfig::default(),
+    };
     for (ep, v) in &pairs {
         let path = a.out.join("plots").join(format!("{}.png", ep.name));
         plot_episode(&path, &pipeline::timeline(ep.name.clone(), ep, v, &cfg, None))?;

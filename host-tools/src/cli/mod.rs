@@ -33,6 +33,22 @@ pub enum Command {
     Monitor(MonitorArgs),
     /// Metrics (IOU, DCI, success, ROHE) and plots from verdicts and labels.
     Eval(EvalArgs),
+    /// Deployment rounds on the built-in task: full supervision, then the monitor deciding when
+    /// the supervisor takes over, retrained each round; success and Normalized ROHE per round.
+    Rounds(RoundsArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct RoundsArgs {
+    /// Output directory (data per round, bundles, report, plots).
+    #[arg(long, default_value = "out/rounds")]
+    pub out: PathBuf,
+    /// Fewer episodes and a short training schedule.
+    #[arg(long)]
+    pub quick: bool,
+    /// Seed of the whole run.
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
 }
 
 #[derive(Debug, Args)]
@@ -112,6 +128,11 @@ pub struct ExportArgs {
     /// Demo bank size.
     #[arg(long, default_value_t = 4096)]
     pub bank: usize,
+    /// Quantile of the OOD score on held-out demonstrations (one in five demos, kept out of the
+    /// bank) that sets the OOD threshold alpha, never below the model's configured alpha (the
+    /// paper's 0.06); 0 keeps the configured alpha as is.
+    #[arg(long, default_value_t = 0.99)]
+    pub ood_quantile: f32,
 }
 
 #[derive(Debug, Args)]
@@ -141,6 +162,10 @@ pub struct EvalArgs {
     /// Directory for the metrics report and the plots.
     #[arg(long)]
     pub out: PathBuf,
+    /// The bundle the verdicts came from: its thresholds are drawn in the plots (else the
+    /// paper's defaults).
+    #[arg(long)]
+    pub bundle: Option<PathBuf>,
 }
 
 mod commands;
@@ -156,5 +181,6 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Inspect(a) => commands::inspect(&a.bundle),
         Command::Monitor(a) => commands::monitor(a),
         Command::Eval(a) => commands::eval(a),
+        Command::Rounds(a) => commands::rounds(a),
     }
 }

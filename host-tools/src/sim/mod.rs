@@ -190,7 +190,8 @@ pub fn robot_policy(env_seed: u64) -> impl FnMut(&[f32]) -> Vec<f32> {
     move |obs: &[f32]| robot.act(obs).to_vec()
 }
 
-fn dataset(kind: &str, seed: u64, horizon: usize, rollouts: Vec<Rollout>) -> Dataset {
+/// Rollouts as a dataset of `kind` (episodes named `demo_0..`, as robomimic does).
+pub fn dataset(kind: &str, seed: u64, horizon: usize, rollouts: Vec<Rollout>) -> Dataset {
     let episodes = rollouts
         .into_iter()
         .enumerate()
