@@ -317,15 +317,16 @@ fn print_tables(
         "Ir per tick (inputs 1,2,3)",
         "verdicts"
     );
-    let mut best: Option<(f64, &str)> = None;
+    // (median GMAC/s, best-of-repeats GMAC/s, path) of the fastest path.
+    let mut best: Option<(f64, f64, &str)> = None;
     for r in results {
         let (ms, min_ms, gmacs, frac, own, digest) = match &r.time {
             Ok(t) => {
                 let ms = t.num("median_ns").unwrap_or(f64::NAN) / 1e6;
                 let min_ms = t.num("min_ns").unwrap_or(f64::NAN) / 1e6;
                 let gmacs = tick_macs as f64 / (ms * 1e6);
-                if best.is_none_or(|(b, _)| gmacs > b) {
-                    best = Some((gmacs, r.path.name));
+                if best.is_none_or(|(b, _, _)| gmacs > b) {
+                    best = Some((gmacs, tick_macs as f64 / (min_ms * 1e6), r.path.name));
                 }
                 let own =
                     peaks.iter().find(|p| p.path.name() == r.path.name).map(|p| gmacs / p.gmacs * 100.0);
@@ -362,15 +363,19 @@ fn print_tables(
             digest
         );
     }
-    if let Some((gmacs, name)) = best {
-        let frac = gmacs / best_peak;
+    if let Some((gmacs, best_gmacs, name)) = best {
+        // The peak is a best of repeats; the like-for-like tick figure is the fastest tick (also a
+        // best of repeats). The median tick, which includes interference from other tenants of a
+        // shared machine, is shown as well.
+        let (frac, best_frac) = (gmacs / best_peak, best_gmacs / best_peak);
         let target_ms = tick_macs as f64 / (0.5 * best_peak * 1e6);
         println!(
-            "best: {name} at {:.1}% of the {:.1} GMAC/s peak; target >= 50% (<= {:.2} ms per tick here): {}",
-            frac * 100.0,
+            "best: {name} at {:.1}% of the {:.1} GMAC/s peak (fastest tick, best of repeats like the peak; median tick {:.1}%); target >= 50% (<= {:.2} ms per tick here): {}",
+            best_frac * 100.0,
             best_peak,
+            frac * 100.0,
             target_ms,
-            if frac >= 0.5 { "MET" } else { "NOT MET" }
+            if best_frac >= 0.5 { "MET" } else { "NOT MET" }
         );
     }
     let digests: Vec<&str> = results.iter().filter_map(|r| r.time.as_ref().ok()?.get("digest")).collect();

@@ -796,6 +796,15 @@ fn validate(header: &Header, m: &ArchivedModel<'_>, limits: &Limits) -> Result<S
     check_len(Part::Bank, 0, Tensor::WeightSums, b.sums.len(), bank)?;
     check_len(Part::Bank, 0, Tensor::InvNorm, b.inv_norm.len(), bank)?;
     check_packed(Part::Bank, 0, b.vectors, bank, latent)?;
+    // The stored form's inverse norms are below 2^31 / 127 (every stored row has an entry of
+    // +-127); the SIMD kNN multiplies them as signed 32-bit values.
+    if let Some(i) = b.inv_norm.iter().position(|&v| v > i32::MAX as u32) {
+        return Err(invalid(
+            Part::Bank,
+            0,
+            Problem::TooLarge { value: b.inv_norm.get(i).copied().unwrap_or(0), max: i32::MAX as u32 },
+        ));
+    }
     if !b.is_consistent() {
         return Err(invalid(Part::Bank, 0, Problem::WeightSums));
     }

@@ -273,6 +273,9 @@ fn config_and_bank_errors() {
     assert_eq!(e, inv(Part::Bank, 0, Problem::Len { tensor: Tensor::Entries, expected: 23, found: 24 }));
     let e = load_err(|m| m.bank_inv_norm.push(1));
     assert_eq!(e, inv(Part::Bank, 0, Problem::Len { tensor: Tensor::InvNorm, expected: 24, found: 25 }));
+    // An inverse norm of 2^31 or more (the stored form never has one; SIMD multiplies them signed).
+    let e = load_err(|m| m.bank_inv_norm[3] = 1 << 31);
+    assert_eq!(e, inv(Part::Bank, 0, Problem::TooLarge { value: 1 << 31, max: i32::MAX as u32 }));
     // Gate: K > P, P beyond capacity.
     let e = load_err(|m| m.config.gate_count = 4);
     assert_eq!(e, inv(Part::Gate, 0, Problem::TooLarge { value: 4, max: 3 }));
