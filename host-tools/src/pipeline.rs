@@ -382,7 +382,7 @@ pub fn run_demo(out: &Path, plan: &DemoPlan) -> Result<String> {
     );
     let _ = writeln!(
         report,
-        "monitor: N = {} futures, l = {} steps, alpha = {}, beta = {}, K = {} of P = {}; bundle {} bytes",
+        "monitor: N = {} futures, l = {} steps, alpha = {:.4}, beta = {}, K = {} of P = {}; bundle {} bytes",
         cfg.futures,
         cfg.horizon,
         cfg.ood_threshold,

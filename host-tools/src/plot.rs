@@ -90,7 +90,7 @@ pub fn plot_episode(path: &Path, t: &EpisodeTimeline) -> Result<()> {
                 BLACK.mix(0.6).stroke_width(1),
             ))
             .map_err(err)?
-            .label(format!("threshold {threshold}"))
+            .label(format!("threshold {threshold:.4}"))
             .legend(|(x, y)| PathElement::new([(x, y), (x + 16, y)], BLACK));
         chart
             .configure_series_labels()
