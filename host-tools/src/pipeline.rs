@@ -203,7 +203,7 @@ pub struct DemoPlan {
     pub train: TrainConfig,
     pub export: ExportOptions,
     /// Held-out episodes the float monitor also runs on, and at most how many of their first steps
-    /// (it evaluates one future at a time in f32, far slower than the core).
+    /// (it runs the tick in f32, about 8x slower than the int8 core).
     pub float_episodes: usize,
     pub float_steps: usize,
     /// Episodes plotted.
@@ -232,8 +232,9 @@ impl DemoPlan {
             demo_noise: 0.02,
             train,
             export,
-            float_episodes: if quick { 1 } else { 2 },
-            float_steps: if quick { 120 } else { 200 },
+            // The full demo shadows every held-out step with the float monitor too (about 4 min).
+            float_episodes: if quick { 1 } else { usize::MAX },
+            float_steps: if quick { 120 } else { usize::MAX },
             plots: if quick { 4 } else { 8 },
         }
     }
@@ -428,8 +429,12 @@ pub fn run_demo(out: &Path, plan: &DemoPlan) -> Result<String> {
     let float_ticks: usize = float.iter().map(|v| v.steps.len()).sum();
     let _ = writeln!(
         report,
-        "\nint8 vs float on the first {} steps of {n_float} held-out episode(s) ({float_ticks} ticks, float {:.1} ms/tick): alarm agreement {:.4}, alarm IOU {:.4}",
-        plan.float_steps,
+        "\nint8 vs float on {} of {n_float} held-out episode(s) ({float_ticks} ticks, float {:.1} ms/tick): alarm agreement {:.4}, alarm IOU {:.4}",
+        if plan.float_steps == usize::MAX {
+            "every step".to_string()
+        } else {
+            format!("the first {} steps", plan.float_steps)
+        },
         1e3 * float_s / float_ticks.max(1) as f64,
         agreement,
         alarm_iou

@@ -6,17 +6,19 @@
 //!   so round 0's model has nothing to deploy with and round 1 does not need it.
 //! - Round 1 deploys the robot under full supervision (the supervisor's rules decide every
 //!   takeover). Its episodes give the classifier its labels.
-//! - Rounds 2 and 3 deploy with the monitor deciding when the supervisor takes over
-//!   ([`Supervision::Monitor`]): the monitor trained on the union of the earlier rounds, int8,
-//!   one tick per control step. After each round the monitor is retrained on the union.
+//! - Rounds 2 and 3 deploy with the monitor deciding when the supervisor *watches*
+//!   ([`Supervision::Watch`], the paper's protocol): a request makes the supervisor watch the
+//!   next [`WATCH_STEPS`] steps, and while watching the supervisor's own rules decide whether to
+//!   intervene (so the labels stay the human's judgment, not the monitor's requests). The monitor
+//!   is trained on the union of the earlier rounds, int8, one tick per control step, and
+//!   retrained on the union after each round.
 //!
 //! What is compared in rounds 2 and 3, on the same episodes (same seeds) and the same round's
-//! model: the full monitor, its OOD test alone, random requests at the rate that gives as many
-//! takeovers as the full monitor's (equal intervention count, as SPEC.md asks of a fair
-//! comparison), and the robot alone. Only the full monitor's episodes enter the
+//! model: the full monitor, its OOD test alone, random requests that make the supervisor watch
+//! as many steps as the full monitor's did (the same human attention), and the robot alone. Only the full monitor's episodes enter the
 //! next round's training data (the other methods are ablations of the same model, not separate
-//! learners). Per round and method: success rate, human steps `H`, total steps `T`, takeovers,
-//! and Normalized ROHE = success / (1 + H / T).
+//! learners). Per round and method: success rate, human-control steps `H`, total steps `T`,
+//! takeovers, watched steps, and Normalized ROHE = success / (1 + H / T).
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -64,7 +66,10 @@ impl RoundsPlan {
     }
 }
 
-/// Who decides when the supervisor takes over in a monitored round.
+/// Steps a request makes the supervisor watch.
+pub const WATCH_STEPS: usize = 20;
+
+/// Who decides when the supervisor watches in a monitored round.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Asker {
     /// The monitor's verdict (OOD or gated failure).
@@ -83,6 +88,8 @@ pub struct Deployment {
     pub data: Dataset,
     /// Times control passed to the supervisor.
     pub takeovers: usize,
+    /// Robot steps the supervisor watched.
+    pub watched: usize,
     /// Robot steps on which the method asked for help, and all robot steps.
     pub asks: usize,
     pub robot_steps: usize,
@@ -109,7 +116,7 @@ pub fn deploy_monitored(
     let mut scratch = vec![0u8; Monitor::scratch_bytes(&bundle)];
     let mut monitor = Monitor::new(&bundle, &mut scratch).map_err(|e| anyhow!("monitor: {e:?}"))?;
     let mut coin = ChaCha8Rng::seed_from_u64(seed ^ 0xA5C0);
-    let (mut asks, mut robot_steps, mut takeovers) = (0usize, 0usize, 0usize);
+    let (mut asks, mut robot_steps, mut takeovers, mut watched) = (0usize, 0usize, 0usize, 0usize);
     let mut rollouts = Vec::with_capacity(n);
     for i in 0..n {
         let s = sim::episode_seed(seed, i);
@@ -131,13 +138,20 @@ pub fn deploy_monitored(
         };
         let supervision = match asker {
             Asker::Nobody => Supervision::None,
-            _ => Supervision::Monitor { rules, ask: &mut ask },
+            _ => Supervision::Watch { rules, watch: WATCH_STEPS, ask: &mut ask },
         };
         let r = sim::run_episode(s, &mut sim::robot_policy(s), supervision, horizon);
         takeovers += r.takeovers;
+        watched += r.watched;
         rollouts.push(r);
     }
-    Ok(Deployment { data: sim::dataset("monitored", seed, horizon, rollouts), takeovers, asks, robot_steps })
+    Ok(Deployment {
+        data: sim::dataset("monitored", seed, horizon, rollouts),
+        takeovers,
+        watched,
+        asks,
+        robot_steps,
+    })
 }
 
 /// Round 1: the robot under the supervisor's rules.
@@ -149,6 +163,7 @@ fn deploy_supervised(n: usize, seed: u64, rules: SupervisorRules, horizon: usize
         })
         .collect();
     let takeovers = rollouts.iter().map(|r| r.takeovers).sum();
+    let watched = rollouts.iter().map(|r| r.watched).sum();
     let robot_steps = rollouts
         .iter()
         .map(|r| r.episode.action_modes.iter().filter(|&&m| m != crate::data::action_mode::HUMAN).count())
@@ -156,7 +171,8 @@ fn deploy_supervised(n: usize, seed: u64, rules: SupervisorRules, horizon: usize
     Deployment {
         data: sim::dataset("supervised", seed, horizon, rollouts),
         takeovers,
-        asks: takeovers,
+        watched,
+        asks: robot_steps,
         robot_steps,
     }
 }
@@ -168,6 +184,7 @@ pub struct RoundRow {
     pub method: String,
     pub stats: RoundStats,
     pub takeovers: usize,
+    pub watched: usize,
     pub asks: usize,
     pub robot_steps: usize,
 }
@@ -179,6 +196,7 @@ impl RoundRow {
             method: method.to_string(),
             stats: d.stats(),
             takeovers: d.takeovers,
+            watched: d.watched,
             asks: d.asks,
             robot_steps: d.robot_steps,
         }
@@ -186,7 +204,7 @@ impl RoundRow {
 }
 
 /// Methods of the monitored rounds, in table order.
-pub const METHODS: [&str; 4] = ["foresight int8", "OOD test alone", "random, same takeovers", "robot alone"];
+pub const METHODS: [&str; 4] = ["foresight int8", "OOD test alone", "random, same attention", "robot alone"];
 
 /// Runs rounds 1..=3 into `out`; returns the report text (also written to `out/rounds.txt`).
 pub fn run_rounds(out: &Path, plan: &RoundsPlan) -> Result<String> {
@@ -237,9 +255,11 @@ pub fn run_rounds(out: &Path, plan: &RoundsPlan) -> Result<String> {
             rules,
             plan.horizon,
         )?;
-        // Random requests at the rate that gives about as many takeovers as the monitor's (a
-        // takeover starts at the first request on a robot step): equal human effort in count.
-        let rate = ours.takeovers as f64 / ours.robot_steps.max(1) as f64;
+        // Random requests that make the supervisor watch as many robot steps as the monitor's
+        // did (the same human attention): a step is watched when one of the last WATCH_STEPS
+        // steps asked, so a watched fraction w needs p = 1 - (1 - w)^(1 / WATCH_STEPS).
+        let w = (ours.watched as f64 / ours.robot_steps.max(1) as f64).min(1.0);
+        let rate = 1.0 - (1.0 - w).powf(1.0 / WATCH_STEPS as f64);
         let ood = deploy_monitored(
             &exported.bundle_bytes,
             Asker::OodOnly,
@@ -317,18 +337,19 @@ pub fn report(plan: &RoundsPlan, rows: &[RoundRow]) -> String {
     );
     let _ = writeln!(
         s,
-        "{:<5} {:<26} {:>8} {:>9} {:>8} {:>8} {:>10} {:>9}",
-        "round", "method", "success", "takeovers", "H", "T", "asks/step", "ROHE"
+        "{:<5} {:<26} {:>8} {:>9} {:>8} {:>8} {:>8} {:>10} {:>9}",
+        "round", "method", "success", "takeovers", "watched", "H", "T", "asks/step", "ROHE"
     );
     for r in rows {
         let st = &r.stats;
         let _ = writeln!(
             s,
-            "{:<5} {:<26} {:>8.3} {:>9} {:>8} {:>8} {:>10.3} {:>9.3}",
+            "{:<5} {:<26} {:>8.3} {:>9} {:>8} {:>8} {:>8} {:>10.3} {:>9.3}",
             r.round,
             r.method,
             st.success_rate(),
             r.takeovers,
+            r.watched,
             st.human_steps,
             st.total_steps,
             r.asks as f64 / r.robot_steps.max(1) as f64,
@@ -337,11 +358,11 @@ pub fn report(plan: &RoundsPlan, rows: &[RoundRow]) -> String {
     }
     let _ = writeln!(
         s,
-        "H: human-control steps, T: all steps; ROHE = success / (1 + H / T). Round 1: the rules decide every takeover."
+        "watched: robot steps the supervisor watched; H: human-control steps; T: all steps; ROHE = success / (1 + H / T)."
     );
     let _ = writeln!(
         s,
-        "Rounds 2-3: the same episodes for every method; only the full monitor's episodes are added to the next round's training data."
+        "Round 1: the supervisor watches every step. Rounds 2-3: a request makes it watch {WATCH_STEPS} steps and its rules decide; the same episodes for every method; only the full monitor's episodes enter the next round's training data."
     );
     s
 }

@@ -74,20 +74,23 @@ fn tiny_train_export_monitor_round_trip() {
     let report = shadow::shadow_report(&held_out, &verdicts, AlarmSource::Verdict);
     assert_eq!(report.episodes.len(), held_out.episodes.len());
 
-    // Deployment with the monitor deciding takeovers (the rounds): the monitor sees every step,
-    // a takeover follows a request, nobody asking leaves the robot alone, and a run is
-    // reproducible from its seed.
-    let ours = deploy_monitored(&bytes, Asker::Monitor, 2, 11, rules, sim::HORIZON).unwrap();
-    assert_eq!(ours.data.episodes.len(), 2);
-    assert!(ours.takeovers <= ours.asks, "{} takeovers from {} requests", ours.takeovers, ours.asks);
-    let human = ours.stats().human_steps;
-    assert_eq!(human > 0, ours.takeovers > 0);
-    let again = deploy_monitored(&bytes, Asker::Monitor, 2, 11, rules, sim::HORIZON).unwrap();
+    // Deployment with the monitor deciding when the supervisor watches (the rounds): the monitor
+    // sees every step, the supervisor intervenes only while watching, nobody asking leaves the
+    // robot alone, asking always is full supervision, and a run is reproducible from its seed.
+    let ours = deploy_monitored(&bytes, Asker::Monitor, 3, 11, rules, sim::HORIZON).unwrap();
+    assert_eq!(ours.data.episodes.len(), 3);
+    // A watched step may be the one at which the supervisor takes over (then a human step).
+    assert!(ours.watched <= ours.robot_steps + ours.takeovers);
+    assert_eq!(ours.stats().human_steps > 0, ours.takeovers > 0);
+    assert!(ours.takeovers == 0 || ours.watched > 0, "interventions only while watching");
+    let again = deploy_monitored(&bytes, Asker::Monitor, 3, 11, rules, sim::HORIZON).unwrap();
     assert_eq!(again.data.episodes, ours.data.episodes);
-    let alone = deploy_monitored(&bytes, Asker::Nobody, 2, 11, rules, sim::HORIZON).unwrap();
-    assert_eq!((alone.takeovers, alone.stats().human_steps, alone.asks), (0, 0, 0));
-    let always = deploy_monitored(&bytes, Asker::Random { p: 1.0 }, 2, 11, rules, sim::HORIZON).unwrap();
-    assert!(always.takeovers >= 2 && always.stats().human_steps > 0);
+    let alone = deploy_monitored(&bytes, Asker::Nobody, 3, 11, rules, sim::HORIZON).unwrap();
+    assert_eq!((alone.takeovers, alone.watched, alone.stats().human_steps, alone.asks), (0, 0, 0, 0));
+    let always = deploy_monitored(&bytes, Asker::Random { p: 1.0 }, 3, 11, rules, sim::HORIZON).unwrap();
+    let full = sim::generate_supervised(3, 11, rules, sim::HORIZON);
+    assert_eq!(always.data.episodes, full.episodes);
+    assert!(always.takeovers > 0, "the robot needs help on some of these seeds");
 
     // The observation layout is recorded in the bundle: data with other keys is refused.
     let mut other = held_out.clone();

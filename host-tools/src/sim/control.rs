@@ -371,6 +371,14 @@ impl Supervisor {
         }
     }
 
+    /// Not watching this step: a streak of flagged steps is broken (nobody saw it). The recent
+    /// motion (the slip-stress average) stays current, as a glance at the robot would show it, so
+    /// that watching every step is exactly full supervision.
+    pub fn look_away(&mut self, s: &State) {
+        let _ = self.observe(s);
+        self.flagged = 0;
+    }
+
     /// Take over now (the rules fired, or a monitor asked for help).
     pub fn take_over(&mut self) {
         self.in_control = 1;

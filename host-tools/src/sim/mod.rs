@@ -45,6 +45,12 @@ pub enum Supervision<'a> {
     /// next step on and hands back by its rules (`min_takeover`, `clear`, `max_takeover`). The
     /// supervisor's own risk rules do not trigger takeovers in this mode.
     Monitor { rules: SupervisorRules, ask: &'a mut dyn FnMut(&[f32], &[f32], bool) -> bool },
+    /// The paper's protocol: a monitor's request makes the supervisor *watch* for the next
+    /// `watch` steps (renewed by every request); while watching, the supervisor's own rules decide
+    /// whether to intervene, exactly as under full supervision; otherwise nobody looks and the
+    /// robot runs on. `ask` is called as in `Monitor`. Interventions (and so the labels) come
+    /// from the supervisor's judgment, not from the requests.
+    Watch { rules: SupervisorRules, watch: usize, ask: &'a mut dyn FnMut(&[f32], &[f32], bool) -> bool },
 }
 
 /// One episode and how it ended.
@@ -54,6 +60,9 @@ pub struct Rollout {
     pub status: Status,
     /// Number of times control passed to the supervisor.
     pub takeovers: usize,
+    /// Robot steps the supervisor watched (all of them under `Rules`, the requested windows
+    /// under `Watch`, none otherwise).
+    pub watched: usize,
 }
 
 /// Seed of episode `index` of a generation run with `seed` (so episodes can be regenerated alone).
@@ -107,7 +116,7 @@ fn run(
     let rules = match &supervision {
         Supervision::None => None,
         Supervision::Rules(r) => Some(*r),
-        Supervision::Monitor { rules, .. } => Some(*rules),
+        Supervision::Monitor { rules, .. } | Supervision::Watch { rules, .. } => Some(*rules),
     };
     let mut supervisor = rules.map(Supervisor::new);
     let mut ep = Episode {
@@ -120,8 +129,10 @@ fn run(
         success: false,
     };
     let mut obs = vec![0.0f32; OBS_DIM];
-    let mut takeovers = 0;
+    let (mut takeovers, mut watched) = (0, 0);
     let mut monitor_asked = false;
+    // Steps the supervisor still watches (`Watch`).
+    let mut watching = 0usize;
     while state.status == Status::Running {
         state.observe(&mut obs);
         let proposed = policy(&obs, &state);
@@ -134,7 +145,19 @@ fn run(
             Some(sup) => {
                 if !sup.in_control() {
                     let take = match &supervision {
-                        Supervision::Rules(_) => sup.watch(&state),
+                        Supervision::Rules(_) => {
+                            watched += 1;
+                            sup.watch(&state)
+                        }
+                        Supervision::Watch { .. } if watching > 0 => {
+                            watching -= 1;
+                            watched += 1;
+                            sup.watch(&state)
+                        }
+                        Supervision::Watch { .. } => {
+                            sup.look_away(&state);
+                            false
+                        }
                         _ => {
                             if monitor_asked {
                                 sup.take_over();
@@ -151,9 +174,17 @@ fn run(
                 }
             }
         };
-        if let Supervision::Monitor { ask, .. } = &mut supervision {
-            let human = mode == action_mode::HUMAN;
-            monitor_asked = ask(&obs, &action, human) && !human;
+        match &mut supervision {
+            Supervision::Monitor { ask, .. } => {
+                let human = mode == action_mode::HUMAN;
+                monitor_asked = ask(&obs, &action, human) && !human;
+            }
+            Supervision::Watch { ask, watch, .. } => {
+                if ask(&obs, &action, mode == action_mode::HUMAN) {
+                    watching = *watch;
+                }
+            }
+            _ => {}
         }
         ep.obs.extend_from_slice(&obs);
         ep.actions.extend_from_slice(&action);
@@ -163,7 +194,7 @@ fn run(
     }
     ep.success = state.status == Status::Success;
     ep.classes = labels::classes_from_action_modes(&ep.action_modes);
-    Rollout { episode: ep, status: state.status, takeovers }
+    Rollout { episode: ep, status: state.status, takeovers, watched }
 }
 
 /// One expert demonstration (`action_modes = -1`) with action noise `noise`.
