@@ -25,12 +25,16 @@ impl BuildPath {
         ALL.iter().copied().find(|p| p.name == name)
     }
 
-    /// `RUSTFLAGS` for this path's build.
+    /// `RUSTFLAGS` for this path's build: its target features, and LLVM's cmov-to-branch
+    /// conversion off (it turns the kernels' branch-free clamps back into data-dependent
+    /// branches in the baseline x86-64 build, so the tick's instruction count would vary by a
+    /// few thousand with the input; README, "SIMD paths").
     pub fn rustflags(self) -> String {
+        let no_cmov_branches = "-C llvm-args=-x86-cmov-converter=false";
         if self.target_features.is_empty() {
-            String::new()
+            no_cmov_branches.to_string()
         } else {
-            format!("-C target-feature={}", self.target_features)
+            format!("-C target-feature={} {no_cmov_branches}", self.target_features)
         }
     }
 

@@ -22,7 +22,8 @@ export CARGO_TARGET_DIR
 build_and_run() {
     bin=$1
     dir=$2
-    flags=${3:-}
+    # The firmware flags this project recommends (README, "SIMD paths"), then the path's own.
+    flags="-C llvm-args=-x86-cmov-converter=false ${3:-}"
     echo "== building $bin (profile fw${flags:+, RUSTFLAGS=$flags})"
     if ! CARGO_TARGET_DIR="$dir" RUSTFLAGS="$flags" cargo build --profile fw --bin "$bin"; then
         [ "$bin" = fw-no-panic ] && echo "a panic path survives; where: ./panic-sites.sh (README.md)" >&2
