@@ -300,9 +300,8 @@ fn lstm_rows(l: &LstmLayer, x: &[f32], rows: usize, s: &mut LstmRows, name: &str
     }
     if rec.enabled() {
         record_rows(rec, &format!("{name}.gates"), &xin, &gates, rows);
-        let empty = vec![0.0f32; 0];
         for r in 0..rows {
-            rec.record(&format!("{name}.h"), &empty, &s.h[r * hs..(r + 1) * hs]);
+            rec.record(&format!("{name}.h"), &[], &s.h[r * hs..(r + 1) * hs]);
         }
     }
 }

@@ -255,28 +255,38 @@ fn truncated(e: &crate::data::Episode, n: usize) -> crate::data::Episode {
     }
 }
 
-fn stage(name: &str, t0: Instant) {
+/// Prints a progress line: seconds since `t0` and the stage starting now.
+pub(crate) fn stage(name: &str, t0: Instant) {
     eprintln!("[{:>6.1} s] {name}", t0.elapsed().as_secs_f64());
+}
+
+/// Creates `out/data` and `out/plots` (and `extra`) for a run.
+pub(crate) fn create_run_dirs(out: &Path, extra: &[&str]) -> Result<()> {
+    for d in ["data", "plots"].iter().chain(extra) {
+        let d = out.join(d);
+        std::fs::create_dir_all(&d).with_context(|| format!("creating {}", d.display()))?;
+    }
+    Ok(())
+}
+
+/// Writes `ds` to `out/data/name` and returns the path.
+pub(crate) fn write_run_data(out: &Path, name: &str, ds: &Dataset) -> Result<PathBuf> {
+    let p = out.join("data").join(name);
+    hdf5::write(&p, ds, &Default::default()).with_context(|| format!("writing {}", p.display()))?;
+    Ok(p)
 }
 
 /// Runs the demo into `out` and returns the printed report.
 pub fn run_demo(out: &Path, plan: &DemoPlan) -> Result<String> {
     let t0 = Instant::now();
-    let dirs = [out.join("data"), out.join("model"), out.join("plots")];
-    for d in &dirs {
-        std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
-    }
+    create_run_dirs(out, &["model"])?;
     let rules = SupervisorRules::default();
 
     stage("generating demonstrations and supervised deployment episodes", t0);
     let demos = sim::generate_demos(plan.demos, plan.seed, plan.demo_noise, plan.horizon);
     let deploy = sim::generate_supervised(plan.deploy, plan.seed ^ 0xD1, rules, plan.horizon);
     let held_out = sim::generate_supervised(plan.held_out, plan.seed ^ 0xE7A1, rules, plan.horizon);
-    let write = |name: &str, ds: &Dataset| -> Result<PathBuf> {
-        let p = out.join("data").join(name);
-        hdf5::write(&p, ds, &Default::default()).with_context(|| format!("writing {}", p.display()))?;
-        Ok(p)
-    };
+    let write = |name: &str, ds: &Dataset| write_run_data(out, name, ds);
     write("demos.hdf5", &demos)?;
     write("deploy.hdf5", &deploy)?;
     let held_path = write("held_out.hdf5", &held_out)?;

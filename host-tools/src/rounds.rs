@@ -21,19 +21,21 @@
 //! takeovers, watched steps, and Normalized ROHE = success / (1 + H / T).
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Result, anyhow};
 use foresight_core::bundle::Bundle;
 use foresight_core::monitor::Monitor;
 use foresight_export::AlignedBytes;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::data::{Dataset, hdf5};
+use crate::data::Dataset;
 use crate::metrics::RoundStats;
-use crate::pipeline::{concat, default_export_options, export_from_dataset};
+use crate::pipeline::{
+    concat, create_run_dirs, default_export_options, export_from_dataset, stage, write_run_data,
+};
 use crate::plot::{RoundSeries, plot_rounds};
 use crate::sim::{self, Supervision, SupervisorRules};
 use crate::train::{self, TrainConfig, TrainOptions};
@@ -156,12 +158,7 @@ pub fn deploy_monitored(
 
 /// Round 1: the robot under the supervisor's rules.
 fn deploy_supervised(n: usize, seed: u64, rules: SupervisorRules, horizon: usize) -> Deployment {
-    let rollouts: Vec<_> = (0..n)
-        .map(|i| {
-            let s = sim::episode_seed(seed, i);
-            sim::run_episode(s, &mut sim::robot_policy(s), Supervision::Rules(rules), horizon)
-        })
-        .collect();
+    let rollouts = sim::supervised_rollouts(n, seed, rules, horizon);
     let takeovers = rollouts.iter().map(|r| r.takeovers).sum();
     let watched = rollouts.iter().map(|r| r.watched).sum();
     let robot_steps = rollouts
@@ -209,17 +206,10 @@ pub const METHODS: [&str; 4] = ["foresight int8", "OOD test alone", "random, sam
 /// Runs rounds 1..=3 into `out`; returns the report text (also written to `out/rounds.txt`).
 pub fn run_rounds(out: &Path, plan: &RoundsPlan) -> Result<String> {
     let t0 = Instant::now();
-    let dirs = [out.join("data"), out.join("plots")];
-    for d in &dirs {
-        std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
-    }
+    create_run_dirs(out, &[])?;
     let rules = SupervisorRules::default();
-    let stage = |what: &str| eprintln!("[{:>6.1} s] {what}", t0.elapsed().as_secs_f64());
-    let write = |name: &str, ds: &Dataset| -> Result<PathBuf> {
-        let p = out.join("data").join(name);
-        hdf5::write(&p, ds, &Default::default()).with_context(|| format!("writing {}", p.display()))?;
-        Ok(p)
-    };
+    let stage = |what: &str| stage(what, t0);
+    let write = |name: &str, ds: &Dataset| write_run_data(out, name, ds);
 
     stage("round 0: demonstrations");
     let demos = sim::generate_demos(plan.demos, plan.seed, 0.02, plan.horizon);

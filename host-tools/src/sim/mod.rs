@@ -256,13 +256,17 @@ pub fn generate_demos(n: usize, seed: u64, noise: f32, horizon: usize) -> Datase
 
 /// `n` deployment episodes of the built-in robot policy under the supervisor's rules (round 1).
 pub fn generate_supervised(n: usize, seed: u64, rules: SupervisorRules, horizon: usize) -> Dataset {
-    let out = (0..n)
+    dataset("supervised", seed, horizon, supervised_rollouts(n, seed, rules, horizon))
+}
+
+/// The rollouts of [`generate_supervised`], with their takeover and watch counts.
+pub fn supervised_rollouts(n: usize, seed: u64, rules: SupervisorRules, horizon: usize) -> Vec<Rollout> {
+    (0..n)
         .map(|i| {
             let s = episode_seed(seed, i);
             run_episode(s, &mut robot_policy(s), Supervision::Rules(rules), horizon)
         })
-        .collect();
-    dataset("supervised", seed, horizon, out)
+        .collect()
 }
 
 /// `n` episodes of the built-in robot policy alone.
