@@ -50,7 +50,6 @@ fn main() {
 
     eprintln!("[summary] measuring the int8 peak ...");
     let peaks = if quick { peak::measure_all(100, 3) } else { peak::measure_all(300, 7) };
-    let best_peak = peaks.iter().map(|p| p.gmacs).fold(0.0, f64::max);
 
     eprintln!("[summary] exporting the controller-scale bundle ...");
     let bundle = fixture::controller_bundle();
@@ -79,12 +78,14 @@ fn main() {
         };
         eprintln!("[summary] {}: timing ticks ...", path.name);
         let ticks = if quick { 10 } else { 50 };
-        let time = run_probe(&exe, &["time".into(), bundle_file.display().to_string(), ticks.to_string()]);
+        let time =
+            run_probe(&exe, path, &["time".into(), bundle_file.display().to_string(), ticks.to_string()]);
         let from_gungraun = if path == paths::compiled() { gungraun_counts(&target) } else { None };
         let counts = match (&valgrind, path.name) {
             _ if from_gungraun.is_some() => Ok(from_gungraun.expect("checked")),
             (None, _) => Err("valgrind not installed".into()),
             (Some(v), "avx-vnni-256" | "avx512-vnni") => Err(format!("n/a: {v} lacks AVX-512/VNNI")),
+            (Some(v), "amx") => Err(format!("n/a: {v} lacks AMX")),
             (Some(_), "scalar") if quick => Err("skipped (quick)".into()),
             (Some(_), _) => {
                 eprintln!(
@@ -99,7 +100,9 @@ fn main() {
     }
 
     let kernel_times = kernel_estimates(&target);
-    print_tables(&peaks, best_peak, bundle.len(), tick_macs, &calls, &results, &kernel_times);
+    let exec_macs =
+        workload::tick_macs(&workload::executed_calls(&fixture::DIMS, &fixture::config(), fixture::BANK));
+    print_tables(&peaks, bundle.len(), tick_macs, exec_macs, &calls, &results, &kernel_times);
 }
 
 /// The target directory this bench runs from (`<target>/release/deps/summary-<hash>`).
@@ -114,7 +117,7 @@ fn target_dir() -> PathBuf {
 /// `cargo build --release` of the tick probe for `path`, in its own target directory.
 fn build_probe(path: BuildPath, work: &Path) -> Result<PathBuf, String> {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let target = work.join("paths").join(path.name);
+    let target = work.join("paths").join(path.build_name());
     let manifest = Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.toml");
     let status = Command::new(cargo)
         .args(["build", "--release", "--quiet", "--bin", "tick-probe", "--manifest-path"])
@@ -130,8 +133,12 @@ fn build_probe(path: BuildPath, work: &Path) -> Result<PathBuf, String> {
     Ok(target.join("release").join("tick-probe"))
 }
 
-fn run_probe(exe: &Path, args: &[String]) -> Result<Report, String> {
-    let out = Command::new(exe).args(args).output().map_err(|e| format!("cannot run the probe: {e}"))?;
+fn run_probe(exe: &Path, path: BuildPath, args: &[String]) -> Result<Report, String> {
+    let out = Command::new(exe)
+        .args(args)
+        .env(paths::AMX_ENV, if path.amx { "1" } else { "0" })
+        .output()
+        .map_err(|e| format!("cannot run the probe: {e}"))?;
     let stdout = String::from_utf8_lossy(&out.stdout);
     if !out.status.success() {
         return Err(format!("probe failed: {}", String::from_utf8_lossy(&out.stderr).trim()));
@@ -206,11 +213,12 @@ fn kernel_estimates(target: &Path) -> Vec<(String, String, f64)> {
     out
 }
 
+#[allow(clippy::too_many_arguments)]
 fn print_tables(
     peaks: &[peak::Peak],
-    best_peak: f64,
     bundle_bytes: usize,
     tick_macs: u64,
+    exec_macs: u64,
     calls: &[workload::KernelCall],
     results: &[PathResult],
     kernel_times: &[(String, String, f64)],
@@ -293,55 +301,67 @@ fn print_tables(
         .iter()
         .find_map(|r| r.time.as_ref().ok().and_then(|t| t.get("scratch_bytes").map(str::to_string)));
     println!(
-        "bundle {} B, scratch {} B, {:.3} GMAC per tick (nominal), load average {:.1}",
+        "bundle {} B, scratch {} B, {:.3} GMAC per tick executed ({:.3} nominal), load average {:.1}",
         bundle_bytes,
         scratch.as_deref().unwrap_or("?"),
+        exec_macs as f64 / 1e9,
         tick_macs as f64 / 1e9,
         clock::load_average().unwrap_or(f64::NAN)
     );
     let peak_line: Vec<String> = peaks.iter().map(|p| format!("{} {:.1}", p.path.name(), p.gmacs)).collect();
     println!(
-        "int8 peak, one core (GMAC/s, best of repeats, {} chains): {}",
+        "int8 peak, one core (GMAC/s, best of repeats, {} chains; amx {} tiles): {}",
         peak::CHAINS,
+        6,
         peak_line.join(" | ")
+    );
+    println!(
+        "GMAC/s and % of peak count the multiply-adds the tick executes (shared step-1 prior, shared real prefix, \
+         no dropped head rows); nominal beside"
     );
     println!();
     println!(
-        "{:<13} {:>10} {:>10} {:>8} {:>10} {:>11}  {:<36} {}",
+        "{:<13} {:>9} {:>9} {:>9} {:>9} {:>10} {:>10}  {:<34} {}",
         "path",
         "tick ms",
         "min ms",
         "GMAC/s",
-        "% of peak",
-        "% own peak",
+        "nominal",
+        "% own pk",
+        "(median)",
         "Ir per tick (inputs 1,2,3)",
         "verdicts"
     );
-    // (median GMAC/s, best-of-repeats GMAC/s, path) of the fastest path.
-    let mut best: Option<(f64, f64, &str)> = None;
+    // (path, median ms, min ms, fraction of own peak at the fastest tick, at the median)
+    let mut judged: Vec<(&str, f64, f64, Option<(f64, f64)>)> = Vec::new();
     for r in results {
-        let (ms, min_ms, gmacs, frac, own, digest) = match &r.time {
+        let own_peak = peaks.iter().find(|p| p.path.name() == r.path.name).map(|p| p.gmacs);
+        let (ms, min_ms, gmacs, nominal, own, own_med, digest) = match &r.time {
             Ok(t) => {
                 let ms = t.num("median_ns").unwrap_or(f64::NAN) / 1e6;
                 let min_ms = t.num("min_ns").unwrap_or(f64::NAN) / 1e6;
-                let gmacs = tick_macs as f64 / (ms * 1e6);
-                if best.is_none_or(|(b, _, _)| gmacs > b) {
-                    best = Some((gmacs, tick_macs as f64 / (min_ms * 1e6), r.path.name));
-                }
-                let own =
-                    peaks.iter().find(|p| p.path.name() == r.path.name).map(|p| gmacs / p.gmacs * 100.0);
+                let gmacs = exec_macs as f64 / (ms * 1e6);
+                let fast = exec_macs as f64 / (min_ms * 1e6);
+                judged.push((r.path.name, ms, min_ms, own_peak.map(|p| (fast / p, gmacs / p))));
                 (
                     format!("{ms:.3}"),
                     format!("{min_ms:.3}"),
                     format!("{gmacs:.1}"),
-                    format!("{:.1}%", gmacs / best_peak * 100.0),
-                    own.map_or("-".to_string(), |o| format!("{o:.1}%")),
+                    format!("{:.1}", tick_macs as f64 / (ms * 1e6)),
+                    own_peak.map_or("-".to_string(), |p| format!("{:.1}%", fast / p * 100.0)),
+                    own_peak.map_or("-".to_string(), |p| format!("{:.1}%", gmacs / p * 100.0)),
                     t.get("digest").unwrap_or("?").to_string(),
                 )
             }
-            Err(e) => {
-                (short(e, 10), String::new(), String::new(), String::new(), String::new(), String::new())
-            }
+            Err(e) => (
+                short(e, 9),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+            ),
         };
         let ir = match &r.counts {
             Ok(c) if c.ir.windows(2).all(|w| w[0] == w[1]) => format!("{} x{} equal", c.ir[0], c.ir.len()),
@@ -352,31 +372,44 @@ fn print_tables(
             Err(e) => e.clone(),
         };
         println!(
-            "{:<13} {:>10} {:>10} {:>8} {:>10} {:>11}  {:<36} {}",
+            "{:<13} {:>9} {:>9} {:>9} {:>9} {:>10} {:>10}  {:<34} {}",
             r.path.name,
             ms,
             min_ms,
             gmacs,
-            frac,
+            nominal,
             own,
-            short(&ir, 36),
+            own_med,
+            short(&ir, 34),
             digest
         );
     }
-    if let Some((gmacs, best_gmacs, name)) = best {
-        // The peak is a best of repeats; the like-for-like tick figure is the fastest tick (also a
-        // best of repeats). The median tick, which includes interference from other tenants of a
-        // shared machine, is shown as well.
-        let (frac, best_frac) = (gmacs / best_peak, best_gmacs / best_peak);
-        let target_ms = tick_macs as f64 / (0.5 * best_peak * 1e6);
-        println!(
-            "best: {name} at {:.1}% of the {:.1} GMAC/s peak (fastest tick, best of repeats like the peak; median tick {:.1}%); target >= 50% (<= {:.2} ms per tick here): {}",
-            best_frac * 100.0,
-            best_peak,
-            frac * 100.0,
-            target_ms,
-            if best_frac >= 0.5 { "MET" } else { "NOT MET" }
-        );
+    println!(
+        "(% own pk: executed GMAC/s of the fastest tick, a best of repeats like the peak, over the path's own peak)"
+    );
+    let verdict = |ok: bool| if ok { "MET" } else { "NOT MET" };
+    for (name, ms, min_ms, frac) in &judged {
+        match (*name, frac) {
+            ("amx", _) => println!(
+                "target amx: tick <= 4 ms (moonshot 2.5 ms): median {ms:.3} ms, fastest {min_ms:.3} ms: {} ({:+.3} ms); moonshot {}",
+                verdict(*ms <= 4.0),
+                4.0 - ms,
+                verdict(*ms <= 2.5)
+            ),
+            ("avx512-vnni", Some((fast, med))) => println!(
+                "target avx512-vnni: >= 60% of own peak, fastest and median tick: {:.1}% / {:.1}%: {}",
+                fast * 100.0,
+                med * 100.0,
+                verdict(*fast >= 0.6 && *med >= 0.6)
+            ),
+            ("avx-vnni-256" | "avx2", Some((fast, med))) => println!(
+                "target {name}: >= 55% of own peak: {:.1}% fastest ({:.1}% median): {}",
+                fast * 100.0,
+                med * 100.0,
+                verdict(*fast >= 0.55)
+            ),
+            _ => {}
+        }
     }
     let digests: Vec<&str> = results.iter().filter_map(|r| r.time.as_ref().ok()?.get("digest")).collect();
     if digests.len() > 1 {

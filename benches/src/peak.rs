@@ -20,16 +20,23 @@ pub enum PeakPath {
     AvxVnni,
     /// AVX2 `vpmaddubsw` + `vpmaddwd` (by ones) + `vpaddd` (32 MACs per three instructions).
     Avx2,
+    /// AMX-INT8 `tdpbssd` on 16 x 64-byte tiles (16,384 s8 x s8 MACs per instruction), after the
+    /// OS grants tile data.
+    Amx,
 }
 
+/// Independent `tdpbssd` accumulator tiles per loop iteration (tmm0..5; tmm6, 7 the operands).
+const AMX_CHAINS: u64 = 6;
+
 impl PeakPath {
-    pub const ALL: [Self; 3] = [Self::Avx512Vnni, Self::AvxVnni, Self::Avx2];
+    pub const ALL: [Self; 4] = [Self::Avx512Vnni, Self::AvxVnni, Self::Avx2, Self::Amx];
 
     pub fn name(self) -> &'static str {
         match self {
             Self::Avx512Vnni => "avx512-vnni",
             Self::AvxVnni => "avx-vnni-256",
             Self::Avx2 => "avx2",
+            Self::Amx => "amx",
         }
     }
 
@@ -39,6 +46,7 @@ impl PeakPath {
             Self::Avx512Vnni => "vpdpbusd zmm x12 chains",
             Self::AvxVnni => "{vex} vpdpbusd ymm x12 chains",
             Self::Avx2 => "vpmaddubsw+vpmaddwd+vpaddd ymm x12 chains",
+            Self::Amx => "tdpbssd 16x64 tiles x6 chains",
         }
     }
 
@@ -50,6 +58,7 @@ impl PeakPath {
             }
             Self::AvxVnni => std::is_x86_feature_detected!("avxvnni"),
             Self::Avx2 => std::is_x86_feature_detected!("avx2"),
+            Self::Amx => foresight_core::kernels::AmxGrant::request().is_some(),
         }
     }
 
@@ -58,6 +67,7 @@ impl PeakPath {
         match self {
             Self::Avx512Vnni => CHAINS * 64,
             Self::AvxVnni | Self::Avx2 => CHAINS * 32,
+            Self::Amx => AMX_CHAINS * 16 * 16 * 64,
         }
     }
 
@@ -70,6 +80,7 @@ impl PeakPath {
                 Self::Avx512Vnni => avx512_vnni(iterations),
                 Self::AvxVnni => avx_vnni(iterations),
                 Self::Avx2 => avx2(iterations),
+                Self::Amx => amx(iterations),
             }
         }
     }
@@ -208,6 +219,48 @@ unsafe fn avx2(iterations: u64) {
             out("ymm8") _, out("ymm9") _, out("ymm10") _, out("ymm11") _,
             out("ymm12") _, out("ymm13") _, out("ymm14") _, out("ymm15") _,
             options(nostack, nomem),
+        );
+    }
+}
+
+/// `ldtilecfg` operand: palette 1, tmm0..7 all 16 rows x 64 bytes.
+#[repr(C, align(64))]
+struct TileConfig([u8; 64]);
+
+static AMX_CONFIG: TileConfig = {
+    let mut c = [0u8; 64];
+    c[0] = 1;
+    let mut t = 0;
+    while t < 8 {
+        c[16 + 2 * t] = 64;
+        c[48 + t] = 16;
+        t += 1;
+    }
+    TileConfig(c)
+};
+
+/// Six independent `tdpbssd` chains on zeroed tiles (the values do not change the throughput).
+unsafe fn amx(iterations: u64) {
+    // SAFETY: the caller checked the grant (`available`); tile-register-only arithmetic between
+    // `ldtilecfg` and `tilerelease`.
+    unsafe {
+        asm!(
+            "ldtilecfg [{cfg}]",
+            "tilezero tmm6",
+            "tilezero tmm7",
+            "2:",
+            "tdpbssd tmm0, tmm6, tmm7",
+            "tdpbssd tmm1, tmm6, tmm7",
+            "tdpbssd tmm2, tmm6, tmm7",
+            "tdpbssd tmm3, tmm6, tmm7",
+            "tdpbssd tmm4, tmm6, tmm7",
+            "tdpbssd tmm5, tmm6, tmm7",
+            "dec {n}",
+            "jnz 2b",
+            "tilerelease",
+            cfg = in(reg) AMX_CONFIG.0.as_ptr(),
+            n = inout(reg) iterations => _,
+            options(nostack),
         );
     }
 }

@@ -178,3 +178,36 @@ pub fn tick_calls(dims: &ModelDims, cfg: &MonitorConfig, bank: usize) -> Vec<Ker
 pub fn tick_macs(calls: &[KernelCall]) -> u64 {
     calls.iter().map(KernelCall::macs_per_tick).sum()
 }
+
+/// The kernel calls one full tick of the core actually executes: [`tick_calls`] with the work the
+/// monitor shares or never does taken out (DESIGN, "Decisions"). At imagination step 1 every
+/// future has the same condition, so the action embedding, the prior MLP and its head run once
+/// for one row; the classifier's first forward layer over the `W - C` real pairs runs once for
+/// one row; the bundle's policy head keeps only the rows the monitor reads (`[means | logits]`,
+/// the float head's scales are dropped at export). Counts are of the layers' real
+/// `out x in` products (no padding).
+pub fn executed_calls(dims: &ModelDims, cfg: &MonitorConfig, bank: usize) -> Vec<KernelCall> {
+    let n = usize::from(cfg.futures);
+    let l = usize::from(cfg.horizon);
+    let w = dims.classifier_window;
+    let real = w.saturating_sub(usize::from(cfg.classifier_lookahead));
+    let mut out = Vec::new();
+    for mut c in tick_calls(dims, cfg, bank) {
+        let shared_step1 = c.site == "dynamics.action_embed" || c.site.starts_with("dynamics.prior");
+        if c.site == "policy.head"
+            && let Op::Dense { in_dim, relu, .. } = c.op
+        {
+            c.op = Op::Dense { in_dim, out_dim: dims.policy_modes * (dims.action_dim + 1), relu };
+        }
+        if shared_step1 && c.batch == n && l > 0 {
+            out.push(KernelCall { batch: 1, calls: 1, ..c.clone() });
+            c.calls = l - 1;
+        } else if c.site.starts_with("classifier.lstm0.") && real > 0 {
+            // Forward: `real` steps for one row, then `W - real` for every future; backward: `W`.
+            out.push(KernelCall { batch: 1, calls: real, ..c.clone() });
+            c.calls = 2 * w - real;
+        }
+        out.push(c);
+    }
+    out
+}

@@ -43,7 +43,15 @@ fn edgy_i8() -> impl Strategy<Value = i8> {
 }
 
 fn layer() -> impl Strategy<Value = (Layer, usize, Vec<i8>)> {
-    (1usize..70, 1usize..90, 1usize..20, any::<bool>()).prop_flat_map(|(out_dim, in_dim, batch, relu)| {
+    layer_in(1..70, 1..90, 1..20)
+}
+
+fn layer_in(
+    outs: std::ops::Range<usize>,
+    ins: std::ops::Range<usize>,
+    batches: std::ops::Range<usize>,
+) -> impl Strategy<Value = (Layer, usize, Vec<i8>)> {
+    (outs, ins, batches, any::<bool>()).prop_flat_map(|(out_dim, in_dim, batch, relu)| {
         (
             proptest::collection::vec(edgy_i8(), out_dim * in_dim),
             proptest::collection::vec(
@@ -103,10 +111,43 @@ fn check_dense(l: &Layer, batch: usize, x: &[i8]) -> Result<(), TestCaseError> {
         unsafe { acc_path(&p, x, batch, &mut acc) };
         prop_assert_eq!(&acc, &want_acc, "{} acc", name);
     }
+    if let Some(g) = amx() {
+        let mut got = vec![0i8; batch * l.out_dim];
+        dense_s8_amx(g, &p, x, batch, &mut got);
+        prop_assert_eq!(&got, &want, "amx");
+        let mut acc = vec![0i32; batch * l.out_dim];
+        dense_s8_acc_amx(g, &p, x, batch, &mut acc);
+        prop_assert_eq!(&acc, &want_acc, "amx acc");
+        let mut got = vec![0i8; batch * l.out_dim];
+        Kernels::Amx(g).dense_s8(&p, x, batch, &mut got);
+        prop_assert_eq!(&got, &want, "Kernels::Amx");
+    }
     let mut got = vec![0i8; batch * l.out_dim];
     dense_s8(&p, x, batch, &mut got);
     prop_assert_eq!(&got, &want, "dispatch");
     Ok(())
+}
+
+/// The AMX grant, if this CPU has AMX-INT8 and the kernel grants tile data (asked once; says so
+/// when the AMX checks are skipped).
+fn amx() -> Option<AmxGrant> {
+    static GRANT: std::sync::OnceLock<Option<AmxGrant>> = std::sync::OnceLock::new();
+    *GRANT.get_or_init(|| {
+        let g = AmxGrant::request();
+        if g.is_none() {
+            eprintln!(
+                "skipping amx: {}",
+                if AmxGrant::cpu_supports() { "the kernel refused tile data" } else { "CPU lacks AMX-INT8" }
+            );
+        }
+        g
+    })
+}
+
+/// Layers and batches that fill AMX tiles: several 64-input chunks, tails in rows (batch not a
+/// multiple of 16 or 32), channels (panels odd and partial) and inputs (not a multiple of 4 or 64).
+fn amx_layer() -> impl Strategy<Value = (Layer, usize, Vec<i8>)> {
+    layer_in(1..80, 1..300, 16..90)
 }
 
 proptest! {
@@ -114,6 +155,11 @@ proptest! {
 
     #[test]
     fn dense_paths_are_bit_identical((l, batch, x) in layer()) {
+        check_dense(&l, batch, &x)?;
+    }
+
+    #[test]
+    fn dense_paths_are_bit_identical_at_tile_batches((l, batch, x) in amx_layer()) {
         check_dense(&l, batch, &x)?;
     }
 }
@@ -152,7 +198,7 @@ fn dense_paths_large_batch() {
 }
 
 fn knn_case() -> impl Strategy<Value = (usize, usize, usize, Vec<f32>, Vec<i8>)> {
-    (1usize..200, 1usize..70, 1usize..40, 1usize..=16).prop_flat_map(|(count, dim, batch, k)| {
+    (1usize..200, 1usize..70, 1usize..70, 1usize..=16).prop_flat_map(|(count, dim, batch, k)| {
         (
             Just(count),
             Just(dim),
@@ -194,6 +240,11 @@ proptest! {
             // SAFETY: the CPU supports the path's features (checked above).
             unsafe { path(&bank, &queries, batch, k, &mut got) };
             prop_assert_eq!(&got, &want, "{}", name);
+        }
+        if let Some(g) = amx() {
+            let mut got = vec![0u32; batch];
+            knn_distance_s8_amx(g, &bank, &queries, batch, k, &mut got);
+            prop_assert_eq!(&got, &want, "amx");
         }
         let mut got = vec![0u32; batch];
         knn_distance_s8(&bank, &queries, batch, k, &mut got);

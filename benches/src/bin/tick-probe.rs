@@ -36,6 +36,8 @@ fn main() {
     let bundle = Bundle::load(aligned.as_slice()).expect("the bundle loads");
     let mut scratch = vec![0u8; Monitor::scratch_bytes(&bundle)];
     let mut monitor = Monitor::new(&bundle, &mut scratch).expect("scratch is large enough");
+    monitor.set_kernels(paths::probe_kernels());
+    let path = paths::running(monitor.kernels()).name;
     let scratch_bytes = Monitor::scratch_bytes(&bundle);
     let (d, a) = (fixture::DIMS.obs_dim, fixture::DIMS.action_dim);
     let (mut obs, mut act) = (vec![0.0f32; d], vec![0.0f32; a]);
@@ -70,7 +72,7 @@ fn main() {
             }
             times.sort_by(f64::total_cmp);
             let mut r = Report::default();
-            r.set("path", paths::compiled().name)
+            r.set("path", path)
                 .set("bundle_bytes", raw.len())
                 .set("scratch_bytes", scratch_bytes)
                 .set("ticks", times.len())
@@ -86,7 +88,7 @@ fn main() {
             fixture::input(n, t, AMPLITUDE, &mut obs, &mut act);
             let v = full(foresight_bench_measured_tick(&mut monitor, &obs, &act));
             let mut r = Report::default();
-            r.set("path", paths::compiled().name).set("stream", n).set("verdict", format!("{:?}", v.reason));
+            r.set("path", path).set("stream", n).set("verdict", format!("{:?}", v.reason));
             println!("{}", r.to_line());
         }
         _ => panic!("{usage}"),

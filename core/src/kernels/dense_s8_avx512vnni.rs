@@ -31,8 +31,8 @@ struct Shape {
 
 /// Requantization constants of one panel (64-bit lanes split into even and odd channels).
 #[derive(Clone, Copy)]
-struct Panel {
-    bias: __m512i,
+pub(crate) struct Panel {
+    pub(crate) bias: __m512i,
     m_even: __m512i,
     m_odd: __m512i,
     r_even: __m512i,
@@ -41,12 +41,12 @@ struct Panel {
     round_odd: __m512i,
     lo: __m512i,
     hi: __m512i,
-    mask: u16,
-    first: usize,
+    pub(crate) mask: u16,
+    pub(crate) first: usize,
 }
 
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
-unsafe fn panel_consts(p: &DenseParams<'_>, panel: usize, acc: bool) -> Panel {
+pub(crate) unsafe fn panel_consts(p: &DenseParams<'_>, panel: usize, acc: bool) -> Panel {
     let first = panel * PANEL_ROWS;
     let n = (p.out_dim - first).min(PANEL_ROWS);
     let mask = ((1u32 << n) - 1) as u16;
@@ -85,7 +85,7 @@ unsafe fn panel_consts(p: &DenseParams<'_>, panel: usize, acc: bool) -> Panel {
 /// [`super::requantize`] on 16 lanes: `clamp((v * m + 2^(r-1)) >> r, lo, hi)` in i64.
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
 #[inline]
-fn requantize16(v: __m512i, q: &Panel) -> __m512i {
+pub(crate) fn requantize16(v: __m512i, q: &Panel) -> __m512i {
     let pe = _mm512_mul_epi32(v, q.m_even);
     let po = _mm512_mul_epi32(_mm512_srli_epi64(v, 32), q.m_odd);
     let ye = _mm512_srav_epi64(_mm512_add_epi64(pe, q.round_even), q.r_even);

@@ -517,3 +517,26 @@ pub unsafe fn knn_distance_s8_avx2(
         |t, d, i, sh| unsafe { select_avx2(t, d, i, sh) },
     )
 }
+
+/// [`knn_distance_s8_scalar`] with the dot products on AMX-INT8 (the top-k network on AVX2).
+/// Safe: the grant proves the CPU and OS support.
+#[cfg(target_arch = "x86_64")]
+pub fn knn_distance_s8_amx(
+    grant: super::AmxGrant,
+    bank: &KnnBank<'_>,
+    queries: &[i8],
+    batch: usize,
+    k: usize,
+    out: &mut [u32],
+) {
+    knn_with(
+        bank,
+        queries,
+        batch,
+        k,
+        out,
+        |p, x, b, a| super::dense_s8_acc_amx(grant, p, x, b, a),
+        // SAFETY: the grant proves AVX-512 F, which implies AVX2.
+        |t, d, i, sh| unsafe { select_avx2(t, d, i, sh) },
+    )
+}

@@ -51,6 +51,21 @@ pub fn lstm_step_s8(
     c: &mut [i16],
     scratch: &mut [i8],
 ) {
+    lstm_step_with(p, x, batch, h, c, scratch, dense_s8)
+}
+
+/// [`lstm_step_s8`] with the gate layer computed by `gates_dense` (a dense kernel bit-identical
+/// to [`dense_s8`]; the run-time kernel choice of [`Kernels`](super::Kernels)).
+#[inline(always)]
+pub(crate) fn lstm_step_with(
+    p: &LstmParams<'_>,
+    x: &[i8],
+    batch: usize,
+    h: &mut [i8],
+    c: &mut [i16],
+    scratch: &mut [i8],
+    gates_dense: impl FnOnce(&DenseParams<'_>, &[i8], usize, &mut [i8]),
+) {
     let (n_in, hd) = (p.input_dim, p.hidden);
     let cat_w = n_in + hd;
     let gates_w = hd.wrapping_mul(4);
@@ -69,7 +84,7 @@ pub fn lstm_step_s8(
         a.iter_mut().zip(xr).for_each(|(d, s)| *d = *s);
         b.iter_mut().zip(hr).for_each(|(d, s)| *d = *s);
     }
-    dense_s8(&p.gates, cat, batch, gates);
+    gates_dense(&p.gates, cat, batch, gates);
     for ((g, hr), cr) in gates.chunks_exact(gates_w).zip(h.chunks_exact_mut(hd)).zip(c.chunks_exact_mut(hd)) {
         lstm_cells_s8(g, hr, cr);
     }

@@ -43,8 +43,11 @@
 //! cannot detect features at run time without std. The results are the same bits on every path.
 
 mod add_s8_to_s16;
+mod amx;
 mod argmax_s8;
 mod dense_s8;
+#[cfg(target_arch = "x86_64")]
+mod dense_s8_amx;
 #[cfg(target_arch = "x86_64")]
 mod dense_s8_avx2;
 #[cfg(target_arch = "x86_64")]
@@ -63,11 +66,14 @@ mod requantize;
 pub mod tables;
 
 pub use add_s8_to_s16::add_s8_to_s16;
+pub use amx::{AmxGrant, Kernels};
 pub use argmax_s8::argmax_s8;
 pub use dense_s8::{
     DENSE_PATH, DenseParams, GROUP_BYTES, K_GROUP, PANEL_ROWS, dense_s8, dense_s8_acc, dense_s8_acc_scalar,
     dense_s8_scalar, fold_weight_sums, pack_weights, weights_len,
 };
+#[cfg(target_arch = "x86_64")]
+pub use dense_s8_amx::{dense_s8_acc_amx, dense_s8_amx};
 #[cfg(target_arch = "x86_64")]
 pub use dense_s8_avx2::{dense_s8_acc_avx2, dense_s8_acc_avxvnni, dense_s8_avx2, dense_s8_avxvnni};
 #[cfg(target_arch = "x86_64")]
@@ -79,7 +85,9 @@ pub use gmm::{
 pub use isqrt::isqrt_u64;
 pub use knn_s8::{DISTANCE_ONE, KNN_MAX_K, KnnBank, bank_vector, knn_distance_s8, knn_distance_s8_scalar};
 #[cfg(target_arch = "x86_64")]
-pub use knn_s8::{knn_distance_s8_avx2, knn_distance_s8_avx512vnni, knn_distance_s8_avxvnni};
+pub use knn_s8::{
+    knn_distance_s8_amx, knn_distance_s8_avx2, knn_distance_s8_avx512vnni, knn_distance_s8_avxvnni,
+};
 pub use layer_norm_s16::{LayerNormParams, NORMALIZED_SHIFT, layer_norm_fold, layer_norm_s16};
 #[cfg(target_arch = "x86_64")]
 pub use lstm_cell_avx2::lstm_cells_s8_avx2;

@@ -30,7 +30,7 @@ pub use verdict::{Reason, Untrusted, VERDICT_BYTES, Verdict};
 
 use crate::bundle::{Bundle, Shape, dense};
 use crate::format::ArchivedInputQuant;
-use crate::kernels::{dense_s8, seed_key, weights_len};
+use crate::kernels::{Kernels, seed_key, weights_len};
 
 /// Element types the scratch arena hands out: plain integers, valid for every bit pattern.
 trait Plain: Copy {}
@@ -237,6 +237,8 @@ pub struct Monitor<'a, 's> {
     /// This tick's sum of OOD distances (Q16) and failure votes so far.
     pub(crate) ood_acc: u64,
     pub(crate) votes: u32,
+    /// The kernels the tick runs (the compiled path unless [`Monitor::set_kernels`] chose AMX).
+    pub(crate) kernels: Kernels,
 }
 
 impl<'a, 's> Monitor<'a, 's> {
@@ -276,7 +278,20 @@ impl<'a, 's> Monitor<'a, 's> {
             phase: Phase::Idle,
             ood_acc: 0,
             votes: 0,
+            kernels: Kernels::Compiled,
         })
+    }
+
+    /// Runs the tick's dense layers, LSTM gate products and kNN on `kernels` from now on (e.g.
+    /// `Kernels::Amx(grant)`; the default is [`Kernels::Compiled`]). Every choice gives the same
+    /// verdicts bit for bit; only the speed differs. O(1).
+    pub fn set_kernels(&mut self, kernels: Kernels) {
+        self.kernels = kernels;
+    }
+
+    /// The kernels the tick runs.
+    pub fn kernels(&self) -> Kernels {
+        self.kernels
     }
 
     /// The bundle this monitor runs.
@@ -461,18 +476,19 @@ impl<'a, 's> Monitor<'a, 's> {
         let (e, a) = (self.sh.latent, self.sh.action);
         let layers = &self.bundle.model().encoder.layers;
         let last = layers.len().saturating_sub(1);
+        let k = self.kernels;
         let s = &mut self.s;
         let mut in_a = false; // where the current activations are: obs_q, then tmp0 / tmp1
         for (i, d) in layers.iter().enumerate() {
             let p = dense(d, i < last);
             if i == 0 {
-                dense_s8(&p, s.obs_q, 1, s.tmp0);
+                k.dense_s8(&p, s.obs_q, 1, s.tmp0);
                 in_a = true;
             } else if in_a {
-                dense_s8(&p, s.tmp0, 1, s.tmp1);
+                k.dense_s8(&p, s.tmp0, 1, s.tmp1);
                 in_a = false;
             } else {
-                dense_s8(&p, s.tmp1, 1, s.tmp0);
+                k.dense_s8(&p, s.tmp1, 1, s.tmp0);
                 in_a = true;
             }
         }

@@ -7,8 +7,8 @@
 use super::{Monitor, copy, rows, rows_mut};
 use crate::bundle::{dense, layer_norm, lstm, mode_table};
 use crate::kernels::{
-    ModeActionParams, POLICY_MODE, PRIOR_EPS, PRIOR_MODE, add_s8_to_s16, dense_s8, draw, draws,
-    layer_norm_s16, lstm_step_s8, mode_action_s8, pick_mode, sample_z_s8,
+    ModeActionParams, POLICY_MODE, PRIOR_EPS, PRIOR_MODE, add_s8_to_s16, draw, draws, layer_norm_s16,
+    mode_action_s8, pick_mode, sample_z_s8,
 };
 
 impl Monitor<'_, '_> {
@@ -16,6 +16,7 @@ impl Monitor<'_, '_> {
     /// start from the real window, `a_cond = a_t` and a zero policy state. Cost: `b` units.
     pub(crate) fn imagine(&mut self, k: usize, f0: usize, b: usize) {
         let sh = self.sh;
+        let kx = self.kernels;
         let (e, a, h, z) = (sh.latent, sh.action, sh.history, sh.z);
         let (cw, dw) = (sh.cond, sh.dec_in);
         let hw = h * e;
@@ -55,7 +56,7 @@ impl Monitor<'_, '_> {
         let bp = if shared { 1 } else { b };
 
         // cond[.., H E ..] = action_embed(a_cond).
-        dense_s8(&dense(&dy.action_embed, false), rows(s.a_cond, f0, bp, a), bp, s.tmp0);
+        kx.dense_s8(&dense(&dy.action_embed, false), rows(s.a_cond, f0, bp, a), bp, s.tmp0);
         for i in 0..b {
             let row = rows_mut(s.cond, f0 + i, 1, cw);
             copy(row.get_mut(hw..).unwrap_or(&mut []), rows(s.tmp0, if shared { 0 } else { i }, 1, e));
@@ -68,15 +69,15 @@ impl Monitor<'_, '_> {
             let p = dense(d, true);
             in_t0 = Some(match in_t0 {
                 None => {
-                    dense_s8(&p, cond, bp, s.tmp0);
+                    kx.dense_s8(&p, cond, bp, s.tmp0);
                     true
                 }
                 Some(true) => {
-                    dense_s8(&p, s.tmp0, bp, s.tmp1);
+                    kx.dense_s8(&p, s.tmp0, bp, s.tmp1);
                     false
                 }
                 Some(false) => {
-                    dense_s8(&p, s.tmp1, bp, s.tmp0);
+                    kx.dense_s8(&p, s.tmp1, bp, s.tmp0);
                     true
                 }
             });
@@ -87,7 +88,7 @@ impl Monitor<'_, '_> {
             Some(false) => s.tmp1,
         };
         let (modes, hw_out) = (sh.prior_modes, dy.prior_head.out_dim.to_native() as usize);
-        dense_s8(&dense(&dy.prior_head, false), head_in, bp, s.tmp2);
+        kx.dense_s8(&dense(&dy.prior_head, false), head_in, bp, s.tmp2);
         if shared {
             let (first, rest) = s.tmp2.split_at_mut(hw_out.min(s.tmp2.len()));
             rest.chunks_exact_mut(hw_out.max(1)).take(b - 1).for_each(|r| copy(r, first));
@@ -113,14 +114,14 @@ impl Monitor<'_, '_> {
 
         // Decoder: Linear, residual blocks with LayerNorm, Linear -> e_{t+k} in tmp1.
         let dh = sh.dec_hidden;
-        dense_s8(&dense(&dy.decoder_in, false), rows(s.dec_in, f0, b, dw), b, s.tmp0);
+        kx.dense_s8(&dense(&dy.decoder_in, false), rows(s.dec_in, f0, b, dw), b, s.tmp0);
         for blk in dy.decoder_blocks.iter() {
-            dense_s8(&dense(&blk.first, true), s.tmp0, b, s.tmp1);
-            dense_s8(&dense(&blk.second, true), s.tmp1, b, s.tmp2);
+            kx.dense_s8(&dense(&blk.first, true), s.tmp0, b, s.tmp1);
+            kx.dense_s8(&dense(&blk.second, true), s.tmp1, b, s.tmp2);
             add_s8_to_s16(rows(s.tmp0, 0, b, dh), rows(s.tmp2, 0, b, dh), s.resid);
             layer_norm_s16(&layer_norm(&blk.norm), s.resid, b, s.tmp0);
         }
-        dense_s8(&dense(&dy.decoder_out, false), s.tmp0, b, s.tmp1);
+        kx.dense_s8(&dense(&dy.decoder_out, false), s.tmp0, b, s.tmp1);
 
         // Slide each window: drop the oldest latent, append e_{t+k}.
         let pair = e + a;
@@ -163,12 +164,12 @@ impl Monitor<'_, '_> {
                 let prev_off = off - width;
                 rows(before.get(prev_off * sh.futures..).unwrap_or(&[]), f0, b, width)
             };
-            lstm_step_s8(&lp, x, b, h_rows, c_rows, s.lstm);
+            kx.lstm_step_s8(&lp, x, b, h_rows, c_rows, s.lstm);
             off += hd;
             width = hd;
         }
         let last_h = rows(s.pol_h.get((off - width) * sh.futures..).unwrap_or(&[]), f0, b, width);
-        dense_s8(&dense(&p.head, false), last_h, b, s.tmp2);
+        kx.dense_s8(&dense(&p.head, false), last_h, b, s.tmp2);
         let (pm, head_w) = (sh.policy_modes, p.head.out_dim.to_native() as usize);
         let table = mode_table(&p.mode_table);
         let mp = ModeActionParams {

@@ -4,16 +4,17 @@
 use super::{Monitor, copy, rows, rows_mut};
 use crate::bundle::{dense, knn_bank, lstm};
 use crate::format::FAILURE_CLASS;
-use crate::kernels::{argmax_s8, dense_s8, knn_distance_s8, lstm_step_s8};
+use crate::kernels::argmax_s8;
 
 impl Monitor<'_, '_> {
     /// Adds the Q16 kNN distances of futures `f0 .. f0 + b` (their `e_{t+l}`) to the tick's OOD
     /// sum. Cost: `b` units (`b * bank * E` MACs).
     pub(crate) fn ood(&mut self, f0: usize, b: usize) {
         let sh = self.sh;
+        let kx = self.kernels;
         let bank = knn_bank(&self.bundle.model().bank);
         let out = self.s.knn.get_mut(..b).unwrap_or(&mut []);
-        knn_distance_s8(&bank, rows(self.s.e_last, f0, b, sh.latent), b, sh.knn_k, out);
+        kx.knn_distance_s8(&bank, rows(self.s.e_last, f0, b, sh.latent), b, sh.knn_k, out);
         self.ood_acc = out.iter().fold(self.ood_acc, |s, &d| s.wrapping_add(d as u64));
     }
 
@@ -23,6 +24,7 @@ impl Monitor<'_, '_> {
     /// broadcast (the kernels are exact per row, so this changes no bit). Cost: `b` units.
     pub(crate) fn classify(&mut self, f0: usize, b: usize) {
         let sh = self.sh;
+        let kx = self.kernels;
         if b == 0 {
             return;
         }
@@ -68,7 +70,7 @@ impl Monitor<'_, '_> {
                         let slot = real_slot(j);
                         let x = rows_mut(s.real_rows, 0, 1, pair);
                         fill_real(x, slot, s.hist_e, s.hist_a);
-                        lstm_step_s8(p, rows(s.real_rows, 0, 1, pair), 1, h1, c1, s.lstm);
+                        kx.lstm_step_s8(p, rows(s.real_rows, 0, 1, pair), 1, h1, c1, s.lstm);
                         if !last {
                             for i in 0..b {
                                 let row = rows_mut(dst, j * b + i, 1, 2 * hc);
@@ -96,7 +98,7 @@ impl Monitor<'_, '_> {
                         let plane = rows(s.x_imag, j - wr, 1, sh.futures * pair);
                         rows(plane, f0, b, pair)
                     };
-                    lstm_step_s8(p, x, b, h, cst, s.lstm);
+                    kx.lstm_step_s8(p, x, b, h, cst, s.lstm);
                     if !last {
                         for i in 0..b {
                             let row = rows_mut(dst, j * b + i, 1, 2 * hc);
@@ -120,15 +122,15 @@ impl Monitor<'_, '_> {
             let p = dense(d, i < last);
             in_t0 = Some(match in_t0 {
                 None => {
-                    dense_s8(&p, s.feature, b, s.tmp0);
+                    kx.dense_s8(&p, s.feature, b, s.tmp0);
                     true
                 }
                 Some(true) => {
-                    dense_s8(&p, s.tmp0, b, s.tmp1);
+                    kx.dense_s8(&p, s.tmp0, b, s.tmp1);
                     false
                 }
                 Some(false) => {
-                    dense_s8(&p, s.tmp1, b, s.tmp0);
+                    kx.dense_s8(&p, s.tmp1, b, s.tmp0);
                     true
                 }
             });
