@@ -13,6 +13,10 @@
 #    compile time): AVX2, AVX-VNNI 256 and `-C target-cpu=native` (AVX-512 VNNI on a CPU that has
 #    it). Each must link (no panic path in the SIMD kernels either) and, where this CPU can run
 #    it, print the same verdicts.
+# 4. With the same switch, fw-no-panic with the `amx` feature (the tick on Kernels::Amx after the
+#    program asks Linux for tile data) at `-C target-cpu=sapphirerapids`: it must link, and it runs
+#    where /proc/cpuinfo lists amx_int8 (exit status 7: the kernel refused tile data, reported as
+#    skipped).
 set -eu
 cd "$(dirname "$0")"
 : "${CARGO_TARGET_DIR:=$(pwd)/target}"
@@ -25,7 +29,7 @@ build_and_run() {
     # The firmware flags this project recommends (README, "SIMD paths"), then the path's own.
     flags="-C llvm-args=-x86-cmov-converter=false ${3:-}"
     echo "== building $bin (profile fw${flags:+, RUSTFLAGS=$flags})"
-    if ! CARGO_TARGET_DIR="$dir" RUSTFLAGS="$flags" cargo build --profile fw --bin "$bin"; then
+    if ! CARGO_TARGET_DIR="$dir" RUSTFLAGS="$flags" cargo build --profile fw --bin "$bin" ${FW_FEATURES:+--features "$FW_FEATURES"}; then
         [ "$bin" = fw-no-panic ] && echo "a panic path survives; where: ./panic-sites.sh (README.md)" >&2
         exit 1
     fi
@@ -34,7 +38,13 @@ build_and_run() {
         return
     fi
     echo "== running $bin"
-    out=$("$dir/fw/$bin") || { echo "$bin exited with status $?" >&2; exit 1; }
+    status=0
+    out=$("$dir/fw/$bin") || status=$?
+    if [ "$status" = 7 ] && [ -n "${FW_FEATURES:-}" ]; then
+        echo "   linked; run skipped: the kernel refused AMX tile data"
+        return
+    fi
+    [ "$status" = 0 ] || { echo "$bin exited with status $status" >&2; exit 1; }
     if [ "$out" != "$(cat expected-verdicts.txt)" ]; then
         echo "$bin: verdicts differ from expected-verdicts.txt:" >&2
         echo "$out" >&2
@@ -53,5 +63,7 @@ if [ "${FORESIGHT_FW_NATIVE:-1}" != 0 ]; then
     build_and_run fw-no-panic "$CARGO_TARGET_DIR/avx2" "-C target-feature=+avx2" "$(runs_here avx2)"
     build_and_run fw-no-panic "$CARGO_TARGET_DIR/avxvnni" "-C target-feature=+avx2,+avxvnni" "$(runs_here avx_vnni)"
     build_and_run fw-no-panic "$CARGO_TARGET_DIR/native" "-C target-cpu=native"
+    FW_FEATURES=amx build_and_run fw-no-panic "$CARGO_TARGET_DIR/amx" "-C target-cpu=sapphirerapids" "$(runs_here amx_int8)"
+    [ "$(runs_here amx_int8)" = run ] || echo "   (AMX run skipped: this CPU lacks amx_int8)"
 fi
-echo "== ok: no std, no alloc, no panic paths (load + tick) on every kernel path, host-identical verdicts"
+echo "== ok: no std, no alloc, no panic paths (load + tick) on every kernel path (AMX included), host-identical verdicts"

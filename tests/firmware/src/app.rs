@@ -45,6 +45,11 @@ pub fn main() -> i32 {
     let Ok(bundle) = Bundle::load(black_box(BUNDLE.bytes())) else { return 2 };
     let mut scratch = [0u8; SCRATCH];
     let Ok(mut mon) = Monitor::new(&bundle, &mut scratch) else { return 3 };
+    #[cfg(feature = "amx")]
+    {
+        let Some(grant) = foresight_core::kernels::AmxGrant::request() else { return 7 };
+        mon.set_kernels(foresight_core::kernels::Kernels::Amx(grant));
+    }
     let (d, a) = (bundle.shape().obs, bundle.shape().action);
     let (mut obs, mut act) = ([0f32; 32], [0f32; 8]);
     let (Some(obs), Some(act)) = (obs.get_mut(..d), act.get_mut(..a)) else { return 4 };
