@@ -16,7 +16,6 @@
 //! bench (gungraun) in the same `cargo bench` run; its callgrind files are reused here.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use foresight_benches::paths::{self, BuildPath};
 use foresight_benches::report::Report;
@@ -114,36 +113,12 @@ fn target_dir() -> PathBuf {
     exe.ancestors().nth(3).expect("bench exe lives in <target>/<profile>/deps").to_path_buf()
 }
 
-/// `cargo build --release` of the tick probe for `path`, in its own target directory.
 fn build_probe(path: BuildPath, work: &Path) -> Result<PathBuf, String> {
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let target = work.join("paths").join(path.build_name());
-    let manifest = Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.toml");
-    let status = Command::new(cargo)
-        .args(["build", "--release", "--quiet", "--bin", "tick-probe", "--manifest-path"])
-        .arg(&manifest)
-        .env("CARGO_TARGET_DIR", &target)
-        .env("RUSTFLAGS", path.rustflags())
-        .env_remove("CARGO_ENCODED_RUSTFLAGS")
-        .status()
-        .map_err(|e| format!("cannot run cargo: {e}"))?;
-    if !status.success() {
-        return Err(format!("build failed ({status})"));
-    }
-    Ok(target.join("release").join("tick-probe"))
+    foresight_benches::probe::build(path, work)
 }
 
 fn run_probe(exe: &Path, path: BuildPath, args: &[String]) -> Result<Report, String> {
-    let out = Command::new(exe)
-        .args(args)
-        .env(paths::AMX_ENV, if path.amx { "1" } else { "0" })
-        .output()
-        .map_err(|e| format!("cannot run the probe: {e}"))?;
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    if !out.status.success() {
-        return Err(format!("probe failed: {}", String::from_utf8_lossy(&out.stderr).trim()));
-    }
-    Report::parse(&stdout).ok_or_else(|| "probe printed no report".into())
+    foresight_benches::probe::run(exe, path, args)
 }
 
 /// Ir of the first full tick for each of `COUNT_INPUTS`, counted here with callgrind.

@@ -9,5 +9,6 @@ pub mod clock;
 pub mod fixture;
 pub mod paths;
 pub mod peak;
+pub mod probe;
 pub mod report;
 pub mod workload;

@@ -4,6 +4,7 @@ pub mod cli;
 pub mod data;
 pub mod labels;
 pub mod metrics;
+pub mod peers;
 pub mod pipeline;
 pub mod plot;
 pub mod rounds;

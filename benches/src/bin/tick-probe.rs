@@ -15,7 +15,7 @@ use foresight_benches::fixture::{self, AMPLITUDE, full, warm_up};
 use foresight_benches::paths;
 use foresight_benches::report::{FNV_START, Report, fnv1a};
 use foresight_core::bundle::Bundle;
-use foresight_core::monitor::{Monitor, Verdict};
+use foresight_core::monitor::{Monitor, Reason, Verdict};
 use foresight_export::AlignedBytes;
 
 /// Full ticks run before timing starts (caches, branch predictors).
@@ -26,7 +26,8 @@ const BUDGET_NS: f64 = 10e9;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let usage = "usage: tick-probe time <bundle> <ticks> | count <bundle> <stream>";
+    let usage =
+        "usage: tick-probe time <bundle> <ticks> | count <bundle> <stream> | time-bundle <bundle> <ticks>";
     let (mode, file, n) = match args.as_slice() {
         [_, mode, file, n] => (mode.as_str(), file.as_str(), n.parse::<u64>().expect(usage)),
         _ => panic!("{usage}"),
@@ -39,7 +40,11 @@ fn main() {
     monitor.set_kernels(paths::probe_kernels());
     let path = paths::running(monitor.kernels()).name;
     let scratch_bytes = Monitor::scratch_bytes(&bundle);
-    let (d, a) = (fixture::DIMS.obs_dim, fixture::DIMS.action_dim);
+    let (d, a) = if mode == "time-bundle" {
+        (bundle.shape().obs, bundle.shape().action)
+    } else {
+        (fixture::DIMS.obs_dim, fixture::DIMS.action_dim)
+    };
     let (mut obs, mut act) = (vec![0.0f32; d], vec![0.0f32; a]);
 
     match mode {
@@ -81,6 +86,42 @@ fn main() {
                 .set("mean_ns", times.iter().sum::<f64>() / times.len() as f64)
                 .set("digest", format!("{digest:016x}"))
                 .set("digest_ticks", WARM_FULL_TICKS + MIN_TICKS);
+            println!("{}", r.to_line());
+        }
+        "time-bundle" => {
+            // Any bundle (e.g. a trained one): inputs swept inside its trusted ranges.
+            let mut t = 0;
+            let warm = loop {
+                foresight_benches::probe::trusted_input(&bundle, t, &mut obs, &mut act);
+                t += 1;
+                let v = monitor.step(&obs, &act);
+                assert!(v.reason != Reason::UntrustedInput, "input {t} outside the trusted ranges");
+                if v.reason != Reason::WarmingUp || t > 64 {
+                    break v;
+                }
+            };
+            let mut digest = fnv1a(&full(warm).to_bytes(), FNV_START);
+            let mut times = Vec::new();
+            while times.len() < n as usize
+                && !(times.len() >= MIN_TICKS && times.iter().sum::<f64>() > BUDGET_NS)
+            {
+                foresight_benches::probe::trusted_input(&bundle, t, &mut obs, &mut act);
+                let mut verdict = None;
+                let ns = cpu_time_of(|| verdict = Some(monitor.step(black_box(&obs), black_box(&act))))
+                    .as_nanos() as f64;
+                if times.len() < MIN_TICKS {
+                    digest = fnv1a(&full(verdict.expect("ran")).to_bytes(), digest);
+                }
+                times.push(ns);
+                t += 1;
+            }
+            times.sort_by(f64::total_cmp);
+            let mut r = Report::default();
+            r.set("path", path)
+                .set("ticks", times.len())
+                .set("median_ns", times[times.len() / 2])
+                .set("min_ns", times[0])
+                .set("digest", format!("{digest:016x}"));
             println!("{}", r.to_line());
         }
         "count" => {

@@ -51,7 +51,8 @@ static CONFIG: TileConfig = {
 struct Staging {
     a: [[u8; TILE_BYTES]; 2],
     b: [[u8; TILE_BYTES]; 2],
-    c: [[i32; TILE_ROWS * PANEL_ROWS]; 4],
+    /// Two sets of four C tiles: one being computed, one waiting for its epilogue.
+    c: [[[i32; TILE_ROWS * PANEL_ROWS]; 4]; 2],
 }
 
 #[derive(Clone, Copy)]
@@ -174,7 +175,21 @@ unsafe fn load_b<const T: u8>(s: &Shape, w: *const i8, j: usize, buf: &mut [u8; 
     }
 }
 
-/// `MB` row tiles (rows `x .. x + rows`, `16 (MB - 1) < rows <= 16 MB`) x `NB` panels.
+/// A computed block whose accumulators wait in `Staging::c[buf]` for their epilogue.
+#[derive(Clone, Copy)]
+struct Pending {
+    rows: [usize; 2],
+    nb: usize,
+    out: *mut u8,
+    panels: [Panel; 2],
+    buf: usize,
+}
+
+/// `MB` row tiles (rows `x .. x + rows`, `16 (MB - 1) < rows <= 16 MB`) x `NB` panels into the
+/// C tiles; then the epilogue of the previous block (`prev`), which the vector units run while
+/// the tile unit still works on this one (software pipelining; on this machine the tick is
+/// bound by the tile loads rather than the epilogue, so it gained little); then this block's
+/// tiles to `Staging::c[buf]`.
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
 #[inline]
 unsafe fn block<const MB: usize, const NB: usize, const ACC: bool>(
@@ -182,9 +197,9 @@ unsafe fn block<const MB: usize, const NB: usize, const ACC: bool>(
     x: *const i8,
     rows: usize,
     w: *const i8,
-    panels: &[Panel; 2],
-    out: *mut u8,
     st: &mut Staging,
+    buf: usize,
+    prev: Option<Pending>,
 ) {
     let rows0 = rows.min(TILE_ROWS);
     let rows1 = rows.saturating_sub(TILE_ROWS);
@@ -210,20 +225,31 @@ unsafe fn block<const MB: usize, const NB: usize, const ACC: bool>(
                 }
             }
         }
-        store_c(&mut st.c);
-        for m in 0..MB {
-            let nr = if m == 0 { rows0 } else { rows1 };
-            for (n, q) in panels.iter().enumerate().take(NB) {
-                let c = &st.c[2 * m + n];
+        if let Some(q) = prev {
+            epilogue::<ACC>(s, &q, &st.c[q.buf]);
+        }
+        store_c(&mut st.c[buf]);
+    }
+}
+
+/// Bias, requantization and clamp of a stored block, written to its output rows.
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
+#[inline]
+unsafe fn epilogue<const ACC: bool>(s: &Shape, b: &Pending, c: &[[i32; TILE_ROWS * PANEL_ROWS]; 4]) {
+    // SAFETY: the block's output rows and channels exist (checked by the caller of `run`).
+    unsafe {
+        for (m, &nr) in b.rows.iter().enumerate() {
+            for (n, q) in b.panels.iter().enumerate().take(b.nb) {
+                let c = &c[2 * m + n];
                 for r in 0..nr {
                     let v =
                         _mm512_add_epi32(_mm512_loadu_si512(c.as_ptr().add(r * PANEL_ROWS).cast()), q.bias);
                     let at = (m * TILE_ROWS + r) * s.out + q.first;
                     if ACC {
-                        _mm512_mask_storeu_epi32(out.cast::<i32>().add(at).cast(), q.mask, v);
+                        _mm512_mask_storeu_epi32(b.out.cast::<i32>().add(at).cast(), q.mask, v);
                     } else {
                         _mm512_mask_cvtepi32_storeu_epi8(
-                            out.cast::<i8>().add(at).cast(),
+                            b.out.cast::<i8>().add(at).cast(),
                             q.mask,
                             requantize16(v, q),
                         );
@@ -247,8 +273,11 @@ unsafe fn run<const ACC: bool>(p: &DenseParams<'_>, input: &[i8], batch: usize, 
     };
     let panels = p.out_dim.div_ceil(PANEL_ROWS);
     let el = if ACC { 4 } else { 1 };
-    let mut st =
-        Staging { a: [[0; TILE_BYTES]; 2], b: [[0; TILE_BYTES]; 2], c: [[0; TILE_ROWS * PANEL_ROWS]; 4] };
+    let mut st = Staging {
+        a: [[0; TILE_BYTES]; 2],
+        b: [[0; TILE_BYTES]; 2],
+        c: [[[0; TILE_ROWS * PANEL_ROWS]; 4]; 2],
+    };
     // SAFETY: the grant (held by the caller) says tile data is enabled; the configuration is a
     // valid palette-1 layout. The tile state is released before returning.
     unsafe { asm!("ldtilecfg [{c}]", c = in(reg) CONFIG.0.as_ptr(), options(nostack, readonly)) };
@@ -256,6 +285,7 @@ unsafe fn run<const ACC: bool>(p: &DenseParams<'_>, input: &[i8], batch: usize, 
     // passes over them; each pair is then read from L2 once per super-block, not once per 32 rows.
     let super_rows =
         (SUPER_BYTES / k.max(1)).clamp(2 * TILE_ROWS, 4 * 2 * TILE_ROWS) / (2 * TILE_ROWS) * (2 * TILE_ROWS);
+    let (mut pending, mut buf) = (None::<Pending>, 0usize);
     let mut s0 = 0;
     while s0 < batch {
         let sn = (batch - s0).min(super_rows);
@@ -275,17 +305,24 @@ unsafe fn run<const ACC: bool>(p: &DenseParams<'_>, input: &[i8], batch: usize, 
                     let x = input.as_ptr().add(r0 * k);
                     let o = out.add(r0 * s.out * el);
                     match (nr > TILE_ROWS, np == 2) {
-                        (true, true) => block::<2, 2, ACC>(&s, x, nr, w, &pair, o, &mut st),
-                        (true, false) => block::<2, 1, ACC>(&s, x, nr, w, &pair, o, &mut st),
-                        (false, true) => block::<1, 2, ACC>(&s, x, nr, w, &pair, o, &mut st),
-                        (false, false) => block::<1, 1, ACC>(&s, x, nr, w, &pair, o, &mut st),
+                        (true, true) => block::<2, 2, ACC>(&s, x, nr, w, &mut st, buf, pending),
+                        (true, false) => block::<2, 1, ACC>(&s, x, nr, w, &mut st, buf, pending),
+                        (false, true) => block::<1, 2, ACC>(&s, x, nr, w, &mut st, buf, pending),
+                        (false, false) => block::<1, 1, ACC>(&s, x, nr, w, &mut st, buf, pending),
                     }
+                    let rows = [nr.min(TILE_ROWS), nr.saturating_sub(TILE_ROWS)];
+                    pending = Some(Pending { rows, nb: np, out: o, panels: pair, buf });
+                    buf ^= 1;
                 }
                 r0 += nr;
             }
             pp += np;
         }
         s0 += sn;
+    }
+    if let Some(q) = pending {
+        // SAFETY: as for every block's epilogue.
+        unsafe { epilogue::<ACC>(&s, &q, &st.c[q.buf]) };
     }
     // SAFETY: returns the tile state to its initial (unused) state.
     unsafe { asm!("tilerelease", options(nostack, nomem)) };

@@ -36,6 +36,9 @@ pub enum Command {
     /// Deployment rounds on the built-in task: full supervision, then the monitor deciding when
     /// the supervisor takes over, retrained each round; success and Normalized ROHE per round.
     Rounds(RoundsArgs),
+    /// One tick of the same trained model in the int8 core (every kernel path this CPU runs),
+    /// burn f32 and ONNX Runtime f32 / int8: ms per tick and ratio to the core's best path.
+    BenchPeers(crate::peers::BenchPeersArgs),
 }
 
 #[derive(Debug, Args)]
@@ -182,5 +185,6 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Monitor(a) => commands::monitor(a),
         Command::Eval(a) => commands::eval(a),
         Command::Rounds(a) => commands::rounds(a),
+        Command::BenchPeers(a) => crate::peers::bench_peers(a),
     }
 }
