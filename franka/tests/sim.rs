@@ -71,7 +71,7 @@ fn sixty_seconds_with_and_without_the_monitor() {
     print!("{}", with.report(&format!("with monitor (budget {budget})")));
 
     for (name, s) in [("without", &without), ("with", &with)] {
-        assert!(s.aborted.is_none(), "{name} the monitor the motion aborted: {:?}", s.aborted);
+        assert!(s.aborted.is_none(), "the run {name} the monitor aborted: {:?}", s.aborted);
         assert!(s.robot_ms as f64 >= SECONDS * 1000.0, "{name}: {} ms of robot time", s.robot_ms);
     }
     assert!(
