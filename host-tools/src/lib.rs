@@ -7,6 +7,8 @@ pub mod metrics;
 pub mod peers;
 pub mod pipeline;
 pub mod plot;
+pub mod policy;
+pub mod robosuite;
 pub mod rounds;
 pub mod shadow;
 pub mod sim;

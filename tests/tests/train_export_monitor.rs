@@ -4,7 +4,7 @@
 use foresight_core::monitor::Reason;
 use foresight_host::data::hdf5;
 use foresight_host::pipeline::{concat, export_from_dataset};
-use foresight_host::rounds::{Asker, deploy_monitored};
+use foresight_host::rounds::{self, Asker, BuiltinTask, Robot};
 use foresight_host::shadow::{self, AlarmSource};
 use foresight_host::sim::{self, SupervisorRules};
 use foresight_host::train::{TrainConfig, train};
@@ -77,20 +77,30 @@ fn tiny_train_export_monitor_round_trip() {
     // Deployment with the monitor deciding when the supervisor watches (the rounds): the monitor
     // sees every step, the supervisor intervenes only while watching, nobody asking leaves the
     // robot alone, asking always is full supervision, and a run is reproducible from its seed.
-    let ours = deploy_monitored(&bytes, Asker::Monitor, 3, 11, rules, sim::HORIZON).unwrap();
+    let mut task = BuiltinTask::default();
+    let mut run =
+        |asker| rounds::deploy(&mut task, Robot::Scripted, Some(&bytes), asker, 3, 11, false).unwrap();
+    let ours = run(Asker::Monitor);
     assert_eq!(ours.data.episodes.len(), 3);
     // A watched step may be the one at which the supervisor takes over (then a human step).
     assert!(ours.watched <= ours.robot_steps + ours.takeovers);
     assert_eq!(ours.stats().human_steps > 0, ours.takeovers > 0);
     assert!(ours.takeovers == 0 || ours.watched > 0, "interventions only while watching");
-    let again = deploy_monitored(&bytes, Asker::Monitor, 3, 11, rules, sim::HORIZON).unwrap();
+    let again = run(Asker::Monitor);
     assert_eq!(again.data.episodes, ours.data.episodes);
-    let alone = deploy_monitored(&bytes, Asker::Nobody, 3, 11, rules, sim::HORIZON).unwrap();
+    let alone = run(Asker::Nobody);
     assert_eq!((alone.takeovers, alone.watched, alone.stats().human_steps, alone.asks), (0, 0, 0, 0));
-    let always = deploy_monitored(&bytes, Asker::Random { p: 1.0 }, 3, 11, rules, sim::HORIZON).unwrap();
+    let always = run(Asker::Random { p: 1.0 });
     let full = sim::generate_supervised(3, 11, rules, sim::HORIZON);
     assert_eq!(always.data.episodes, full.episodes);
+    assert_eq!(run(Asker::Always).data.episodes, full.episodes);
     assert!(always.takeovers > 0, "the robot needs help on some of these seeds");
+    // The learned policy of the trained model deploys the same way (the rounds' robot).
+    let learned =
+        rounds::deploy(&mut task, Robot::Learned(&trained.model), Some(&bytes), Asker::Monitor, 2, 11, false)
+            .unwrap();
+    assert_eq!(learned.data.episodes.len(), 2);
+    assert!(learned.data.episodes.iter().all(|e| e.action_modes.iter().any(|&m| m == 0)));
 
     // The observation layout is recorded in the bundle: data with other keys is refused.
     let mut other = held_out.clone();

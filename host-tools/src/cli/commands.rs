@@ -5,7 +5,10 @@ use std::path::Path;
 use anyhow::{Context, Result, anyhow, bail};
 use foresight_export::{ExportOptions, FloatModel, OodThreshold};
 
-use super::{DemoArgs, EpisodeKind, EvalArgs, ExportArgs, GenerateArgs, MonitorArgs, RoundsArgs, TrainArgs};
+use super::{
+    BenchSimArgs, DemoArgs, EpisodeKind, EvalArgs, ExportArgs, GenerateArgs, MonitorArgs, RobotArg,
+    RoundsArgs, TrainArgs,
+};
 use crate::data::{Dataset, StepClass, action_mode, hdf5};
 use crate::pipeline::{self, DemoPlan};
 use crate::plot::plot_episode;
@@ -62,8 +65,26 @@ pub fn demo(a: DemoArgs) -> Result<()> {
 }
 
 pub fn rounds(a: RoundsArgs) -> Result<()> {
-    let plan = crate::rounds::RoundsPlan::new(a.quick, a.seed);
-    let report = crate::rounds::run_rounds(&a.out, &plan)?;
+    let mut plan = crate::rounds::RoundsPlan::new(a.quick, a.seed);
+    plan.robot = match a.robot {
+        RobotArg::Learned => crate::rounds::RobotKind::Learned,
+        RobotArg::Scripted => crate::rounds::RobotKind::Scripted,
+    };
+    let mut task = crate::rounds::BuiltinTask::default();
+    let report = crate::rounds::run_rounds(&mut task, &a.out, &plan)?;
+    println!("{report}");
+    Ok(())
+}
+
+pub fn bench_sim(a: BenchSimArgs) -> Result<()> {
+    let mut plan = crate::rounds::RoundsPlan::robosuite(a.quick, a.seed);
+    plan.episodes = a.episodes.unwrap_or(plan.episodes);
+    plan.demos = a.demos.unwrap_or(plan.demos);
+    let setup = crate::robosuite::BridgeSetup::default_paths(a.supervisor, 400);
+    let server = crate::robosuite::SimServer::start(&setup)?;
+    let mut task = crate::rounds::RobosuiteTask { server };
+    let report = crate::rounds::run_rounds(&mut task, &a.out, &plan)?;
+    task.server.close()?;
     println!("{report}");
     Ok(())
 }

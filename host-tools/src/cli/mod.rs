@@ -39,6 +39,41 @@ pub enum Command {
     /// One tick of the same trained model in the int8 core (every kernel path this CPU runs),
     /// burn f32 and ONNX Runtime f32 / int8: ms per tick and ratio to the core's best path.
     BenchPeers(crate::peers::BenchPeersArgs),
+    /// The deployment rounds on robosuite's NutAssemblySquare through the simulator bridge
+    /// (install it with host-tools/robosuite/install.sh).
+    BenchSim(BenchSimArgs),
+}
+
+/// Which robot the built-in rounds deploy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RobotArg {
+    /// The BC-RNN policy trained on the data of every round so far.
+    Learned,
+    /// The built-in task's scripted robot (does not learn).
+    Scripted,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchSimArgs {
+    /// Output directory (data per round, bundles, report, Markdown, plots).
+    #[arg(long, default_value = "out/bench-sim")]
+    pub out: PathBuf,
+    /// Fewer demonstrations and episodes and a short training schedule (under 20 minutes on 2
+    /// cores).
+    #[arg(long)]
+    pub quick: bool,
+    /// The supervisor, `module:Class`, importable from the current directory or PYTHONPATH.
+    #[arg(long)]
+    pub supervisor: Option<String>,
+    /// Seed of the whole run.
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+    /// Episodes per round and method (default: 8 with --quick, else 30).
+    #[arg(long)]
+    pub episodes: Option<usize>,
+    /// Demonstrations in round 0 (default: 24 with --quick, else 60).
+    #[arg(long)]
+    pub demos: Option<usize>,
 }
 
 #[derive(Debug, Args)]
@@ -52,6 +87,9 @@ pub struct RoundsArgs {
     /// Seed of the whole run.
     #[arg(long, default_value_t = 7)]
     pub seed: u64,
+    /// The robot deployed.
+    #[arg(long, value_enum, default_value = "learned")]
+    pub robot: RobotArg,
 }
 
 #[derive(Debug, Args)]
@@ -186,5 +224,6 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Eval(a) => commands::eval(a),
         Command::Rounds(a) => commands::rounds(a),
         Command::BenchPeers(a) => crate::peers::bench_peers(a),
+        Command::BenchSim(a) => commands::bench_sim(a),
     }
 }

@@ -148,6 +148,41 @@ pub struct ClassifierSchedule {
     pub max_val_windows: usize,
 }
 
+/// Per-step weights of the policy's behaviour-cloning loss by who acted and how the step is
+/// labelled, in the spirit of Sirius (Liu et al., "Robot Learning on the Job", RSS 2023): human
+/// intervention steps are weighted up (the human's correction is the most valuable data),
+/// the robot's pre-intervention steps down (the behaviour the human judged bad), demonstrations
+/// and the robot's other steps stay at 1. These are our values; Sirius sets its weights from
+/// sample ratios. The dynamics and the encoder train on every step unweighted: the monitor must
+/// imagine the robot's bad behaviour too.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SampleWeights {
+    pub demo: f64,
+    pub robot: f64,
+    pub intervention: f64,
+    pub pre_intervention: f64,
+}
+
+impl Default for SampleWeights {
+    fn default() -> Self {
+        Self { demo: 1.0, robot: 1.0, intervention: 2.0, pre_intervention: 0.1 }
+    }
+}
+
+impl SampleWeights {
+    /// The weight of one step.
+    pub fn of(&self, mode: i8, class: crate::data::StepClass) -> f64 {
+        use crate::data::{StepClass, action_mode};
+        match (mode, class) {
+            (_, StepClass::Intervention) => self.intervention,
+            (_, StepClass::PreIntervention) => self.pre_intervention,
+            (action_mode::DEMO, _) => self.demo,
+            _ => self.robot,
+        }
+    }
+}
+
 /// Everything `train` needs besides the data.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -162,6 +197,13 @@ pub struct TrainConfig {
     pub sizes: NetworkSizes,
     pub world_model: WorldModelSchedule,
     pub classifier: ClassifierSchedule,
+    /// The optional policy stage on the frozen latent space (`super::policy_stage`; off when
+    /// its `epochs` is 0).
+    #[serde(default)]
+    pub policy: super::policy_stage::PolicySchedule,
+    /// Weights of the policy loss per step (Sirius-style; see [`SampleWeights`]).
+    #[serde(default)]
+    pub sample_weights: SampleWeights,
 }
 
 /// The preset names [`TrainConfig::preset`] accepts.
@@ -201,6 +243,8 @@ impl TrainConfig {
                 grad_clip_norm: Some(10.0),
                 max_val_windows: 2048,
             },
+            policy: super::policy_stage::PolicySchedule::default(),
+            sample_weights: SampleWeights::default(),
         }
     }
 
@@ -331,6 +375,13 @@ impl TrainConfig {
         if !(w.kl_weight >= 0.0 && w.latent_anchor_weight >= 0.0) {
             bail!("loss weights must be >= 0");
         }
+        let sw = &self.sample_weights;
+        if ![sw.demo, sw.robot, sw.intervention, sw.pre_intervention]
+            .iter()
+            .all(|v| v.is_finite() && *v >= 0.0)
+        {
+            bail!("sample_weights must be finite and >= 0");
+        }
         Ok(())
     }
 }
@@ -388,6 +439,28 @@ mod tests {
         assert!(TrainConfig::from_toml_str("[world_model]\nepochs_ = 3\n").is_err());
         assert!(TrainConfig::from_toml_str("preset = \"huge\"\n").is_err());
         assert!(TrainConfig::from_toml_str("[world_model]\npolicy_chunk = 7\n").is_err());
+    }
+
+    #[test]
+    fn sample_weights_follow_who_acted_and_the_labels() {
+        use crate::data::{StepClass, action_mode};
+        let w = SampleWeights::default();
+        assert_eq!(w.of(action_mode::DEMO, StepClass::Normal), 1.0);
+        assert_eq!(w.of(action_mode::ROBOT, StepClass::Normal), 1.0);
+        assert_eq!(w.of(action_mode::HUMAN, StepClass::Intervention), 2.0);
+        assert_eq!(w.of(action_mode::ROBOT, StepClass::PreIntervention), 0.1);
+        // Older configuration files without the table get the defaults; bad values are refused.
+        let c = TrainConfig::from_toml_str(
+            "[sample_weights]\ndemo = 1.0\nrobot = 0.5\nintervention = 3.0\npre_intervention = 0.0\n",
+        )
+        .unwrap();
+        assert_eq!(c.sample_weights.robot, 0.5);
+        assert!(
+            TrainConfig::from_toml_str(
+                "[sample_weights]\ndemo = -1.0\nrobot = 1.0\nintervention = 1.0\npre_intervention = 0.0\n"
+            )
+            .is_err()
+        );
     }
 
     #[test]

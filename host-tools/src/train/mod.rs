@@ -37,6 +37,7 @@ pub mod float_forward;
 mod init;
 mod losses;
 pub mod nets;
+pub mod policy_stage;
 pub mod samples;
 pub mod synthetic;
 pub mod world_model;
@@ -54,7 +55,7 @@ use serde::{Deserialize, Serialize};
 
 pub use checkpoint::{Checkpoint, CheckpointState, Stage};
 pub use classifier::{ClassifierEpoch, ClassifierLosses, ClassifierOutput, ClassifierVal, train_classifier};
-pub use config::{ClassifierSchedule, NetworkSizes, PRESETS, TrainConfig, WorldModelSchedule};
+pub use config::{ClassifierSchedule, NetworkSizes, PRESETS, SampleWeights, TrainConfig, WorldModelSchedule};
 pub use init::random_model;
 pub use nets::ResidualMlpWeights;
 pub use samples::{Split, obs_normalization, split_episodes};
@@ -89,6 +90,9 @@ pub struct TrainReport {
     pub seed: u64,
     pub split: Option<Split>,
     pub world_model: Vec<WorldEpoch>,
+    /// The policy stage's epochs (empty when it is off).
+    #[serde(default)]
+    pub policy: Vec<policy_stage::PolicyEpoch>,
     pub classifier: Vec<ClassifierEpoch>,
     /// Classifier training windows per class (normal, pre-intervention, intervention).
     pub classifier_train_counts: [usize; 3],
@@ -250,6 +254,7 @@ pub fn train_with(data: &Dataset, cfg: &TrainConfig, opts: &TrainOptions) -> Res
         }
         model = out.model;
         posterior = out.posterior;
+        state.report.policy = policy_stage::train_policy(data, &split, &mut model, cfg, opts.progress)?;
         state.stage = Stage::Classifier;
         if let Some(dir) = &dir {
             checkpoint::save(dir, &state, &model, &posterior, None)?;
@@ -379,7 +384,7 @@ pub(crate) fn normals(rng: &mut impl Rng, n: usize) -> Vec<f32> {
 }
 
 /// A per-epoch progress bar (hidden when progress is off).
-pub(crate) struct Progress(ProgressBar);
+pub struct Progress(ProgressBar);
 
 impl Progress {
     pub fn bar(show: bool, len: usize, prefix: String) -> Self {

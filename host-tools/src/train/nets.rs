@@ -53,7 +53,7 @@ impl<'a> ParamFactory<'a> {
         norm
     }
 
-    fn lstm(&mut self, l: &fm::LstmLayer) -> LstmCell {
+    pub fn lstm(&mut self, l: &fm::LstmLayer) -> LstmCell {
         let g = 4 * l.hidden;
         let input = fm::Linear { in_dim: l.in_dim, out_dim: g, weight: l.w_ih.clone(), bias: l.b_ih.clone() };
         let hidden =
@@ -77,7 +77,7 @@ fn values<const D: usize>(p: &Param<Tensor<D>>) -> Vec<f32> {
     p.val().to_data().try_to_vec::<f32>().expect("float parameter")
 }
 
-fn linear_to_float(l: &Linear) -> fm::Linear {
+pub fn linear_to_float(l: &Linear) -> fm::Linear {
     let [in_dim, out_dim] = l.weight.val().dims();
     let bias = l.bias.as_ref().map(values).unwrap_or_else(|| vec![0.0; out_dim]);
     fm::Linear { in_dim, out_dim, weight: transpose(&values(&l.weight), in_dim, out_dim), bias }

@@ -128,6 +128,23 @@ pub(crate) fn gather(
     (obs, act)
 }
 
+/// The policy-loss weight of every step of the windows, `[B x len]` flattened (see
+/// [`super::config::SampleWeights`]).
+pub(crate) fn step_weights(
+    data: &Dataset,
+    windows: &[Window],
+    len: usize,
+    weights: &super::config::SampleWeights,
+) -> Vec<f32> {
+    windows
+        .iter()
+        .flat_map(|w| {
+            let ep = &data.episodes[w.episode];
+            (w.start..w.start + len).map(move |t| weights.of(ep.action_modes[t], ep.classes[t]) as f32)
+        })
+        .collect()
+}
+
 /// Whether an episode is demonstration data (every step a demo step): the frames the OOD bank is
 /// built from.
 pub fn is_demo(ep: &crate::data::Episode) -> bool {

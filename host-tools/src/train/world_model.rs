@@ -39,7 +39,7 @@ use serde::{Deserialize, Serialize};
 use super::config::{TrainConfig, WorldModelSchedule};
 use super::losses::{gaussian_log_prob, gmm_log_prob, split_policy, split_prior, std_from_raw};
 use super::nets::{ResidualMlpWeights, WorldModel};
-use super::samples::{Split, Window, evenly_spaced, gather, normalize_all, windows};
+use super::samples::{Split, Window, evenly_spaced, gather, normalize_all, step_weights, windows};
 use super::{Progress, StageHooks, normals, stage_rng};
 use crate::data::Dataset;
 
@@ -110,6 +110,9 @@ struct Batch {
     actions: Tensor<3>,
     /// One `[B, Z]` standard-normal draw per prediction.
     eps: Vec<Tensor<2>>,
+    /// Policy-loss weight per step `[B * T]`, and their sum.
+    weights: Tensor<1>,
+    weight_sum: f64,
 }
 
 struct Terms {
@@ -124,13 +127,16 @@ fn make_batch(
     data: &Dataset,
     normalized: &[Vec<f32>],
     ws: &[Window],
-    s: &WorldModelSchedule,
+    cfg: &TrainConfig,
     dims: &Dims,
     rng: &mut impl Rng,
     device: &Device,
 ) -> Batch {
+    let s = &cfg.world_model;
     let b = ws.len();
     let (obs, act) = gather(data, normalized, ws, s.window);
+    let weights = step_weights(data, ws, s.window, &cfg.sample_weights);
+    let weight_sum = weights.iter().map(|&w| f64::from(w)).sum::<f64>();
     let eps = (dims.history..s.window)
         .map(|_| Tensor::<2>::from_data(TensorData::new(normals(rng, b * dims.z), [b, dims.z]), device))
         .collect();
@@ -138,6 +144,8 @@ fn make_batch(
         obs: Tensor::from_data(TensorData::new(obs, [b, s.window, data.obs_dim()]), device),
         actions: Tensor::from_data(TensorData::new(act, [b, s.window, data.action_dim]), device),
         eps,
+        weights: Tensor::from_data(TensorData::new(weights, [b * s.window]), device),
+        weight_sum,
     }
 }
 
@@ -190,8 +198,9 @@ fn losses(model: &WorldModel, batch: &Batch, s: &WorldModelSchedule, d: &Dims) -
     let raw = model.policy_raw(latents.reshape([chunks, s.policy_chunk, d.latent]));
     let width = raw.dims()[2];
     let (logits, means, stds) = split_policy(raw.reshape([b * t, width]), d.policy_modes, d.action);
-    let nll =
-        gmm_log_prob(batch.actions.clone().reshape([b * t, d.action]), logits, means, stds).mean().neg();
+    // Weighted mean over the steps (Sirius-style sample weights).
+    let log_p = gmm_log_prob(batch.actions.clone().reshape([b * t, d.action]), logits, means, stds);
+    let nll = (log_p * batch.weights.clone()).sum().div_scalar(batch.weight_sum.max(1e-6)).neg();
 
     let total = mse.clone()
         + kl.clone().mul_scalar(s.kl_weight)
@@ -271,7 +280,7 @@ fn validate(
     let mut sums = WorldLosses::default();
     let mut batches = 0.0;
     for chunk in val.chunks(s.batch_size) {
-        let batch = make_batch(data, normalized, chunk, s, dims, &mut rng, &device);
+        let batch = make_batch(data, normalized, chunk, cfg, dims, &mut rng, &device);
         let w = chunk.len() as f64;
         let t = losses(&model, &batch, s, dims);
         sums.total += w * scalar(t.total);
@@ -345,7 +354,7 @@ pub fn train_world_model(
         let bar = Progress::bar(hooks.progress, per_epoch, format!("world model {}/{}", epoch + 1, s.epochs));
         let mut sums = WorldLosses::default();
         for (i, chunk) in order.chunks(s.batch_size).take(per_epoch).enumerate() {
-            let batch = make_batch(data, &normalized, chunk, s, &dims, &mut rng, &device);
+            let batch = make_batch(data, &normalized, chunk, cfg, &dims, &mut rng, &device);
             let t = losses(&model, &batch, s, &dims);
             let grads = GradientsParams::from_grads(t.total.backward(), &model);
             model = optim.step(s.learning_rate, model, grads);

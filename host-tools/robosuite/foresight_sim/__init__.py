@@ -1,0 +1,1 @@
+"""The Foresight simulator bridge: robosuite's NutAssemblySquare behind a line protocol."""

@@ -1,0 +1,158 @@
+"""A scripted expert for robosuite's NutAssemblySquare that reads the simulator's ground truth.
+
+It picks the square nut up by its handle, carries it above the square peg, turns it square to
+the peg, lowers it and lets go. Every decision follows from the current state (plus a short grasp
+timer), so the expert can take over in any state a learned robot leaves it in: with the nut on the
+table it grasps again, holding it badly it puts it down and starts over.
+
+Actions are robosuite's OSC_POSE deltas (BASIC composite controller, Panda): ``[dx, dy, dz, dax,
+day, daz, grip]`` in [-1, 1]; 1 is 5 cm of translation or 0.5 rad of rotation per step, grip 1
+closes.
+"""
+
+import numpy as np
+
+POS_UNIT = 0.05  # metres per unit action (the controller's output_max)
+ROT_UNIT = 0.5  # radians per unit action
+CLEAR_Z = 1.02  # carrying height of the hand (the peg's top is at about 0.95)
+
+
+def wrap(a, period):
+    """``a`` wrapped into ``[-period / 2, period / 2)``."""
+    return (a + period / 2) % period - period / 2
+
+
+def yaw_of_quat(q):
+    """Yaw of an ``(x, y, z, w)`` quaternion's x axis about world z."""
+    x, y, z, w = q
+    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+class Scene:
+    """What the expert and the supervisor read from the simulator in one step."""
+
+    def __init__(self, env):
+        sim = env.sim
+        nut = env.nuts[0]
+        self.eef = np.array(sim.data.site_xpos[env.robots[0].eef_site_id["right"]])
+        rot = np.array(sim.data.site_xmat[env.robots[0].eef_site_id["right"]]).reshape(3, 3)
+        self.eef_yaw = np.arctan2(rot[1, 0], rot[0, 0])
+        self.eef_tilt = np.arccos(np.clip(-rot[2, 2], -1.0, 1.0))
+        self.handle = np.array(sim.data.site_xpos[sim.model.site_name2id(nut.important_sites["handle"])])
+        body = sim.model.body_name2id(nut.root_body)
+        self.nut = np.array(sim.data.body_xpos[body])
+        quat_wxyz = np.array(sim.data.body_xquat[body])
+        self.nut_quat = np.array([quat_wxyz[1], quat_wxyz[2], quat_wxyz[3], quat_wxyz[0]])
+        self.nut_yaw = yaw_of_quat(self.nut_quat)
+        zaxis = 1 - 2 * (self.nut_quat[0] ** 2 + self.nut_quat[1] ** 2)
+        self.nut_tilt = np.arccos(np.clip(zaxis, -1.0, 1.0))
+        self.peg = np.array(sim.data.body_xpos[env.peg1_body_id])
+        gripper = env.robots[0].gripper["right"]
+        qpos = [sim.data.qpos[sim.model.joint_name2id(j)] for j in gripper.joints]
+        self.finger_gap = abs(qpos[0] - qpos[1])
+        self.success = bool(env._check_success())
+
+    def hand_to_handle(self):
+        return float(np.linalg.norm(self.eef - self.handle))
+
+    def holding(self):
+        """The fingers are closed on the handle (not on air, not fully shut)."""
+        return self.hand_to_handle() < 0.03 and 0.012 < self.finger_gap < 0.06
+
+    def nut_to_peg_xy(self):
+        return float(np.linalg.norm(self.nut[:2] - self.peg[:2]))
+
+    def nut_square_error(self):
+        """How far the nut's yaw is from fitting the square peg (radians, multiples of 90 deg fit)."""
+        return float(wrap(self.nut_yaw, np.pi / 2))
+
+    def grasp_yaw_error(self):
+        """Yaw the hand must turn so its fingers close across the handle (mod 180 deg)."""
+        return float(wrap(self.nut_yaw + np.pi / 2 - self.eef_yaw, np.pi))
+
+
+def _move(delta, gain=2.0):
+    return np.clip(np.asarray(delta) * gain / POS_UNIT, -1.0, 1.0)
+
+
+def _turn(angle):
+    return float(np.clip(2.0 * angle / ROT_UNIT, -1.0, 1.0))
+
+
+class ScriptedExpert:
+    """Solves NutAssemblySquare from ground truth. ``act(env)`` returns one action.
+
+    Phases: approach (above the handle, fingers turned across it), descend, close (a fixed number
+    of steps), lift, carry (the nut's centre above the peg, turned square to it), lower and
+    release. The phase is re-derived from the state when the expert takes over
+    (``reset(env)``), and a grasp that does not hold sends it back to the approach.
+    """
+
+    CLOSE_STEPS = 12
+
+    def __init__(self, speed=1.0):
+        self.speed = speed
+        self.phase = "approach"
+        self.timer = 0
+
+    def reset(self, env=None):
+        """Starts over; with ``env``, from the phase its state is in (for a takeover)."""
+        self.timer = 0
+        self.phase = "approach"
+        if env is not None and Scene(env).holding():
+            self.phase = "carry"
+
+    def _to(self, phase):
+        self.phase, self.timer = phase, 0
+
+    def act(self, env):
+        s = Scene(env)
+        a = np.zeros(7)
+        a[6] = -1.0
+        self.timer += 1
+        if s.success:
+            a[:3] = _move([0.0, 0.0, 0.03])
+            return a
+        grasp_yaw = s.grasp_yaw_error()
+        above = s.handle + np.array([0.0, 0.0, 0.08])
+        if self.phase in ("lift", "carry", "lower") and self.timer > 3 and not s.holding():
+            self._to("approach")  # the nut slipped or the grasp missed
+        if self.phase == "approach":
+            a[:3] = _move(above - s.eef, 2.0 * self.speed)
+            a[5] = _turn(grasp_yaw)
+            xy = np.linalg.norm(above[:2] - s.eef[:2])
+            if xy < 0.005 and abs(grasp_yaw) < 0.06 and abs(above[2] - s.eef[2]) < 0.02:
+                self._to("descend")
+        elif self.phase == "descend":
+            a[:3] = _move(s.handle - s.eef, 2.0 * self.speed)
+            a[5] = _turn(grasp_yaw)
+            if np.linalg.norm(s.handle - s.eef) < 0.006:
+                self._to("close")
+            elif np.linalg.norm(s.handle[:2] - s.eef[:2]) > 0.015 or self.timer > 40:
+                self._to("approach")
+        elif self.phase == "close":
+            a[:3] = _move(s.handle - s.eef, 2.0)
+            a[6] = 1.0
+            if self.timer >= self.CLOSE_STEPS:
+                self._to("lift" if s.holding() else "approach")
+        elif self.phase == "lift":
+            a[6] = 1.0
+            a[:3] = _move([0.0, 0.0, CLEAR_Z - s.eef[2]], 2.0 * self.speed)
+            if s.eef[2] > CLEAR_Z - 0.03:
+                self._to("carry")
+        else:
+            a[6] = 1.0
+            xy = s.peg[:2] - s.nut[:2]
+            square = s.nut_square_error()
+            a[5] = _turn(-square)
+            if self.phase == "carry":
+                a[:3] = _move([xy[0], xy[1], CLEAR_Z - s.eef[2]], 2.0 * self.speed)
+                if np.linalg.norm(xy) < 0.004 and abs(square) < 0.05:
+                    self._to("lower")
+            else:
+                a[:3] = _move([xy[0], xy[1], -0.025], 2.0 * self.speed)
+                if np.linalg.norm(xy) > 0.012:
+                    self._to("carry")
+                elif s.nut[2] < s.peg[2] + 0.03:
+                    a[6] = -1.0
+        return a

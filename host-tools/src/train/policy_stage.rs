@@ -1,0 +1,211 @@
+//! Stage 1b (optional, `TrainConfig::policy`): more behaviour cloning for the policy on the
+//! frozen latent space of stage 1.
+//!
+//! Stage 1 trains the encoder, the dynamics and the policy together, and one of its batches costs
+//! the autoregressive cVAE rollout; on a CPU budget the policy then sees too few gradient steps to
+//! act well on a contact-rich task (on robosuite's Nut Assembly, a stage-1 policy alone solved no
+//! episode). This stage continues only the policy's LSTM and head, on latents computed once by
+//! the trained encoder (so the latent space the dynamics and the bank live in does not move),
+//! over chunks of `policy_chunk` steps from a zero state as in stage 1, with the same
+//! Sirius-style sample weights. The epoch with the lowest validation NLL is kept (early stopping
+//! after `patience` epochs without improvement).
+//!
+//! Cost: one encoder pass over the data, then per batch one LSTM pass over `batch_size` chunks
+//! (about 20-40 ms at controller sizes on one core).
+
+use std::time::Instant;
+
+use anyhow::Result;
+use burn::module::Module;
+use burn::optim::grad_clipping::GradientClippingConfig;
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::{Device, Tensor, TensorData};
+use foresight_export::FloatModel;
+use rand::seq::SliceRandom;
+use serde::{Deserialize, Serialize};
+
+use super::config::TrainConfig;
+use super::losses::{gmm_log_prob, split_policy};
+use super::nets::{LstmCell, ParamFactory, linear_to_float};
+use super::samples::{Split, Window, evenly_spaced, step_weights, windows};
+use super::{Progress, encode_latents, stage_rng};
+use crate::data::Dataset;
+
+/// Schedule of the policy stage (`epochs = 0` skips it).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicySchedule {
+    pub epochs: usize,
+    /// Chunks per batch.
+    pub batch_size: usize,
+    pub learning_rate: f64,
+    /// Cap on batches per epoch (None: every chunk once per epoch).
+    pub max_batches_per_epoch: Option<usize>,
+    /// Epochs without a better validation NLL before stopping.
+    pub patience: usize,
+    pub grad_clip_norm: Option<f32>,
+}
+
+impl Default for PolicySchedule {
+    fn default() -> Self {
+        Self {
+            epochs: 0,
+            batch_size: 128,
+            learning_rate: 1e-3,
+            max_batches_per_epoch: Some(200),
+            patience: 3,
+            grad_clip_norm: Some(10.0),
+        }
+    }
+}
+
+/// One epoch of the policy stage.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PolicyEpoch {
+    pub epoch: usize,
+    pub batches: usize,
+    pub train_nll: f64,
+    pub val_nll: Option<f64>,
+    pub seconds: f64,
+}
+
+#[derive(Module, Debug)]
+struct PolicyNet {
+    lstm: Vec<LstmCell>,
+    head: burn::nn::Linear,
+}
+
+impl PolicyNet {
+    fn raw(&self, latents: Tensor<3>) -> Tensor<3> {
+        let mut x = latents;
+        for cell in &self.lstm {
+            x = cell.sequence(x, false);
+        }
+        self.head.forward(x)
+    }
+}
+
+/// Weighted NLL of one batch of chunks and the weights' sum.
+fn batch_nll(
+    net: &PolicyNet,
+    data: &Dataset,
+    latents: &[Vec<f32>],
+    chunks: &[Window],
+    cfg: &TrainConfig,
+    model: &FloatModel,
+    device: &Device,
+) -> Tensor<1> {
+    let (len, e, a) = (cfg.world_model.policy_chunk, model.latent_dim, model.action_dim);
+    let b = chunks.len();
+    let mut x = Vec::with_capacity(b * len * e);
+    let mut y = Vec::with_capacity(b * len * a);
+    for w in chunks {
+        x.extend_from_slice(&latents[w.episode][w.start * e..(w.start + len) * e]);
+        y.extend_from_slice(&data.episodes[w.episode].actions[w.start * a..(w.start + len) * a]);
+    }
+    let weights = step_weights(data, chunks, len, &cfg.sample_weights);
+    let sum = weights.iter().map(|&w| f64::from(w)).sum::<f64>().max(1e-6);
+    let raw = net.raw(Tensor::from_data(TensorData::new(x, [b, len, e]), device));
+    let width = raw.dims()[2];
+    let (logits, means, stds) = split_policy(raw.reshape([b * len, width]), model.policy.modes, a);
+    let log_p =
+        gmm_log_prob(Tensor::from_data(TensorData::new(y, [b * len, a]), device), logits, means, stds);
+    let w = Tensor::<1>::from_data(TensorData::new(weights, [b * len]), device);
+    (log_p * w).sum().div_scalar(sum).neg()
+}
+
+/// Runs the policy stage on `model` (whose encoder is frozen) and writes the best policy into it.
+pub fn train_policy(
+    data: &Dataset,
+    split: &Split,
+    model: &mut FloatModel,
+    cfg: &TrainConfig,
+    progress: bool,
+) -> Result<Vec<PolicyEpoch>> {
+    let s = &cfg.policy;
+    if s.epochs == 0 {
+        return Ok(Vec::new());
+    }
+    let len = cfg.world_model.policy_chunk;
+    let latents = encode_latents(model, data);
+    let train = windows(data, &split.train, len);
+    let val = evenly_spaced(&windows(data, &split.val, len), 4096);
+    let device = Device::flex().autodiff();
+    let mut f = ParamFactory::new(&device, 1);
+    let mut net = PolicyNet {
+        lstm: model.policy.lstm.iter().map(|l| f.lstm(l)).collect(),
+        head: f.linear(&model.policy.head),
+    };
+    let mut optim =
+        AdamConfig::new().with_grad_clipping(s.grad_clip_norm.map(GradientClippingConfig::Norm)).init();
+    let per_epoch = {
+        let all = train.len().div_ceil(s.batch_size);
+        s.max_batches_per_epoch.map_or(all, |m| all.min(m))
+    };
+    let mut best: Option<(f64, FloatModel)> = None;
+    let mut since_best = 0;
+    let mut rows = Vec::new();
+    for epoch in 0..s.epochs {
+        let started = Instant::now();
+        let mut rng = stage_rng(cfg.seed, 4, epoch);
+        let mut order = train.clone();
+        order.shuffle(&mut rng);
+        let bar = Progress::bar(progress, per_epoch, format!("policy {}/{}", epoch + 1, s.epochs));
+        let mut sum = 0.0;
+        for (i, chunk) in order.chunks(s.batch_size).take(per_epoch).enumerate() {
+            let loss = batch_nll(&net, data, &latents, chunk, cfg, model, &device);
+            let grads = GradientsParams::from_grads(loss.backward(), &net);
+            sum += f64::from(loss.into_scalar::<f32>());
+            net = optim.step(s.learning_rate, net, grads);
+            bar.tick(format!("nll {:.3}", sum / (i + 1) as f64));
+        }
+        let valid = net.valid();
+        let val_nll = (!val.is_empty()).then(|| {
+            let dev = Device::flex();
+            let (mut total, mut n) = (0.0, 0.0);
+            for chunk in val.chunks(512) {
+                let l = batch_nll(&valid, data, &latents, chunk, cfg, model, &dev);
+                total += f64::from(l.into_scalar::<f32>()) * chunk.len() as f64;
+                n += chunk.len() as f64;
+            }
+            total / n
+        });
+        let row = PolicyEpoch {
+            epoch,
+            batches: per_epoch,
+            train_nll: sum / per_epoch.max(1) as f64,
+            val_nll,
+            seconds: started.elapsed().as_secs_f64(),
+        };
+        bar.finish(format!(
+            "train nll {:.3} | val nll {:?} | {:.1}s",
+            row.train_nll, row.val_nll, row.seconds
+        ));
+        eprintln!(
+            "policy epoch {}/{}: train nll {:.4}, val nll {}, {:.1} s",
+            epoch + 1,
+            s.epochs,
+            row.train_nll,
+            val_nll.map_or("-".into(), |v| format!("{v:.4}")),
+            row.seconds
+        );
+        rows.push(row);
+        let score = val_nll.unwrap_or(rows.last().map_or(f64::INFINITY, |r| r.train_nll));
+        if best.as_ref().is_none_or(|(b, _)| score < *b) {
+            let mut m = model.clone();
+            m.policy.lstm = valid.lstm.iter().map(LstmCell::to_float).collect();
+            m.policy.head = linear_to_float(&valid.head);
+            best = Some((score, m));
+            since_best = 0;
+        } else {
+            since_best += 1;
+            if since_best >= s.patience {
+                break;
+            }
+        }
+    }
+    if let Some((_, m)) = best {
+        *model = m;
+    }
+    Ok(rows)
+}
