@@ -125,7 +125,7 @@ pub fn deploy(
             };
             if !human {
                 robot_steps += 1;
-                asks += usize::from(asked || asker == Asker::Always);
+                asks += usize::from(asked);
             }
             asked
         };
@@ -135,16 +135,13 @@ pub fn deploy(
             _ => Watch::OnRequest { steps: WATCH_STEPS, ask: &mut ask },
         };
         let mut policy = robot.policy(task, s)?;
-        let out = if matches!(asker, Asker::Always | Asker::Nobody) {
-            // Count robot steps from the outcome (nobody is asked).
-            let out = task.episode(s, &mut policy, watch)?;
+        let out = task.episode(s, &mut policy, watch)?;
+        if matches!(asker, Asker::Always | Asker::Nobody) {
+            // Nobody was asked: count the robot steps from the outcome.
             let r = out.episode.action_modes.iter().filter(|&&m| m != action_mode::HUMAN).count();
             robot_steps += r;
             asks += if asker == Asker::Always { r } else { 0 };
-            out
-        } else {
-            task.episode(s, &mut policy, watch)?
-        };
+        }
         takeovers += out.takeovers;
         watched += out.watched;
         episodes.push(out.episode);

@@ -82,6 +82,14 @@ impl RoundsPlan {
             bank_size: if quick { 1024 } else { foresight_export::ExportOptions::default().bank_size },
             robot: RobotKind::Learned,
         }
+        .with_policy_epochs(if quick { 20 } else { 40 })
+    }
+
+    /// The plan with `epochs` of the policy stage (`train::policy_stage`): the deployed policy
+    /// needs more behaviour cloning than the joint stage gives it on a CPU budget.
+    pub fn with_policy_epochs(mut self, epochs: usize) -> Self {
+        self.train.policy.epochs = epochs;
+        self
     }
 
     /// robosuite's plan (`foresight bench-sim`): its episodes are far dearer than the built-in
@@ -91,10 +99,7 @@ impl RoundsPlan {
         plan.demos = if quick { 24 } else { 60 };
         plan.demo_noise = 0.05;
         plan.episodes = if quick { 8 } else { 30 };
-        // The policy must solve a contact-rich task: more behaviour cloning on the frozen latent
-        // space after the joint stage (see `train::policy_stage`).
-        plan.train.policy.epochs = if quick { 10 } else { 30 };
-        plan
+        plan.with_policy_epochs(if quick { 40 } else { 80 })
     }
 }
 
@@ -110,7 +115,27 @@ pub struct RoundRow {
     pub robot_steps: usize,
 }
 
+/// The columns of the rounds table.
+const COLUMNS: [&str; 9] =
+    ["round", "method", "success", "takeovers", "watched", "H", "T", "asks/step", "ROHE"];
+
 impl RoundRow {
+    /// The row's cells, in [`COLUMNS`] order.
+    fn cells(&self) -> [String; 9] {
+        let st = &self.stats;
+        [
+            self.round.to_string(),
+            self.method.clone(),
+            format!("{:.3}", st.success_rate()),
+            self.takeovers.to_string(),
+            self.watched.to_string(),
+            st.human_steps.to_string(),
+            st.total_steps.to_string(),
+            format!("{:.3}", self.asks as f64 / self.robot_steps.max(1) as f64),
+            format!("{:.3}", st.normalized_rohe()),
+        ]
+    }
+
     fn of(round: usize, method: &str, d: &Deployment) -> Self {
         Self {
             round,
@@ -280,26 +305,17 @@ pub fn report(task: &str, plan: &RoundsPlan, rows: &[RoundRow]) -> String {
         plan.demos,
         plan.episodes
     );
-    let _ = writeln!(
-        s,
-        "{:<5} {:<26} {:>8} {:>9} {:>8} {:>8} {:>8} {:>10} {:>9}",
-        "round", "method", "success", "takeovers", "watched", "H", "T", "asks/step", "ROHE"
-    );
+    let widths = [5, 26, 8, 9, 8, 8, 8, 10, 9];
+    let line = |cells: &[String]| -> String {
+        let mut l = String::new();
+        for (i, (c, w)) in cells.iter().zip(widths).enumerate() {
+            let _ = if i < 2 { write!(l, "{c:<w$} ") } else { write!(l, "{c:>w$} ") };
+        }
+        l.trim_end().to_string()
+    };
+    let _ = writeln!(s, "{}", line(&COLUMNS.map(String::from)));
     for r in rows {
-        let st = &r.stats;
-        let _ = writeln!(
-            s,
-            "{:<5} {:<26} {:>8.3} {:>9} {:>8} {:>8} {:>8} {:>10.3} {:>9.3}",
-            r.round,
-            r.method,
-            st.success_rate(),
-            r.takeovers,
-            r.watched,
-            st.human_steps,
-            st.total_steps,
-            r.asks as f64 / r.robot_steps.max(1) as f64,
-            st.normalized_rohe()
-        );
+        let _ = writeln!(s, "{}", line(&r.cells()));
     }
     let _ = writeln!(
         s,
@@ -321,23 +337,38 @@ pub fn markdown(task: &str, plan: &RoundsPlan, rows: &[RoundRow]) -> String {
         plan.demos,
         plan.episodes
     );
-    s.push_str("| round | method | success | takeovers | watched | H | T | asks/step | Normalized ROHE |\n");
-    s.push_str("|---|---|---|---|---|---|---|---|---|\n");
+    let _ = writeln!(s, "| {} |", COLUMNS.join(" | "));
+    let _ = writeln!(s, "|{}", "---|".repeat(COLUMNS.len()));
     for r in rows {
-        let st = &r.stats;
-        let _ = writeln!(
-            s,
-            "| {} | {} | {:.3} | {} | {} | {} | {} | {:.3} | {:.3} |",
-            r.round,
-            r.method,
-            st.success_rate(),
-            r.takeovers,
-            r.watched,
-            st.human_steps,
-            st.total_steps,
-            r.asks as f64 / r.robot_steps.max(1) as f64,
-            st.normalized_rohe()
-        );
+        let _ = writeln!(s, "| {} |", r.cells().join(" | "));
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_text_and_markdown_tables_carry_the_same_cells() {
+        let stats =
+            RoundStats { episodes: 4, successes: 3, human_steps: 10, total_steps: 90, interventions: 2 };
+        let row = RoundRow {
+            round: 2,
+            method: METHODS[0].into(),
+            stats,
+            takeovers: 2,
+            watched: 40,
+            asks: 8,
+            robot_steps: 80,
+        };
+        let plan = RoundsPlan::new(true, 3);
+        let text = report("task", &plan, std::slice::from_ref(&row));
+        let md = markdown("task", &plan, std::slice::from_ref(&row));
+        let text_row = text.lines().nth(2).unwrap();
+        let cells: Vec<&str> = text_row.split_whitespace().collect();
+        assert_eq!(cells, ["2", "foresight", "int8", "0.750", "2", "40", "10", "90", "0.100", "0.675"]);
+        assert!(md.contains("| 2 | foresight int8 | 0.750 | 2 | 40 | 10 | 90 | 0.100 | 0.675 |"), "{md}");
+        assert_eq!(md.lines().filter(|l| l.starts_with('|')).count(), 3);
+    }
 }
