@@ -1,5 +1,5 @@
-//! The benchmark configuration: issue 2's controller-scale model with random weights, its bundle,
-//! and the input streams the ticks are fed.
+//! The benchmark configuration: the controller-scale model (`ModelDims::CONTROLLER`) with random
+//! weights, its bundle, and the input streams the ticks are fed.
 
 use foresight_core::config::MonitorConfig;
 use foresight_core::kernels::{self, KnnBank};

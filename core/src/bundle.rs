@@ -84,8 +84,8 @@ pub struct Limits {
 }
 
 impl Limits {
-    /// Generous limits for a host (the controller-scale configuration of issue 2 needs about 1.2 MB
-    /// of scratch).
+    /// Generous limits for a host (the controller-scale configuration needs about 1.2 MB of
+    /// scratch).
     pub const HOST: Self = Self {
         max_width: 8192,
         max_futures: 4096,

@@ -310,7 +310,7 @@ fn abandoned_tick_keeps_its_sample_but_scores_nothing() {
 }
 
 /// Not a timed test (ignored by default): prints the scratch size and the wall time of one tick
-/// at the controller scale of issue 2 (E 64, policy 1 x 256 with 5 modes, dynamics hidden 256
+/// at the controller scale (E 64, policy 1 x 256 with 5 modes, dynamics hidden 256
 /// with 2 blocks, z 16 with 10 modes, H 10, classifier 1 x 128, bank 4096, N 200, l 10):
 /// `cargo test --release -p foresight-core --test monitor -- --ignored --nocapture`.
 #[test]

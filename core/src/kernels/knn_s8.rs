@@ -343,9 +343,10 @@ const QUERY_BLOCK: usize = 48;
 const BANK_CHUNK: usize = 64;
 static ZERO_BIAS: [i32; BANK_CHUNK] = [0; BANK_CHUNK];
 
-/// The kNN over a dense accumulator kernel (`acc(params, input, batch, out)`): blocks of 16
-/// queries against chunks of 64 bank vectors. Every path uses this with its own dense kernel, so
-/// the paths agree bit for bit exactly when the dense kernels do.
+/// The kNN over a dense accumulator kernel (`acc(params, input, batch, out)`): blocks of
+/// `QUERY_BLOCK` (48) queries against chunks of `BANK_CHUNK` (64) bank vectors. Every path uses
+/// this with its own dense kernel, so the paths agree bit for bit exactly when the dense kernels
+/// do.
 #[inline(always)]
 fn knn_with(
     bank: &KnnBank<'_>,

@@ -338,9 +338,9 @@ impl<'a, 's> Monitor<'a, 's> {
     /// steps batched over the futures, OOD, classifier, gate, verdict. Equal bit for bit to
     /// [`Monitor::begin`] followed by [`Monitor::advance`] calls. Cost: the encoder plus
     /// [`Monitor::tick_units`] units ([`Monitor::unit_macs`]). The work is fixed by the bundle:
-    /// every future, step, layer and bank vector is always computed, whatever the inputs (only
-    /// the kernels' short mode-pick and top-k insertion loops depend on values). Never panics or
-    /// allocates.
+    /// every future, step, layer and bank vector is always computed, whatever the inputs, and for
+    /// trusted inputs no loop or branch depends on their values (mode pick and top-k are fixed compare
+    /// networks), so the instruction count of a tick is constant. Never panics or allocates.
     pub fn step(&mut self, observation: &[f32], action: &[f32]) -> Verdict {
         self.begin(observation, action);
         loop {

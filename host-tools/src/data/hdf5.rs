@@ -11,7 +11,7 @@
 //! - `hdf5-pure` reads group attributes as typed values, converts on read (`read_f32` of f64
 //!   data), reports a simplified dtype per dataset (our dtype errors need it), builds a file in
 //!   memory (write = one `fs::write`, 0.2 ms for 600 steps against 8 ms) and was already verified
-//!   here on robosuite-written robomimic files (FIELD-NOTES.md).
+//!   here on robosuite-written robomimic files.
 //!
 //! Known limit of `hdf5-pure` 0.47: a file written by HDF5 >= 2.0 with `libver="latest"` uses data
 //! layout message version 5, which it rejects ("invalid data layout version: 5"); the reader turns
