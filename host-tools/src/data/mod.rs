@@ -28,7 +28,7 @@ pub mod action_mode {
 }
 
 /// One episode (`data/demo_N`), observations concatenated in the dataset's key order.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct Episode {
     /// The group name, e.g. `demo_3`.
     pub name: String,
@@ -53,6 +53,15 @@ impl Episode {
 
     pub fn is_empty(&self) -> bool {
         self.action_modes.is_empty()
+    }
+
+    /// Appends one step; `classes` is left to be derived once the episode ends
+    /// ([`crate::labels::classes_from_action_modes`]).
+    pub fn push(&mut self, obs: &[f32], action: &[f32], mode: i8, reward: f32) {
+        self.obs.extend_from_slice(obs);
+        self.actions.extend_from_slice(action);
+        self.action_modes.push(mode);
+        self.rewards.push(reward);
     }
 }
 

@@ -177,7 +177,7 @@ impl Task for RobosuiteTask {
 
     fn demo(&mut self, seed: u64, noise: f32) -> Result<Option<Episode>> {
         let mut obs = self.server.reset(seed, Driver::Expert { noise })?;
-        let mut ep = empty_episode();
+        let mut ep = Episode::default();
         loop {
             let r = self.server.step(None, false)?;
             ep.push(&obs, &r.executed, action_mode::DEMO, r.reward);
@@ -198,7 +198,7 @@ impl Task for RobosuiteTask {
         mut watch: Watch<'_>,
     ) -> Result<Outcome> {
         let mut obs = self.server.reset(seed, Driver::Robot)?;
-        let mut ep = empty_episode();
+        let mut ep = Episode::default();
         let (mut takeovers, mut watched, mut watching) = (0, 0, 0usize);
         let mut human = false;
         loop {
@@ -229,27 +229,5 @@ impl Task for RobosuiteTask {
         }
         ep.classes = labels::classes_from_action_modes(&ep.action_modes);
         Ok(Outcome { episode: ep, takeovers, watched })
-    }
-}
-
-fn empty_episode() -> Episode {
-    Episode {
-        name: String::new(),
-        obs: Vec::new(),
-        actions: Vec::new(),
-        action_modes: Vec::new(),
-        classes: Vec::new(),
-        rewards: Vec::new(),
-        success: false,
-    }
-}
-
-impl Episode {
-    /// Appends one step (its classes are derived once the episode ends).
-    fn push(&mut self, obs: &[f32], action: &[f32], mode: i8, reward: f32) {
-        self.obs.extend_from_slice(obs);
-        self.actions.extend_from_slice(action);
-        self.action_modes.push(mode);
-        self.rewards.push(reward);
     }
 }
