@@ -70,7 +70,7 @@ impl BridgeSetup {
 }
 
 /// What the server says about itself.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
 pub struct Hello {
     pub protocol: String,
     pub env: String,
@@ -170,21 +170,8 @@ impl SimServer {
                 t.push_back(line);
             }
         });
-        let mut server = Self {
-            child,
-            stdin,
-            replies,
-            stderr,
-            timeout: setup.timeout * 4,
-            hello: Hello {
-                protocol: String::new(),
-                env: String::new(),
-                obs_keys: Vec::new(),
-                action_dim: 0,
-                horizon: 0,
-                supervisor: String::new(),
-            },
-        };
+        let mut server =
+            Self { child, stdin, replies, stderr, timeout: setup.timeout * 4, hello: Hello::default() };
         let hello: Hello = serde_json::from_value(server.request(json!({"cmd": "hello"}))?)
             .map_err(|e| server.failure(&format!("hello reply: {e}")))?;
         server.timeout = setup.timeout;

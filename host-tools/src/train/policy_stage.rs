@@ -85,7 +85,7 @@ impl PolicyNet {
     }
 }
 
-/// Weighted NLL of one batch of chunks and the weights' sum.
+/// Weighted mean NLL of one batch of chunks.
 fn batch_nll(
     net: &PolicyNet,
     data: &Dataset,
@@ -189,8 +189,8 @@ pub fn train_policy(
             val_nll.map_or("-".into(), |v| format!("{v:.4}")),
             row.seconds
         );
+        let score = val_nll.unwrap_or(row.train_nll);
         rows.push(row);
-        let score = val_nll.unwrap_or(rows.last().map_or(f64::INFINITY, |r| r.train_nll));
         if best.as_ref().is_none_or(|(b, _)| score < *b) {
             let mut m = model.clone();
             m.policy.lstm = valid.lstm.iter().map(LstmCell::to_float).collect();
