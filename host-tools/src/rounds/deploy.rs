@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use super::task::{RobotPolicy, Task, Watch};
 use crate::data::{Dataset, action_mode};
 use crate::metrics::RoundStats;
-use crate::policy::LearnedPolicy;
+use crate::policy::{LearnedPolicy, ModeRule};
 use crate::sim;
 
 /// Steps a request makes the supervisor watch.
@@ -41,7 +41,7 @@ impl Asker {
 /// The robot deployed.
 #[derive(Clone, Copy)]
 pub enum Robot<'m> {
-    /// The learned BC-RNN policy of a trained model ([`LearnedPolicy`]).
+    /// The learned BC-RNN policy of a trained model ([`LearnedPolicy`], most likely mode).
     Learned(&'m FloatModel),
     /// The task's scripted robot (the built-in task has one).
     Scripted,
@@ -51,7 +51,7 @@ impl<'m> Robot<'m> {
     fn policy(self, task: &dyn Task, seed: u64) -> Result<RobotPolicy<'m>> {
         match self {
             Robot::Learned(model) => {
-                let mut p = LearnedPolicy::new(model, seed);
+                let mut p = LearnedPolicy::new(model, ModeRule::MostLikely, seed);
                 Ok(Box::new(move |obs: &[f32]| p.act(obs)))
             }
             Robot::Scripted => {

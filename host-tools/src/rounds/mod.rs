@@ -70,19 +70,35 @@ pub struct RoundsPlan {
 
 impl RoundsPlan {
     /// The built-in task's plan.
+    ///
+    /// The deployed policy acts on the encoder's latents, so the encoder needs more training than
+    /// the monitor alone would: with 64 demonstrations and the policy stage, the policy alone
+    /// solved 0 of 16 episodes after 100 joint batches (the quick preset) and 8 of 16 after
+    /// 1,000 (it then misses the hole by 6-21 mm when it fails; 5 mm enters). Hence
+    /// [`Self::with_world_model_batches`] here, and more demonstrations than the monitor needs.
     pub fn new(quick: bool, seed: u64) -> Self {
         let mut train = if quick { TrainConfig::quick() } else { TrainConfig::controller() };
         train.seed = seed;
         Self {
             seed,
-            demos: if quick { 16 } else { 40 },
+            demos: if quick { 32 } else { 64 },
             demo_noise: 0.02,
             episodes: if quick { 16 } else { 40 },
             train,
             bank_size: if quick { 1024 } else { foresight_export::ExportOptions::default().bank_size },
             robot: RobotKind::Learned,
         }
+        .with_world_model_batches(if quick { 500 } else { 1000 })
         .with_policy_epochs(if quick { 20 } else { 40 })
+    }
+
+    /// The plan with about `batches` batches of the joint stage (`train::world_model`), as
+    /// epochs of the preset's `max_batches_per_epoch`.
+    pub fn with_world_model_batches(mut self, batches: usize) -> Self {
+        let w = &mut self.train.world_model;
+        let per_epoch = w.max_batches_per_epoch.unwrap_or(100).max(1);
+        w.epochs = batches.div_ceil(per_epoch);
+        self
     }
 
     /// The plan with `epochs` of the policy stage (`train::policy_stage`): the deployed policy
@@ -99,7 +115,11 @@ impl RoundsPlan {
         plan.demos = if quick { 24 } else { 60 };
         plan.demo_noise = 0.05;
         plan.episodes = if quick { 8 } else { 30 };
-        plan.with_policy_epochs(if quick { 40 } else { 80 })
+        plan.with_world_model_batches(if quick { 300 } else { 1000 }).with_policy_epochs(if quick {
+            40
+        } else {
+            80
+        })
     }
 }
 
