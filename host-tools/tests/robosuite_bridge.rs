@@ -8,7 +8,17 @@ use std::time::{Duration, Instant};
 use foresight_host::robosuite::{BridgeSetup, Driver, PROTOCOL, SimServer};
 use foresight_host::rounds::{RobosuiteTask, Task, Watch};
 
-fn fake_python(name: &str, script: &str) -> BridgeSetup {
+/// A directory removed when dropped (the stand-in interpreter's).
+struct ScratchDir(std::path::PathBuf);
+
+impl Drop for ScratchDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A bridge whose interpreter is a shell script; the setup is valid while the directory lives.
+fn fake_python(name: &str, script: &str) -> (BridgeSetup, ScratchDir) {
     let dir = std::env::temp_dir().join(format!("foresight-bridge-{}-{name}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("python");
@@ -16,14 +26,14 @@ fn fake_python(name: &str, script: &str) -> BridgeSetup {
     std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755)).unwrap();
     let mut setup = BridgeSetup::default_paths(None, 400);
     setup.python = path;
-    setup.source_dir = dir;
+    setup.source_dir = dir.clone();
     setup.timeout = Duration::from_millis(250);
-    setup
+    (setup, ScratchDir(dir))
 }
 
 #[test]
 fn a_crashed_server_is_an_error_with_its_stderr() {
-    let setup = fake_python("crash", "echo 'Traceback: boom in the simulator' >&2; exit 3");
+    let (setup, _dir) = fake_python("crash", "echo 'Traceback: boom in the simulator' >&2; exit 3");
     let err = SimServer::start(&setup).err().expect("a crashed server cannot start").to_string();
     assert!(err.contains("exited"), "{err}");
     assert!(err.contains("boom in the simulator"), "{err}");
@@ -31,7 +41,7 @@ fn a_crashed_server_is_an_error_with_its_stderr() {
 
 #[test]
 fn a_hung_server_times_out_instead_of_hanging() {
-    let setup = fake_python("hang", "echo 'loading forever' >&2; exec sleep 60");
+    let (setup, _dir) = fake_python("hang", "echo 'loading forever' >&2; exec sleep 60");
     let t = Instant::now();
     let err = SimServer::start(&setup).err().expect("a hung server cannot start").to_string();
     assert!(err.contains("no reply within"), "{err}");
@@ -41,7 +51,7 @@ fn a_hung_server_times_out_instead_of_hanging() {
 
 #[test]
 fn garbage_on_the_protocol_channel_is_an_error() {
-    let setup = fake_python("garbage", "echo 'not json at all'; exec sleep 60");
+    let (setup, _dir) = fake_python("garbage", "echo 'not json at all'; exec sleep 60");
     let err = SimServer::start(&setup).err().expect("garbage is refused").to_string();
     assert!(err.contains("not JSON"), "{err}");
 }
