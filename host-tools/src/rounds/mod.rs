@@ -115,11 +115,10 @@ impl RoundsPlan {
         plan.demos = if quick { 24 } else { 60 };
         plan.demo_noise = 0.05;
         plan.episodes = if quick { 8 } else { 30 };
-        plan.with_world_model_batches(if quick { 300 } else { 1000 }).with_policy_epochs(if quick {
-            40
-        } else {
-            80
-        })
+        // The quick run keeps the quick preset's 100 joint batches to stay within 20 minutes
+        // (a robosuite episode costs seconds); its policy is then too weak to act alone.
+        let batches = if quick { 100 } else { 1000 };
+        plan.with_world_model_batches(batches).with_policy_epochs(if quick { 40 } else { 80 })
     }
 }
 
