@@ -1,6 +1,7 @@
 //! Every kernel against an f64 reference, with the tolerance each one is allowed and why.
 
 use foresight_core::kernels::*;
+use nalgebra::{DMatrix, DVector};
 use proptest::prelude::*;
 
 /// Small deterministic generator for test data (splitmix64).
@@ -73,19 +74,15 @@ impl Dense {
             hi: self.hi,
         }
     }
-    /// Accumulators from the row-major weights (independent of the packed layout).
+    /// Accumulators from the row-major weights (independent of the packed layout): the exact
+    /// product by nalgebra, in i64 (nalgebra multiplies in the element type: widen first).
     fn acc_ref(&self, x: &[i8], batch: usize) -> Vec<i64> {
-        let mut out = Vec::new();
-        for b in 0..batch {
-            for o in 0..self.out_dim {
-                let mut a = self.bias[o] as i64;
-                for i in 0..self.in_dim {
-                    a += self.row_major[o * self.in_dim + i] as i64 * x[b * self.in_dim + i] as i64;
-                }
-                out.push(a);
-            }
-        }
-        out
+        let w = DMatrix::from_row_iterator(self.out_dim, self.in_dim, self.row_major.iter().map(|&v| i64::from(v)));
+        // Column b of the input matrix is batch row b.
+        let x = DMatrix::from_iterator(self.in_dim, batch, x.iter().map(|&v| i64::from(v)));
+        let bias = DVector::from_iterator(self.out_dim, self.bias.iter().map(|&b| i64::from(b)));
+        let acc = w * x;
+        acc.column_iter().flat_map(|col| (col + &bias).iter().copied().collect::<Vec<_>>()).collect()
     }
 }
 

@@ -223,12 +223,10 @@ impl Linear {
         }
     }
 
-    /// `y = W x + b` for one input vector.
+    /// `y = W x + b` for one input vector (the float monitor's batched layer with one row).
     pub fn forward(&self, x: &[f32], y: &mut [f32]) {
-        for (o, out) in y.iter_mut().enumerate().take(self.out_dim) {
-            let row = &self.weight[o * self.in_dim..(o + 1) * self.in_dim];
-            *out = self.bias[o] + row.iter().zip(x).map(|(w, v)| w * v).sum::<f32>();
-        }
+        y.copy_from_slice(&self.bias);
+        crate::float_monitor::layers::accumulate(x, 1, self.in_dim, &self.weight, self.out_dim, y);
     }
 
     fn check(&self, name: &str, in_dim: usize, out_dim: Option<usize>) -> Result<(), ShapeError> {

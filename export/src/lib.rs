@@ -4,9 +4,10 @@
 //! - [`calibrate`]: activation ranges (float model incl. imagined rollouts) and trusted inputs.
 //! - [`quantize`]: the one quantization rule of `docs/DESIGN.md` into the core's format types.
 //! - [`bank`]: the demo bank by k-center greedy on L2-normalised latents.
-//! - [`write`]: atomic file writes. [`parity`]: float vs int8 report. [`inspect`]: bundle summary.
+//! - [`write`]: atomic file writes. [`aligned`]: a 16-aligned copy of a bundle for loading. [`parity`]: float vs int8 report. [`inspect`]: bundle summary.
 //! - [`export()`]: all of it in one call.
 
+pub mod aligned;
 pub mod bank;
 pub mod calibrate;
 pub mod draws;
@@ -18,6 +19,7 @@ pub mod parity;
 pub mod quantize;
 pub mod write;
 
+pub use aligned::AlignedBytes;
 pub use bank::{DemoBank, build_bank};
 pub use calibrate::{
     Calibration, CalibrationData, CalibrationEpisode, CalibrationOptions, RangeMethod, calibrate,
@@ -29,5 +31,5 @@ pub use float_model::{FloatModel, ModelDims};
 pub use float_monitor::{FloatMonitor, FloatMonitorConfig, FloatStatus, FloatVerdict, TrustedRanges};
 pub use inspect::{InspectError, InspectReport, inspect};
 pub use parity::{ParityOptions, ParityReport, ParitySummary};
-pub use quantize::{AlignedBytes, QuantModel, quantize};
+pub use quantize::{QuantModel, quantize};
 pub use write::write_bundle_atomic;

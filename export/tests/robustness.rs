@@ -151,15 +151,33 @@ fn misaligned_input_is_an_error_not_ub() {
     assert!(inspect(&a.as_slice()[1..]).is_ok());
 }
 
-/// Writes the fuzz seed corpus (`export/fuzz/corpus/load_bundle/seed.fsgt`) when
-/// `FORESIGHT_WRITE_FUZZ_SEED` is set; otherwise checks nothing.
+/// The fuzz seed corpus is this file's small bundle as the current exporter writes it:
+/// `fuzz/corpus/load_bundle/seed.fsgt` (the whole file) and `fuzz/corpus/load_resealed/seed.payload`
+/// (its payload, which `load_resealed` reseals with the seed's header). A change to the format or
+/// the exporter that makes them stale fails here; `FORESIGHT_WRITE_FUZZ_SEED=1` rewrites both.
 #[test]
-fn write_fuzz_seed() {
-    if std::env::var_os("FORESIGHT_WRITE_FUZZ_SEED").is_none() {
-        return;
-    }
+fn fuzz_seed_corpus_is_current() {
     let (bytes, _, _) = small_bundle();
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus/load_bundle");
-    std::fs::create_dir_all(&dir).unwrap();
-    foresight_export::write_bundle_atomic(&dir.join("seed.fsgt"), &bytes).unwrap();
+    let hlen = u32::from_le_bytes([bytes[4], bytes[5], bytes[6], bytes[7]]) as usize;
+    let corpus = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus");
+    let seeds = [
+        (corpus.join("load_bundle/seed.fsgt"), &bytes[..]),
+        (corpus.join("load_resealed/seed.payload"), &bytes[payload_offset(hlen)..]),
+    ];
+    let write = std::env::var_os("FORESIGHT_WRITE_FUZZ_SEED").is_some();
+    for (path, want) in seeds {
+        if write {
+            std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+            foresight_export::write_bundle_atomic(&path, want).unwrap();
+        }
+        let got = std::fs::read(&path).unwrap_or_default();
+        assert!(
+            got == want,
+            "{} is stale ({} bytes, the exporter writes {}): regenerate with \
+             FORESIGHT_WRITE_FUZZ_SEED=1 cargo test -p foresight-export --test robustness fuzz_seed",
+            path.display(),
+            got.len(),
+            want.len()
+        );
+    }
 }

@@ -1,18 +1,37 @@
 //! The K-of-P failure gate (the paper's K = 5 of the last P = 10 ticks) and the OOD score's
-//! moving average: fixed-capacity rings, no heap, no panic paths.
+//! moving average: heapless rings of fixed capacity, no heap, no panic paths.
+//!
+//! Both are `heapless::Deque`s whose capacity is the largest window a bundle may ask for; the
+//! bundle's own window (checked at load) is enforced by popping the oldest entry first.
+//! `Deque::push_back` / `pop_front` return `Result` / `Option` instead of panicking, so nothing
+//! here adds a panic path (the firmware link proof, `tests/firmware/check.sh`, checks it).
+//! `HistoryBuf` would fit a window fixed at compile time; ours is the bundle's, chosen at load.
+
+use heapless::Deque;
 
 /// Largest gate window P a bundle may ask for.
 pub const GATE_CAPACITY: usize = 64;
 /// Largest OOD smoothing window a bundle may ask for.
 pub const SMOOTHING_CAPACITY: usize = 16;
 
-/// The last `window` (P) failure-tick flags as a bit ring; `gated()` iff at least `count` (K)
-/// of them are set. Push and count are O(1) (a shift and a popcount).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+/// `n` clamped to `1..=max`.
+const fn clamp_window(n: usize, max: usize) -> usize {
+    if n == 0 {
+        1
+    } else if n > max {
+        max
+    } else {
+        n
+    }
+}
+
+/// The last `window` (P) failure-tick flags; `gated()` iff at least `count` (K) of them are set.
+/// Push and count are O(1): the ring keeps the number of set flags it holds.
+#[derive(Clone, Debug)]
 pub struct Gate {
-    bits: u64,
-    window: u32,
+    flags: Deque<bool, GATE_CAPACITY>,
+    failures: u32,
+    window: usize,
     count: u32,
 }
 
@@ -20,94 +39,66 @@ impl Gate {
     /// A gate of `count` of the last `window` ticks; `window` is clamped to `1..=64` and `count`
     /// to `1..=window` (the loader rejects bundles outside these).
     pub const fn new(count: usize, window: usize) -> Self {
-        let w = if window == 0 {
-            1
-        } else if window > GATE_CAPACITY {
-            GATE_CAPACITY
-        } else {
-            window
-        };
-        let c = if count == 0 {
-            1
-        } else if count > w {
-            w
-        } else {
-            count
-        };
-        Self { bits: 0, window: w as u32, count: c as u32 }
-    }
-
-    fn mask(&self) -> u64 {
-        if self.window >= 64 { u64::MAX } else { (1u64 << self.window) - 1 }
+        let w = clamp_window(window, GATE_CAPACITY);
+        Self { flags: Deque::new(), failures: 0, window: w, count: clamp_window(count, w) as u32 }
     }
 
     /// Records one tick's flag (the oldest of the window falls out).
     pub fn push(&mut self, failure_tick: bool) {
-        self.bits = ((self.bits << 1) | failure_tick as u64) & self.mask();
+        if self.flags.len() >= self.window
+            && let Some(oldest) = self.flags.pop_front()
+        {
+            self.failures = self.failures.wrapping_sub(u32::from(oldest));
+        }
+        if self.flags.push_back(failure_tick).is_ok() {
+            self.failures = self.failures.wrapping_add(u32::from(failure_tick));
+        }
     }
 
     /// Failure ticks among the last P.
     pub fn failures(&self) -> u32 {
-        self.bits.count_ones()
+        self.failures
     }
 
     /// Whether at least K of the last P ticks were failure ticks.
     pub fn gated(&self) -> bool {
-        self.failures() >= self.count
+        self.failures >= self.count
     }
 
     /// Forgets every flag (new episode).
     pub fn reset(&mut self) {
-        self.bits = 0;
+        self.flags.clear();
+        self.failures = 0;
     }
 }
 
 /// The last `window` raw OOD sums (one per scored tick). O(1) push, O(window) sum.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[derive(Clone, Debug)]
 pub struct Smoothing {
-    ring: [u64; SMOOTHING_CAPACITY],
-    next: usize,
-    len: usize,
+    sums: Deque<u64, SMOOTHING_CAPACITY>,
     window: usize,
 }
 
 impl Smoothing {
     /// A moving window of `window` ticks, clamped to `1..=16`.
     pub const fn new(window: usize) -> Self {
-        let w = if window == 0 {
-            1
-        } else if window > SMOOTHING_CAPACITY {
-            SMOOTHING_CAPACITY
-        } else {
-            window
-        };
-        Self { ring: [0; SMOOTHING_CAPACITY], next: 0, len: 0, window: w }
+        Self { sums: Deque::new(), window: clamp_window(window, SMOOTHING_CAPACITY) }
     }
 
     /// Adds one tick's raw sum and returns `(sum over the window, ticks in the window)`; fewer
     /// than `window` ticks right after a reset.
     pub fn push(&mut self, raw: u64) -> (u64, usize) {
-        if let Some(slot) = self.ring.get_mut(self.next) {
-            *slot = raw;
+        if self.sums.len() >= self.window {
+            let _ = self.sums.pop_front();
         }
-        self.next += 1;
-        if self.next >= self.window {
-            self.next = 0;
-        }
-        self.len = (self.len + 1).min(self.window);
-        (self.sum(), self.len)
-    }
-
-    fn sum(&self) -> u64 {
-        // The valid entries are the first `len` slots until the ring wraps, then all `window`.
-        self.ring.iter().take(self.len).fold(0u64, |s, &v| s.saturating_add(v))
+        let _ = self.sums.push_back(raw);
+        let sum = self.sums.iter().fold(0u64, |s, &v| s.saturating_add(v));
+        (sum, self.sums.len())
     }
 
     /// Forgets every tick (new episode).
     pub fn reset(&mut self) {
-        self.next = 0;
-        self.len = 0;
+        self.sums.clear();
     }
 }
 

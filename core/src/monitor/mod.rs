@@ -220,7 +220,10 @@ pub struct Monitor<'a, 's> {
     pub(crate) sh: Shape,
     pub(crate) key: [u32; 2],
     pub(crate) s: Scratch<'s>,
-    /// Next history slot to write, and how many pairs the history holds.
+    /// Next history slot to write, and how many pairs the history holds. The history is a ring
+    /// of `max(H, W - C)` slots in the caller's scratch (`Scratch::hist_e`, `hist_a`), indexed
+    /// here rather than a `heapless` ring: heapless owns its storage with a capacity fixed at
+    /// compile time, and this capacity and its rows' width come from the bundle at load.
     pub(crate) hist_next: usize,
     pub(crate) hist_len: usize,
     /// Index of the next accepted sample (the PRNG's tick counter).
@@ -397,6 +400,7 @@ impl<'a, 's> Monitor<'a, 's> {
                 Phase::Idle => return None,
                 Phase::Ready(v) => {
                     self.phase = Phase::Idle;
+                    verdict::log(&v);
                     return Some(v);
                 }
                 _ if budget == 0 => return None,

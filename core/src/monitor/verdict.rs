@@ -38,6 +38,20 @@ pub enum Untrusted {
     Action(u16),
 }
 
+/// With the `defmt` feature, logs a verdict as it leaves the monitor: its reason at `warn` when it
+/// asks for help, at `debug` otherwise (once per tick). Without the feature, nothing.
+#[inline(always)]
+pub(crate) fn log(v: &Verdict) {
+    #[cfg(feature = "defmt")]
+    if v.ask_for_help {
+        defmt::warn!("foresight: tick {=u64} asks for help: {}", v.tick, v.reason);
+    } else {
+        defmt::debug!("foresight: tick {=u64}: {}", v.tick, v.reason);
+    }
+    #[cfg(not(feature = "defmt"))]
+    let _ = v;
+}
+
 /// The verdict of one tick. The scores are computed exactly in fixed point (`ood_sum`,
 /// `failure_votes`); the `f32` scores are one fixed sequence of IEEE operations on them (the same
 /// bits on every target), and the decisions are `ood_score > alpha`, `failure_score >= beta`.
