@@ -33,9 +33,12 @@ impl Default for ExpertParams {
     }
 }
 
+/// `v` scaled down to length `max` if it is longer (the same bits as the plain-array form:
+/// nalgebra's norm sums the squares in order, and `* max / n` rounds as `x * max / n`).
 fn clamp_norm(v: [f32; 3], max: f32) -> [f32; 3] {
-    let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-    if n > max && n > 0.0 { v.map(|x| x * max / n) } else { v }
+    let v = nalgebra::Vector3::from(v);
+    let n = v.norm();
+    if n > max && n > 0.0 { (v * max / n).into() } else { v.into() }
 }
 
 /// The expert's action for a view, with an offset `aim` added to the hole position it aims at

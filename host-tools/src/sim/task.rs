@@ -125,7 +125,7 @@ pub struct State {
 }
 
 fn norm2(v: [f32; 2]) -> f32 {
-    (v[0] * v[0] + v[1] * v[1]).sqrt()
+    nalgebra::Vector2::from(v).norm()
 }
 
 impl State {
