@@ -1,5 +1,6 @@
 //! Workstation side of Foresight: data, the built-in task, training, metrics and the CLI.
 
+pub mod baselines;
 pub mod cli;
 pub mod data;
 pub mod labels;

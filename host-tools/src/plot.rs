@@ -1,5 +1,5 @@
-//! PNG plots: one episode's scores and alarms against the supervisor's labels, and per-round
-//! system metrics.
+//! PNG plots: one episode's scores and alarms against the supervisor's labels, per-round
+//! system metrics, training curves, and bars per method.
 //!
 //! Rendering uses plotters' bitmap backend with a font compiled into the binary (DejaVu Sans,
 //! `assets/`), so plotting needs no system font library and gives the same picture everywhere.
@@ -169,9 +169,23 @@ pub struct RoundSeries {
 
 /// Writes a line chart of a per-round metric (success rate, Normalized ROHE) for several methods.
 pub fn plot_rounds(path: &Path, title: &str, y_label: &str, series: &[RoundSeries]) -> Result<()> {
+    plot_lines(path, title, "round", y_label, series)
+}
+
+/// Writes a line chart of several series over an integer axis (rounds, epochs), each point
+/// marked; the y axis starts at 0 (or at the lowest value when it is negative).
+pub fn plot_lines(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[RoundSeries],
+) -> Result<()> {
     register_font();
     let rounds = series.iter().flat_map(|s| s.points.iter().map(|p| p.0)).max().unwrap_or(1).max(1);
-    let top = series.iter().flat_map(|s| s.points.iter().map(|p| p.1)).fold(0.0f32, f32::max).max(1e-3);
+    let values = || series.iter().flat_map(|s| s.points.iter().map(|p| p.1)).filter(|v| v.is_finite());
+    let top = values().fold(0.0f32, f32::max).max(1e-3);
+    let bottom = values().fold(0.0f32, f32::min);
     let root = BitMapBackend::new(path, (800, 500)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let mut chart = ChartBuilder::on(&root)
@@ -179,9 +193,9 @@ pub fn plot_rounds(path: &Path, title: &str, y_label: &str, series: &[RoundSerie
         .caption(title, ("sans-serif", 20))
         .x_label_area_size(36)
         .y_label_area_size(56)
-        .build_cartesian_2d(0..rounds, 0f32..top * 1.1)
+        .build_cartesian_2d(0..rounds, bottom * 1.1..top * 1.1)
         .map_err(err)?;
-    chart.configure_mesh().x_desc("round").y_desc(y_label).x_labels(rounds + 1).draw().map_err(err)?;
+    chart.configure_mesh().x_desc(x_label).y_desc(y_label).x_labels(rounds + 1).draw().map_err(err)?;
     for (i, s) in series.iter().enumerate() {
         let colour = Palette99::pick(i).to_rgba();
         chart
@@ -199,6 +213,114 @@ pub fn plot_rounds(path: &Path, title: &str, y_label: &str, series: &[RoundSerie
         .map_err(err)?;
     root.present().with_context(|| format!("writing {}", path.display()))?;
     Ok(())
+}
+
+/// Writes a horizontal bar chart: one bar per label (a missing value draws no bar).
+pub fn plot_bars(path: &Path, title: &str, x_label: &str, bars: &[(String, Option<f32>)]) -> Result<()> {
+    register_font();
+    let top = bars.iter().filter_map(|b| b.1).fold(0.0f32, f32::max).max(1e-3);
+    let n = bars.len().max(1);
+    let root = BitMapBackend::new(path, (900, 60 + 34 * n as u32)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let mut chart = ChartBuilder::on(&root)
+        .margin(12)
+        .caption(title, ("sans-serif", 20))
+        .x_label_area_size(36)
+        .y_label_area_size(280)
+        .build_cartesian_2d(0f32..top * 1.15, (0..n).into_segmented())
+        .map_err(err)?;
+    let names: Vec<String> = bars.iter().map(|b| b.0.clone()).collect();
+    chart
+        .configure_mesh()
+        .x_desc(x_label)
+        .y_labels(n)
+        .y_label_formatter(&|v| match v {
+            SegmentValue::CenterOf(i) => names.get(*i).cloned().unwrap_or_default(),
+            _ => String::new(),
+        })
+        .draw()
+        .map_err(err)?;
+    chart
+        .draw_series(bars.iter().enumerate().filter_map(|(i, (_, v))| {
+            let v = (*v)?;
+            let colour = Palette99::pick(i).to_rgba();
+            let mut bar = Rectangle::new(
+                [(0.0, SegmentValue::Exact(i)), (v, SegmentValue::Exact(i + 1))],
+                colour.filled(),
+            );
+            bar.set_margin(4, 4, 0, 0);
+            Some(bar)
+        }))
+        .map_err(err)?;
+    root.present().with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+/// The training curves of a [`crate::train::TrainReport`] into `dir`: the world model's
+/// imagination and reconstruction errors and its policy NLL per epoch, and the classifier's
+/// accuracies per epoch. Returns the files written.
+pub fn plot_training(dir: &Path, report: &crate::train::TrainReport) -> Result<Vec<std::path::PathBuf>> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let series = |name: &str, points: Vec<(usize, f32)>| RoundSeries { method: name.into(), points };
+    let w = &report.world_model;
+    let val = |f: fn(&crate::train::WorldLosses) -> f64| -> Vec<(usize, f32)> {
+        w.iter().filter_map(|e| e.val.as_ref().map(|v| (e.epoch + 1, f(v) as f32))).collect()
+    };
+    let mut out = Vec::new();
+    if !w.is_empty() {
+        let path = dir.join("world_model_errors.png");
+        plot_lines(
+            &path,
+            "world model: latent prediction errors",
+            "epoch",
+            "mean squared error",
+            &[
+                series(
+                    "train mse (posterior z)",
+                    w.iter().map(|e| (e.epoch + 1, e.train.dynamics_mse as f32)).collect(),
+                ),
+                series("val mse (posterior z)", val(|v| v.dynamics_mse)),
+                series("val prior-rollout mse (imagination)", val(|v| v.prior_rollout_mse)),
+            ],
+        )?;
+        out.push(path);
+        let path = dir.join("world_model_policy_nll.png");
+        plot_lines(
+            &path,
+            "world model: policy NLL",
+            "epoch",
+            "negative log-likelihood",
+            &[
+                series("train", w.iter().map(|e| (e.epoch + 1, e.train.policy_nll as f32)).collect()),
+                series("val", val(|v| v.policy_nll)),
+            ],
+        )?;
+        out.push(path);
+    }
+    let c = &report.classifier;
+    if !c.is_empty() {
+        let cval = |f: fn(&crate::train::ClassifierVal) -> f64| -> Vec<(usize, f32)> {
+            c.iter().filter_map(|e| e.val.as_ref().map(|v| (e.epoch + 1, f(v) as f32))).collect()
+        };
+        let path = dir.join("classifier_accuracy.png");
+        plot_lines(
+            &path,
+            "failure classifier",
+            "epoch",
+            "fraction",
+            &[
+                series(
+                    "train accuracy (balanced samples)",
+                    c.iter().map(|e| (e.epoch + 1, e.train.accuracy as f32)).collect(),
+                ),
+                series("val balanced accuracy", cval(|v| v.balanced_accuracy)),
+                series("val class-1 recall", cval(|v| v.recall[1])),
+                series("val class-1 IOU", cval(|v| v.pre_intervention_iou)),
+            ],
+        )?;
+        out.push(path);
+    }
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -236,6 +358,9 @@ mod tests {
         let s = RoundSeries { method: "ours".into(), points: vec![(0, 0.4), (1, 0.6), (2, 0.8)] };
         plot_rounds(&path, "success", "rate", &[s]).unwrap();
         assert_eq!(png_size(&path), (800, 500));
+        let path = dir.join("bars.png");
+        plot_bars(&path, "IOU", "IOU", &[("a".into(), Some(0.3)), ("b".into(), None)]).unwrap();
+        assert_eq!(png_size(&path), (900, 128));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

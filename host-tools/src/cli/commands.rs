@@ -6,8 +6,8 @@ use anyhow::{Context, Result, anyhow, bail};
 use foresight_export::{ExportOptions, FloatModel, OodThreshold};
 
 use super::{
-    BenchSimArgs, DemoArgs, EpisodeKind, EvalArgs, ExportArgs, GenerateArgs, MonitorArgs, RobotArg,
-    RoundsArgs, TrainArgs,
+    BenchSimArgs, CompareArgs, DemoArgs, EpisodeKind, EvalArgs, ExportArgs, GenerateArgs, MonitorArgs,
+    RobotArg, RoundsArgs, TrainArgs,
 };
 use crate::data::{Dataset, StepClass, action_mode, hdf5};
 use crate::pipeline::{self, DemoPlan};
@@ -147,14 +147,20 @@ pub fn generate(a: GenerateArgs) -> Result<()> {
     Ok(())
 }
 
-pub fn train(a: TrainArgs) -> Result<()> {
-    let mut cfg = match &a.config {
+/// The training configuration of a TOML file or a preset, with the seed overridden if given.
+fn train_config(config: Option<&Path>, preset: &str, seed: Option<u64>) -> Result<TrainConfig> {
+    let mut cfg = match config {
         Some(p) => TrainConfig::from_toml_file(p)?,
-        None => TrainConfig::preset(&a.preset)?,
+        None => TrainConfig::preset(preset)?,
     };
-    if let Some(s) = a.seed {
+    if let Some(s) = seed {
         cfg.seed = s;
     }
+    Ok(cfg)
+}
+
+pub fn train(a: TrainArgs) -> Result<()> {
+    let cfg = train_config(a.config.as_deref(), &a.preset, a.seed)?;
     let data = read_all(&a.data, a.keys.clone())?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let opts = TrainOptions {
@@ -167,7 +173,39 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let model_path = a.out.join("model.json");
     shadow::write_text(&model_path, &serde_json::to_string(&out.model)?)?;
     shadow::write_text(&a.out.join("train_report.json"), &serde_json::to_string_pretty(&out.report)?)?;
+    let plots = crate::plot::plot_training(&a.out.join("plots"), &out.report)?;
     println!("wrote {} ({} episodes, preset {})", model_path.display(), data.episodes.len(), cfg.preset);
+    println!(
+        "kept world-model epoch {}, classifier epoch {} (of {} and {} run); curves in {}",
+        out.report.world_model_best_epoch.map_or("-".into(), |e| (e + 1).to_string()),
+        out.report.classifier_best_epoch.map_or("-".into(), |e| (e + 1).to_string()),
+        out.report.world_model.len(),
+        out.report.classifier.len(),
+        plots.first().and_then(|p| p.parent()).map_or("-".into(), |p| p.display().to_string())
+    );
+    Ok(())
+}
+
+pub fn compare(a: CompareArgs) -> Result<()> {
+    let cfg = train_config(a.config.as_deref(), &a.preset, a.seed)?;
+    if !(a.rate > 0.0 && a.rate < 1.0) {
+        bail!("--rate {} is not in (0, 1)", a.rate);
+    }
+    let opts = crate::baselines::CompareOptions {
+        train_data: crate::baselines::read(&a.train, a.keys.clone())?,
+        test_data: crate::baselines::read(&a.test, a.keys.clone())?,
+        out: a.out.clone(),
+        model_dir: a.model,
+        train: cfg,
+        rate: a.rate,
+        float_episodes: a.float_episodes,
+        baseline_fit: crate::baselines::nets::Fit { epochs: a.baseline_epochs, ..Default::default() },
+        pato_samples: a.pato_samples,
+        progress: true,
+    };
+    let (text, _) = crate::baselines::run_compare(&opts)?;
+    print!("{text}");
+    println!("wrote {}/table3.{{txt,md,json}} and {}/plots/", a.out.display(), a.out.display());
     Ok(())
 }
 

@@ -42,6 +42,49 @@ pub enum Command {
     /// The deployment rounds on robosuite's NutAssemblySquare through the simulator bridge
     /// (install it with host-tools/robosuite/install.sh).
     BenchSim(BenchSimArgs),
+    /// Table III on labelled HDF5 data: the monitor (int8, float, ablations) against a plain
+    /// window classifier, ThriftyDAgger, PATO and MoMaRT, thresholds by one rule on the training
+    /// file's validation episodes; IOU and DCI on the test file.
+    Compare(CompareArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct CompareArgs {
+    /// Training file: demonstrations and supervised deployment episodes.
+    #[arg(long)]
+    pub train: PathBuf,
+    /// Held-out supervised deployment episodes (read only to score).
+    #[arg(long)]
+    pub test: PathBuf,
+    /// Output directory (model, bundle, tables, plots).
+    #[arg(long, default_value = "out/compare")]
+    pub out: PathBuf,
+    /// Observation keys, in concatenation order (default: every low-dim key, sorted).
+    #[arg(long, value_delimiter = ',')]
+    pub keys: Option<Vec<String>>,
+    /// Reuse a `foresight train --out` directory trained on the same file instead of training.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Network sizes and schedule of the monitor: controller (default), quick, paper, tiny.
+    #[arg(long, default_value = "controller")]
+    pub preset: String,
+    /// A TOML file overriding the preset.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Target false-alarm rate on nominal validation steps: every method's threshold rule.
+    #[arg(long, default_value_t = 0.05)]
+    pub rate: f64,
+    /// Run the float monitor on the first N test episodes only (it costs ~7x the int8 core).
+    #[arg(long)]
+    pub float_episodes: Option<usize>,
+    /// Epochs of each baseline network (early stopping on validation may end them sooner).
+    #[arg(long, default_value_t = 30)]
+    pub baseline_epochs: usize,
+    /// Prior samples per step of PATO's goal variance (its paper: 1024).
+    #[arg(long, default_value_t = 64)]
+    pub pato_samples: usize,
+    #[arg(long)]
+    pub seed: Option<u64>,
 }
 
 /// Which robot the built-in rounds deploy.
@@ -225,5 +268,6 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Rounds(a) => commands::rounds(a),
         Command::BenchPeers(a) => crate::peers::bench_peers(a),
         Command::BenchSim(a) => commands::bench_sim(a),
+        Command::Compare(a) => commands::compare(a),
     }
 }

@@ -4,7 +4,9 @@
 //!   any point; during stage 1 its classifier is still the initial one),
 //! - `posterior.json`: the training-only posterior,
 //! - `state.json`: configuration, stage, epochs done and the report so far,
-//! - `optimizer.bpk`: burn's Adam state (burnpack bytes) of the running stage.
+//! - `optimizer.bpk`: burn's Adam state (burnpack bytes) of the running stage,
+//! - `best.json`: the model as it stood after the running stage's best epoch so far (model
+//!   selection; written by [`save_best`], removed when a stage ends).
 //!
 //! Only the latest epoch is kept (a controller-size model is about 20 MB of JSON). Files are
 //! written to a temporary name and renamed, so an interrupted write leaves the previous epoch's
@@ -25,6 +27,7 @@ pub const MODEL_FILE: &str = "model.json";
 pub const POSTERIOR_FILE: &str = "posterior.json";
 pub const STATE_FILE: &str = "state.json";
 pub const OPTIMIZER_FILE: &str = "optimizer.bpk";
+pub const BEST_FILE: &str = "best.json";
 
 /// Which stage the checkpoint is in. The epochs done are the report's rows of that stage.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -49,6 +52,20 @@ pub struct Checkpoint {
     pub posterior: ResidualMlpWeights,
     /// The optimizer state of `state.stage` (absent when that stage has not run an epoch).
     pub optimizer: Option<Vec<u8>>,
+    /// The model after the running stage's best epoch so far (absent before its first epoch).
+    pub best: Option<FloatModel>,
+}
+
+/// Writes the running stage's best model so far into `dir` (before [`save`] writes the state
+/// that refers to it).
+pub fn save_best(dir: &Path, model: &FloatModel) -> Result<()> {
+    fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    write_atomic(dir, BEST_FILE, &serde_json::to_vec(model)?)
+}
+
+/// Removes the best model of a finished stage.
+pub fn clear_best(dir: &Path) {
+    let _ = fs::remove_file(dir.join(BEST_FILE));
 }
 
 fn write_atomic(dir: &Path, name: &str, bytes: &[u8]) -> Result<()> {
@@ -96,7 +113,8 @@ pub fn load(dir: &Path) -> Result<Option<Checkpoint>> {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
         Err(e) => return Err(e).context("reading the optimizer state"),
     };
-    Ok(Some(Checkpoint { state, model, posterior, optimizer }))
+    let best = if dir.join(BEST_FILE).exists() { Some(read_json(&dir.join(BEST_FILE))?) } else { None };
+    Ok(Some(Checkpoint { state, model, posterior, optimizer, best }))
 }
 
 /// The float model of a checkpoint directory (validated with [`FloatModel::check`]).

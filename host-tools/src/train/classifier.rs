@@ -12,11 +12,19 @@
 //! that class uniformly, which is exactly that distribution; when there are no intervention
 //! samples (`n_int = 0`, where the SPEC weights are undefined) the same rule balances the
 //! classes that are present.
+//!
+//! Model selection: the stage keeps the epoch with the best validation score
+//! (`ClassifierSchedule::select`, by default balanced accuracy over the held-out episodes'
+//! windows) and stops after `patience` epochs without a better one: with few failure windows the
+//! classifier overfits them within a few epochs (its class-1 validation recall falls while its
+//! training accuracy rises). Regularisers: Adam weight decay and Gaussian noise on the training
+//! windows' latents.
 
 use std::time::Instant;
 
 use anyhow::{Result, bail};
 use burn::module::Module;
+use burn::optim::decay::WeightDecayConfig;
 use burn::optim::grad_clipping::GradientClippingConfig;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::activation::log_softmax;
@@ -26,11 +34,11 @@ use foresight_export::float_model::Classifier;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-use super::config::TrainConfig;
+use super::config::{ClassifierSelect, TrainConfig};
 use super::losses::cross_entropy;
 use super::nets::ClassifierNet;
 use super::samples::{Split, evenly_spaced};
-use super::{Progress, StageHooks, encode_latents, stage_rng};
+use super::{Progress, Selection, StageHooks, encode_latents, normals, stage_rng};
 use crate::data::Dataset;
 
 /// Training-set loss of one epoch.
@@ -55,6 +63,21 @@ pub struct ClassifierVal {
     pub balanced_accuracy: f64,
     /// Validation windows per class.
     pub counts: [usize; 3],
+    /// IOU of the windows predicted class 1 with the windows labelled class 1 (0 when both are
+    /// empty).
+    #[serde(default)]
+    pub pre_intervention_iou: f64,
+}
+
+/// The selection score of one epoch (lower is better; `None`: keep the latest epoch).
+pub fn selection_score(row: &ClassifierEpoch, select: ClassifierSelect) -> Option<f64> {
+    let v = row.val.as_ref()?;
+    match select {
+        ClassifierSelect::Last => None,
+        ClassifierSelect::BalancedAccuracy => Some(-v.balanced_accuracy),
+        ClassifierSelect::PreInterventionRecall => Some(-v.recall[1]),
+        ClassifierSelect::PreInterventionIou => Some(-v.pre_intervention_iou),
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -72,6 +95,10 @@ pub struct ClassifierOutput {
     /// Training windows per class (normal, pre-intervention, intervention).
     pub train_counts: [usize; 3],
     pub epochs: Vec<ClassifierEpoch>,
+    /// The epoch whose weights `classifier` holds.
+    pub best_epoch: Option<usize>,
+    /// The stage stopped before its last epoch (patience ran out).
+    pub stopped_early: bool,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -120,6 +147,26 @@ fn batch(
     )
 }
 
+/// Gaussian noise on the latent part of `[n, w, e + a]` windows (the actions stay as recorded).
+fn latent_noise(
+    rng: &mut impl Rng,
+    n: usize,
+    w: usize,
+    e: usize,
+    a: usize,
+    std: f64,
+    device: &Device,
+) -> Tensor<3> {
+    let draws = normals(rng, n * w * e);
+    let mut x = vec![0.0f32; n * w * (e + a)];
+    for (row, d) in x.chunks_exact_mut(e + a).zip(draws.chunks_exact(e)) {
+        for (v, z) in row[..e].iter_mut().zip(d) {
+            *v = std as f32 * z;
+        }
+    }
+    Tensor::from_data(TensorData::new(x, [n, w, e + a]), device)
+}
+
 /// Argmax per row of `[N, 3]` logits.
 fn argmax3(logits: &[f32]) -> Vec<usize> {
     logits.chunks_exact(3).map(|r| (0..3).fold(0, |best, c| if r[c] > r[best] { c } else { best })).collect()
@@ -142,6 +189,7 @@ fn validate(
     let mut ce_sum = [0.0f64; 3];
     let mut hits = [0usize; 3];
     let mut counts = [0usize; 3];
+    let (mut both1, mut either1) = (0usize, 0usize);
     for chunk in val.chunks(bs) {
         let (x, y) = batch(data, latents, chunk, w, e, &device);
         let logits = net.forward(x);
@@ -152,6 +200,8 @@ fn validate(
             ce_sum[s.class] += f64::from(ce);
             counts[s.class] += 1;
             hits[s.class] += usize::from(p == s.class);
+            both1 += usize::from(p == 1 && s.class == 1);
+            either1 += usize::from(p == 1 || s.class == 1);
         }
     }
     let present: Vec<usize> = (0..3).filter(|&c| counts[c] > 0).collect();
@@ -163,6 +213,7 @@ fn validate(
         recall,
         balanced_accuracy: present.iter().map(|&c| recall[c]).sum::<f64>() / present.len() as f64,
         counts,
+        pre_intervention_iou: if either1 > 0 { both1 as f64 / either1 as f64 } else { 0.0 },
     })
 }
 
@@ -196,8 +247,10 @@ pub fn train_classifier(
 
     let device = Device::flex().autodiff();
     let mut net = ClassifierNet::from_float(&device, &model.classifier);
-    let mut optim =
-        AdamConfig::new().with_grad_clipping(s.grad_clip_norm.map(GradientClippingConfig::Norm)).init();
+    let mut optim = AdamConfig::new()
+        .with_grad_clipping(s.grad_clip_norm.map(GradientClippingConfig::Norm))
+        .with_weight_decay((s.weight_decay > 0.0).then(|| WeightDecayConfig::new(s.weight_decay as f32)))
+        .init();
     if let Some(state) = hooks.optimizer_state.take() {
         optim = optim
             .from_bytes(Bytes::from_bytes_vec(state))
@@ -206,7 +259,20 @@ pub fn train_classifier(
     let per_epoch = s.samples_per_epoch.unwrap_or(train.len()).div_ceil(s.batch_size).max(1);
 
     let mut epochs = Vec::new();
+    let mut selection = Selection::new(
+        hooks.best.take().map(|b| super::BestEpoch {
+            epoch: b.epoch,
+            score: b.score,
+            weights: b.weights.classifier,
+        }),
+        s.patience,
+    );
+    let mut stopped_early = false;
     for epoch in hooks.first_epoch..s.epochs {
+        if selection.stop_before(epoch) {
+            stopped_early = true;
+            break;
+        }
         if hooks.epoch_budget == Some(0) {
             break;
         }
@@ -222,7 +288,18 @@ pub fn train_classifier(
                     class[rng.random_range(0..class.len())]
                 })
                 .collect();
-            let (x, y) = batch(data, &latents, &picked, w, e, &device);
+            let (mut x, y) = batch(data, &latents, &picked, w, e, &device);
+            if s.latent_noise_std > 0.0 {
+                x = x + latent_noise(
+                    &mut rng,
+                    picked.len(),
+                    w,
+                    e,
+                    data.action_dim,
+                    s.latent_noise_std,
+                    &device,
+                );
+            }
             let logits = net.forward(x);
             let pred = argmax3(&logits.to_data().try_to_vec::<f32>().expect("f32"));
             acc += pred.iter().zip(&picked).filter(|(p, smp)| **p == smp.class).count() as f64
@@ -258,13 +335,39 @@ pub fn train_classifier(
             None => format!("train ce {:.4} | {:.1}s", train_l.cross_entropy, row.seconds),
         });
         epochs.push(row.clone());
+        let current = net.to_float(w);
+        let score = selection_score(&row, s.select);
+        let best = selection.offer(epoch, score, || current.clone());
+        if hooks.progress {
+            eprintln!(
+                "classifier epoch {}/{}: train ce {:.4} acc {:.3}, val {}{}, {:.1} s",
+                epoch + 1,
+                s.epochs,
+                train_l.cross_entropy,
+                train_l.accuracy,
+                v.map_or("-".into(), |v| format!(
+                    "ce {:.4} balanced acc {:.3} recall {:.2}/{:.2}/{:.2} class-1 iou {:.3}",
+                    v.cross_entropy,
+                    v.balanced_accuracy,
+                    v.recall[0],
+                    v.recall[1],
+                    v.recall[2],
+                    v.pre_intervention_iou
+                )),
+                if best && score.is_some() { " (best)" } else { "" },
+                row.seconds
+            );
+        }
         if let Some(save) = hooks.on_epoch.as_mut() {
             save(super::EpochState::Classifier {
                 row,
-                classifier: &net.to_float(w),
+                classifier: &current,
                 optimizer: optim.into_bytes().map_err(|e| anyhow::anyhow!("{e:?}"))?.to_vec(),
+                best,
             })?;
         }
     }
-    Ok(ClassifierOutput { classifier: net.to_float(w), train_counts, epochs })
+    let best_epoch = selection.best.as_ref().map(|b| b.epoch);
+    let classifier = selection.best.map_or_else(|| net.to_float(w), |b| b.weights);
+    Ok(ClassifierOutput { classifier, train_counts, epochs, best_epoch, stopped_early })
 }

@@ -132,6 +132,58 @@ pub struct WorldModelSchedule {
     pub max_batches_per_epoch: Option<usize>,
     /// Validation windows evaluated per epoch (at most; evenly spaced over the validation set).
     pub max_val_windows: usize,
+    /// Which epoch the stage keeps (see [`WorldSelect`]).
+    #[serde(default)]
+    pub select: WorldSelect,
+    /// Stop after this many epochs without a better selection score (None: run every epoch).
+    #[serde(default)]
+    pub patience: Option<usize>,
+    /// Adam's L2 weight decay (0: none).
+    #[serde(default)]
+    pub weight_decay: f64,
+    /// Standard deviation of Gaussian noise added to the normalised observations of training
+    /// batches (0: none): a regulariser that also makes the dynamics see slightly perturbed
+    /// latents, as they do in imagination.
+    #[serde(default)]
+    pub obs_noise_std: f64,
+    /// Weight of the policy NLL in the total loss (the dynamics MSE has weight 1): the NLL of a
+    /// 7-D GMM is a few units and falls for many epochs, while the MSE is a few hundredths, so at
+    /// weight 1 the policy drives the shared encoder and the dynamics are an afterthought.
+    #[serde(default = "one")]
+    pub policy_weight: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// Which world-model epoch to keep.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WorldSelect {
+    /// The last epoch run.
+    Last,
+    /// The lowest validation `prior_rollout_mse`: the imagination error of rollouts whose z come
+    /// from the prior, as in the monitor.
+    #[default]
+    PriorRolloutMse,
+    /// The lowest validation total loss.
+    Total,
+}
+
+/// Which classifier epoch to keep.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ClassifierSelect {
+    /// The last epoch run.
+    Last,
+    /// The highest validation balanced accuracy (mean per-class recall).
+    #[default]
+    BalancedAccuracy,
+    /// The highest validation recall of class 1 (pre-intervention).
+    PreInterventionRecall,
+    /// The highest validation IOU of the class-1 predictions with the class-1 windows.
+    PreInterventionIou,
 }
 
 /// Schedule of the classifier stage.
@@ -146,6 +198,20 @@ pub struct ClassifierSchedule {
     pub samples_per_epoch: Option<usize>,
     pub grad_clip_norm: Option<f32>,
     pub max_val_windows: usize,
+    /// Which epoch the stage keeps (see [`ClassifierSelect`]).
+    #[serde(default)]
+    pub select: ClassifierSelect,
+    /// Stop after this many epochs without a better selection score (None: run every epoch).
+    #[serde(default)]
+    pub patience: Option<usize>,
+    /// Adam's L2 weight decay (0: none).
+    #[serde(default)]
+    pub weight_decay: f64,
+    /// Standard deviation of Gaussian noise added to the training windows' latents (0: none).
+    /// In the monitor the classifier reads imagined latents, which stray from real ones: noise
+    /// keeps it from keying on details of the real latents that imagination does not reproduce.
+    #[serde(default)]
+    pub latent_noise_std: f64,
 }
 
 /// Per-step weights of the policy's behaviour-cloning loss by who acted and how the step is
@@ -234,6 +300,11 @@ impl TrainConfig {
                 grad_clip_norm: Some(10.0),
                 max_batches_per_epoch: Some(100),
                 max_val_windows: 512,
+                select: WorldSelect::PriorRolloutMse,
+                patience: Some(3),
+                weight_decay: 0.0,
+                obs_noise_std: 0.0,
+                policy_weight: 1.0,
             },
             classifier: ClassifierSchedule {
                 epochs: 6,
@@ -242,6 +313,10 @@ impl TrainConfig {
                 samples_per_epoch: Some(8192),
                 grad_clip_norm: Some(10.0),
                 max_val_windows: 2048,
+                select: ClassifierSelect::BalancedAccuracy,
+                patience: Some(3),
+                weight_decay: 0.0,
+                latent_noise_std: 0.0,
             },
             policy: super::policy_stage::PolicySchedule::default(),
             sample_weights: SampleWeights::default(),
@@ -371,6 +446,14 @@ impl TrainConfig {
         }
         if !(0.0..1.0).contains(&self.val_fraction) {
             bail!("val_fraction must be in [0, 1)");
+        }
+        let c = &self.classifier;
+        let nonneg = [w.kl_weight, w.latent_anchor_weight, w.policy_weight, w.weight_decay, w.obs_noise_std];
+        if !nonneg.iter().chain(&[c.weight_decay, c.latent_noise_std]).all(|v| v.is_finite() && *v >= 0.0) {
+            bail!("loss weights, weight decays and noise levels must be finite and >= 0");
+        }
+        if w.patience == Some(0) || c.patience == Some(0) {
+            bail!("patience must be at least 1 epoch (or absent)");
         }
         if !(w.kl_weight >= 0.0 && w.latent_anchor_weight >= 0.0) {
             bail!("loss weights must be >= 0");

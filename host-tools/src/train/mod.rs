@@ -35,7 +35,7 @@ pub mod classifier;
 pub mod config;
 pub mod float_forward;
 mod init;
-mod losses;
+pub(crate) mod losses;
 pub mod nets;
 pub mod policy_stage;
 pub mod samples;
@@ -55,7 +55,10 @@ use serde::{Deserialize, Serialize};
 
 pub use checkpoint::{Checkpoint, CheckpointState, Stage};
 pub use classifier::{ClassifierEpoch, ClassifierLosses, ClassifierOutput, ClassifierVal, train_classifier};
-pub use config::{ClassifierSchedule, NetworkSizes, PRESETS, SampleWeights, TrainConfig, WorldModelSchedule};
+pub use config::{
+    ClassifierSchedule, ClassifierSelect, NetworkSizes, PRESETS, SampleWeights, TrainConfig,
+    WorldModelSchedule, WorldSelect,
+};
 pub use init::random_model;
 pub use nets::ResidualMlpWeights;
 pub use samples::{Split, obs_normalization, split_episodes};
@@ -96,6 +99,11 @@ pub struct TrainReport {
     pub classifier: Vec<ClassifierEpoch>,
     /// Classifier training windows per class (normal, pre-intervention, intervention).
     pub classifier_train_counts: [usize; 3],
+    /// The epochs each stage kept (model selection; `None` when the stage ran no epoch).
+    #[serde(default)]
+    pub world_model_best_epoch: Option<usize>,
+    #[serde(default)]
+    pub classifier_best_epoch: Option<usize>,
     /// Statistics of the trained encoder's latents over the training frames.
     pub latents: Option<LatentStats>,
 }
@@ -126,12 +134,77 @@ pub enum EpochState<'a> {
         model: &'a FloatModel,
         posterior: &'a ResidualMlpWeights,
         optimizer: Vec<u8>,
+        /// This epoch is the stage's best so far by its selection score.
+        best: bool,
     },
     Classifier {
         row: ClassifierEpoch,
         classifier: &'a foresight_export::float_model::Classifier,
         optimizer: Vec<u8>,
+        best: bool,
     },
+}
+
+/// The best epoch of a stage so far: its index, its selection score (lower is better) and its
+/// weights (a whole model for the world model, the classifier for stage 2).
+#[derive(Clone, Debug)]
+pub struct BestEpoch<T> {
+    pub epoch: usize,
+    pub score: f64,
+    pub weights: T,
+}
+
+/// Model selection and early stopping of one stage: keeps the epoch with the lowest score and
+/// says when `patience` epochs have passed without a better one. An epoch without a score (no
+/// validation data, or selection of the last epoch) always replaces the best, so the stage then
+/// keeps its last epoch.
+pub(crate) struct Selection<T> {
+    pub best: Option<BestEpoch<T>>,
+    patience: Option<usize>,
+}
+
+impl<T> Selection<T> {
+    pub fn new(best: Option<BestEpoch<T>>, patience: Option<usize>) -> Self {
+        Self { best, patience }
+    }
+
+    /// Offers epoch `epoch` with `score`; returns whether it became the best (then `weights`
+    /// was called).
+    pub fn offer(&mut self, epoch: usize, score: Option<f64>, weights: impl FnOnce() -> T) -> bool {
+        let better = match (score, &self.best) {
+            (None, _) | (_, None) => true,
+            // A NaN best (an epoch without a score) is replaced by any scored epoch.
+            (Some(s), Some(b)) => !(b.score <= s),
+        };
+        if better {
+            self.best = Some(BestEpoch { epoch, score: score.unwrap_or(f64::NAN), weights: weights() });
+        }
+        better
+    }
+
+    /// Whether the stage stops before running epoch `next`.
+    pub fn stop_before(&self, next: usize) -> bool {
+        match (self.patience, &self.best) {
+            (Some(p), Some(b)) if b.score.is_finite() => next >= b.epoch + 1 + p,
+            _ => false,
+        }
+    }
+}
+
+/// The best of earlier epochs' scores (their rows, read back from a checkpoint) with the weights
+/// the checkpoint kept for it.
+pub(crate) fn best_of_rows<T>(scores: &[Option<f64>], weights: Option<T>) -> Option<BestEpoch<T>> {
+    let weights = weights?;
+    let mut best: Option<(usize, f64)> = None;
+    for (epoch, s) in scores.iter().enumerate() {
+        match (s, best) {
+            (None, _) => best = Some((epoch, f64::NAN)),
+            (Some(s), None) => best = Some((epoch, *s)),
+            (Some(s), Some((_, b))) if !(b <= *s) => best = Some((epoch, *s)),
+            _ => {}
+        }
+    }
+    best.map(|(epoch, score)| BestEpoch { epoch, score, weights })
 }
 
 /// How a stage starts and what it calls after each epoch.
@@ -144,12 +217,22 @@ pub struct StageHooks<'a> {
     pub on_epoch: Option<Box<dyn FnMut(EpochState<'_>) -> Result<()> + 'a>>,
     /// Epochs this call may still run (None: no limit); decremented by the stage.
     pub epoch_budget: Option<usize>,
+    /// The best of the epochs before `first_epoch` (when resuming), with its weights as a whole
+    /// model (the classifier stage reads only its classifier).
+    pub best: Option<BestEpoch<FloatModel>>,
 }
 
 impl StageHooks<'_> {
     /// From epoch 0 with a fresh optimizer and no checkpoints.
     pub fn fresh(progress: bool) -> Self {
-        Self { progress, first_epoch: 0, optimizer_state: None, on_epoch: None, epoch_budget: None }
+        Self {
+            progress,
+            first_epoch: 0,
+            optimizer_state: None,
+            on_epoch: None,
+            epoch_budget: None,
+            best: None,
+        }
     }
 }
 
@@ -186,7 +269,7 @@ pub fn train_with(data: &Dataset, cfg: &TrainConfig, opts: &TrainOptions) -> Res
         (Some(dir), true) => checkpoint::load(dir)?,
         _ => None,
     };
-    let (mut state, mut model, mut posterior, mut optimizer) = match resumed {
+    let (mut state, mut model, mut posterior, mut optimizer, mut best) = match resumed {
         Some(c) => {
             if c.state.config != *cfg {
                 bail!("the checkpoint was made with a different training configuration; not resuming");
@@ -194,7 +277,7 @@ pub fn train_with(data: &Dataset, cfg: &TrainConfig, opts: &TrainOptions) -> Res
             if c.model.obs_keys != data.obs_keys || c.model.action_dim != data.action_dim {
                 bail!("the checkpoint's observation keys or action width differ from the dataset's");
             }
-            (c.state, c.model, c.posterior, c.optimizer)
+            (c.state, c.model, c.posterior, c.optimizer, c.best)
         }
         None => {
             let mut rng = stage_rng(cfg.seed, 0, 0);
@@ -217,6 +300,7 @@ pub fn train_with(data: &Dataset, cfg: &TrainConfig, opts: &TrainOptions) -> Res
                 model,
                 posterior,
                 None,
+                None,
             )
         }
     };
@@ -227,18 +311,30 @@ pub fn train_with(data: &Dataset, cfg: &TrainConfig, opts: &TrainOptions) -> Res
     if state.stage == Stage::WorldModel {
         let first_world = state.report.world_model.len();
         let out = {
+            let scores: Vec<Option<f64>> = state
+                .report
+                .world_model
+                .iter()
+                .map(|r| world_model::selection_score(r, cfg.world_model.select))
+                .collect();
             let mut hooks = StageHooks {
                 progress: opts.progress,
                 first_epoch: first_world,
                 optimizer_state: optimizer.take(),
                 on_epoch: None,
                 epoch_budget: budget,
+                best: best_of_rows(&scores, best.take()),
             };
             let shadow = &mut state;
             if let Some(dir) = &dir {
                 hooks.on_epoch = Some(Box::new(move |e: EpochState<'_>| {
-                    let EpochState::World { row, model, posterior, optimizer } = e else { unreachable!() };
+                    let EpochState::World { row, model, posterior, optimizer, best } = e else {
+                        unreachable!()
+                    };
                     shadow.report.world_model.push(row);
+                    if best {
+                        checkpoint::save_best(dir, model)?;
+                    }
                     checkpoint::save(dir, shadow, model, posterior, Some(&optimizer))
                 }));
             }
@@ -246,17 +342,19 @@ pub fn train_with(data: &Dataset, cfg: &TrainConfig, opts: &TrainOptions) -> Res
             budget = hooks.epoch_budget;
             out
         };
-        if first_world + out.epochs.len() < cfg.world_model.epochs {
+        if first_world + out.epochs.len() < cfg.world_model.epochs && !out.stopped_early {
             return Err(Interrupted.into());
         }
         if dir.is_none() {
             state.report.world_model.extend(out.epochs);
         }
+        state.report.world_model_best_epoch = out.best_epoch;
         model = out.model;
         posterior = out.posterior;
         state.report.policy = policy_stage::train_policy(data, &split, &mut model, cfg, opts.progress)?;
         state.stage = Stage::Classifier;
         if let Some(dir) = &dir {
+            checkpoint::clear_best(dir);
             checkpoint::save(dir, &state, &model, &posterior, None)?;
         }
     }
@@ -264,39 +362,55 @@ pub fn train_with(data: &Dataset, cfg: &TrainConfig, opts: &TrainOptions) -> Res
     if state.stage == Stage::Classifier {
         let first_classifier = state.report.classifier.len();
         let out = {
+            let scores: Vec<Option<f64>> = state
+                .report
+                .classifier
+                .iter()
+                .map(|r| classifier::selection_score(r, cfg.classifier.select))
+                .collect();
             let mut hooks = StageHooks {
                 progress: opts.progress,
                 first_epoch: first_classifier,
                 optimizer_state: optimizer.take(),
                 on_epoch: None,
                 epoch_budget: budget,
+                best: best_of_rows(&scores, best.take()),
             };
             let shadow = &mut state;
             let base = model.clone();
             let post = &posterior;
             if let Some(dir) = &dir {
                 hooks.on_epoch = Some(Box::new(move |e: EpochState<'_>| {
-                    let EpochState::Classifier { row, classifier, optimizer } = e else { unreachable!() };
+                    let EpochState::Classifier { row, classifier, optimizer, best } = e else {
+                        unreachable!()
+                    };
                     shadow.report.classifier.push(row);
                     let mut m = base.clone();
                     m.classifier = classifier.clone();
+                    if best {
+                        checkpoint::save_best(dir, &m)?;
+                    }
                     checkpoint::save(dir, shadow, &m, post, Some(&optimizer))
                 }));
             }
             train_classifier(data, &split, &model, cfg, &mut hooks)?
         };
-        if first_classifier + out.epochs.len() < cfg.classifier.epochs {
+        if first_classifier + out.epochs.len() < cfg.classifier.epochs && !out.stopped_early {
             return Err(Interrupted.into());
         }
         if dir.is_none() {
             state.report.classifier.extend(out.epochs);
         }
+        state.report.classifier_best_epoch = out.best_epoch;
         state.report.classifier_train_counts = out.train_counts;
         model.classifier = out.classifier;
         state.stage = Stage::Done;
     }
 
     model.check().context("trained model")?;
+    if let Some(dir) = &dir {
+        checkpoint::clear_best(dir);
+    }
     state.report.latents = Some(latent_stats(&model, data, &split.train));
     if let Some(dir) = &dir {
         checkpoint::save(dir, &state, &model, &posterior, None)?;

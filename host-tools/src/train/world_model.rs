@@ -22,12 +22,20 @@
 //!   which the exporter's single latent quantization scale needs; a tanh would bound them but not
 //!   stop collapse.
 //!
-//! Total loss = MSE + kl_weight * KL + NLL + latent_anchor_weight * anchor.
+//! Total loss = MSE + kl_weight * KL + policy_weight * NLL + latent_anchor_weight * anchor.
+//!
+//! Model selection: after every epoch the validation windows are rolled out with z from the
+//! prior, as in imagination (`prior_rollout_mse`), and the stage keeps the epoch with the lowest
+//! such error (`WorldModelSchedule::select`), stopping after `patience` epochs without a better
+//! one. The total loss is a poor guide for the monitor: it is dominated by the policy NLL, which
+//! keeps falling while the imagination error rises. Regularisers: Adam weight decay and Gaussian
+//! noise on the normalised training observations.
 
 use std::time::Instant;
 
 use anyhow::{Result, bail};
 use burn::module::Module;
+use burn::optim::decay::WeightDecayConfig;
 use burn::optim::grad_clipping::GradientClippingConfig;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Bytes, Device, Tensor, TensorData};
@@ -36,11 +44,11 @@ use rand::Rng;
 use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
 
-use super::config::{TrainConfig, WorldModelSchedule};
+use super::config::{TrainConfig, WorldModelSchedule, WorldSelect};
 use super::losses::{gaussian_log_prob, gmm_log_prob, split_policy, split_prior, std_from_raw};
 use super::nets::{ResidualMlpWeights, WorldModel};
 use super::samples::{Split, Window, evenly_spaced, gather, normalize_all, step_weights, windows};
-use super::{Progress, StageHooks, normals, stage_rng};
+use super::{Progress, Selection, StageHooks, normals, stage_rng};
 use crate::data::Dataset;
 
 /// Mean loss terms over an epoch (train) or over the validation windows.
@@ -80,6 +88,20 @@ pub struct WorldModelOutput {
     /// The training-only posterior (kept for resuming).
     pub posterior: ResidualMlpWeights,
     pub epochs: Vec<WorldEpoch>,
+    /// The epoch whose weights `model` holds.
+    pub best_epoch: Option<usize>,
+    /// The stage stopped before its last epoch (patience ran out).
+    pub stopped_early: bool,
+}
+
+/// The selection score of one epoch (lower is better; `None`: keep the latest epoch).
+pub fn selection_score(row: &WorldEpoch, select: WorldSelect) -> Option<f64> {
+    let v = row.val.as_ref()?;
+    match select {
+        WorldSelect::Last => None,
+        WorldSelect::PriorRolloutMse => Some(v.prior_rollout_mse),
+        WorldSelect::Total => Some(v.total),
+    }
 }
 
 /// Tensor shapes of one stage-1 computation.
@@ -129,12 +151,19 @@ fn make_batch(
     ws: &[Window],
     cfg: &TrainConfig,
     dims: &Dims,
+    noise_std: f64,
     rng: &mut impl Rng,
     device: &Device,
 ) -> Batch {
     let s = &cfg.world_model;
     let b = ws.len();
-    let (obs, act) = gather(data, normalized, ws, s.window);
+    let (mut obs, act) = gather(data, normalized, ws, s.window);
+    if noise_std > 0.0 {
+        let noise = normals(rng, obs.len());
+        for (o, n) in obs.iter_mut().zip(noise) {
+            *o += noise_std as f32 * n;
+        }
+    }
     let weights = step_weights(data, ws, s.window, &cfg.sample_weights);
     let weight_sum = weights.iter().map(|&w| f64::from(w)).sum::<f64>();
     let eps = (dims.history..s.window)
@@ -204,7 +233,7 @@ fn losses(model: &WorldModel, batch: &Batch, s: &WorldModelSchedule, d: &Dims) -
 
     let total = mse.clone()
         + kl.clone().mul_scalar(s.kl_weight)
-        + nll.clone()
+        + nll.clone().mul_scalar(s.policy_weight)
         + anchor.clone().mul_scalar(s.latent_anchor_weight);
     Terms { total, mse, kl, nll, anchor }
 }
@@ -280,7 +309,7 @@ fn validate(
     let mut sums = WorldLosses::default();
     let mut batches = 0.0;
     for chunk in val.chunks(s.batch_size) {
-        let batch = make_batch(data, normalized, chunk, cfg, dims, &mut rng, &device);
+        let batch = make_batch(data, normalized, chunk, cfg, dims, 0.0, &mut rng, &device);
         let w = chunk.len() as f64;
         let t = losses(&model, &batch, s, dims);
         sums.total += w * scalar(t.total);
@@ -329,8 +358,10 @@ pub fn train_world_model(
 
     let device = Device::flex().autodiff();
     let mut model = WorldModel::from_float(&device, &float, &posterior);
-    let mut optim =
-        AdamConfig::new().with_grad_clipping(s.grad_clip_norm.map(GradientClippingConfig::Norm)).init();
+    let mut optim = AdamConfig::new()
+        .with_grad_clipping(s.grad_clip_norm.map(GradientClippingConfig::Norm))
+        .with_weight_decay((s.weight_decay > 0.0).then(|| WeightDecayConfig::new(s.weight_decay as f32)))
+        .init();
     if let Some(state) = hooks.optimizer_state.take() {
         optim = optim
             .from_bytes(Bytes::from_bytes_vec(state))
@@ -342,7 +373,13 @@ pub fn train_world_model(
     };
 
     let mut epochs = Vec::new();
+    let mut selection = Selection::new(hooks.best.take(), s.patience);
+    let mut stopped_early = false;
     for epoch in hooks.first_epoch..s.epochs {
+        if selection.stop_before(epoch) {
+            stopped_early = true;
+            break;
+        }
         if hooks.epoch_budget == Some(0) {
             break;
         }
@@ -354,7 +391,7 @@ pub fn train_world_model(
         let bar = Progress::bar(hooks.progress, per_epoch, format!("world model {}/{}", epoch + 1, s.epochs));
         let mut sums = WorldLosses::default();
         for (i, chunk) in order.chunks(s.batch_size).take(per_epoch).enumerate() {
-            let batch = make_batch(data, &normalized, chunk, cfg, &dims, &mut rng, &device);
+            let batch = make_batch(data, &normalized, chunk, cfg, &dims, s.obs_noise_std, &mut rng, &device);
             let t = losses(&model, &batch, s, &dims);
             let grads = GradientsParams::from_grads(t.total.backward(), &model);
             model = optim.step(s.learning_rate, model, grads);
@@ -385,15 +422,39 @@ pub fn train_world_model(
         });
         epochs.push(row.clone());
         model.write_into(&mut float);
+        let score = selection_score(&row, s.select);
+        let best = selection.offer(epoch, score, || float.clone());
+        if hooks.progress {
+            eprintln!(
+                "world model epoch {}/{}: train loss {:.4} (mse {:.4}, nll {:.3}), val {}{}, {:.1} s",
+                epoch + 1,
+                s.epochs,
+                row.train.total,
+                row.train.dynamics_mse,
+                row.train.policy_nll,
+                row.val.map_or("-".into(), |v| format!(
+                    "loss {:.4} mse {:.4} prior-rollout mse {:.4} nll {:.3}",
+                    v.total, v.dynamics_mse, v.prior_rollout_mse, v.policy_nll
+                )),
+                if best && score.is_some() { " (best)" } else { "" },
+                row.seconds
+            );
+        }
         if let Some(save) = hooks.on_epoch.as_mut() {
             save(super::EpochState::World {
                 row,
                 model: &float,
                 posterior: &model.posterior.to_float(),
                 optimizer: optim.into_bytes().map_err(|e| anyhow::anyhow!("{e:?}"))?.to_vec(),
+                best,
             })?;
         }
     }
     model.write_into(&mut float);
-    Ok(WorldModelOutput { model: float, posterior: model.posterior.to_float(), epochs })
+    let posterior = model.posterior.to_float();
+    let best_epoch = selection.best.as_ref().map(|b| b.epoch);
+    if let Some(b) = selection.best {
+        float = b.weights;
+    }
+    Ok(WorldModelOutput { model: float, posterior, epochs, best_epoch, stopped_early })
 }

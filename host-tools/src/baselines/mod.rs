@@ -1,0 +1,516 @@
+//! The paper's Table III on any labelled robomimic data: the monitor against the baselines,
+//! each with its threshold set by one rule on training data (`thresholds`), on held-out
+//! supervised episodes (`foresight compare`).
+//!
+//! Methods:
+//! - the monitor, int8 core and float reference, its verdict and its two ablations (the OOD test
+//!   alone, the gated failure test alone), with beta and K-of-P calibrated on the validation
+//!   episodes; and the int8 monitor at the paper's fixed beta 0.6 and 5 of 10, for reference;
+//! - a plain learned classifier on the same 10-step window, without imagination ([`window`]);
+//! - ThriftyDAgger ([`thrifty`]), PATO and MoMaRT ([`cvae`], [`pato_scores`], [`momart_scores`]);
+//! - alarming on every step.
+//!
+//! The training file is split by episode into the monitor's training and validation episodes
+//! (the same split `foresight train` makes, recorded in its report); every baseline trains on
+//! the same training episodes and selects its epoch and sets its thresholds on the validation
+//! ones. The test file is read only to score. The second table compares every method at the
+//! monitor's alarm rate on the test episodes (set from each method's own scores, label-free).
+
+pub mod cvae;
+pub mod features;
+pub mod nets;
+pub mod thresholds;
+pub mod thrifty;
+pub mod window;
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use foresight_core::config::MonitorConfig;
+use foresight_export::FloatModel;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::data::{Dataset, Episode};
+use crate::metrics::ShadowReport;
+use crate::pipeline;
+use crate::shadow::{self, AlarmSource, EpisodeVerdicts};
+use crate::train::{self, Split, TrainConfig, TrainOptions, TrainReport};
+use thresholds::{GateChoice, Scores};
+
+/// What `foresight compare` runs.
+#[derive(Clone, Debug)]
+pub struct CompareOptions {
+    pub train_data: Dataset,
+    pub test_data: Dataset,
+    pub out: PathBuf,
+    /// A `foresight train` output directory to reuse (model.json and train_report.json); None:
+    /// train with `train` into `out/model`.
+    pub model_dir: Option<PathBuf>,
+    pub train: TrainConfig,
+    /// The target false-alarm rate on nominal validation steps (the one rule).
+    pub rate: f64,
+    /// Run the float monitor on the first this many test episodes (None: all).
+    pub float_episodes: Option<usize>,
+    pub baseline_fit: nets::Fit,
+    /// Prior samples per step of PATO's goal variance.
+    pub pato_samples: usize,
+    pub progress: bool,
+}
+
+/// One method's result on the test episodes.
+#[derive(Clone, Debug, Serialize)]
+pub struct MethodResult {
+    pub method: String,
+    /// The thresholds, as text.
+    pub thresholds: String,
+    /// Alarms on the nominal validation steps (what the rule fixes), when set by the rule.
+    pub val_nominal_rate: Option<f64>,
+    pub test_alarm_rate: f64,
+    pub iou: Option<f64>,
+    pub iou_pooled: Option<f64>,
+    pub dci: Option<f64>,
+    pub dci_pooled: Option<f64>,
+}
+
+fn result(
+    method: &str,
+    thresholds: String,
+    val_nominal_rate: Option<f64>,
+    data: &Dataset,
+    flags: &[Vec<bool>],
+) -> MethodResult {
+    let r = ShadowReport::of_episodes(data.episodes.iter().zip(flags.iter().map(Vec::as_slice)));
+    MethodResult {
+        method: method.into(),
+        thresholds,
+        val_nominal_rate,
+        test_alarm_rate: thresholds::alarm_rate(flags),
+        iou: r.iou,
+        iou_pooled: r.iou_pooled,
+        dci: r.dci,
+        dci_pooled: r.dci_pooled,
+    }
+}
+
+/// Everything `compare` measured.
+#[derive(Clone, Debug, Serialize)]
+pub struct Comparison {
+    pub rate: f64,
+    pub train_episodes: usize,
+    pub val_episodes: usize,
+    pub test_episodes: usize,
+    pub gate: GateChoice,
+    pub gate_candidates: Vec<GateChoice>,
+    pub ood_threshold: f32,
+    /// Table III: thresholds by the rule.
+    pub by_rule: Vec<MethodResult>,
+    /// The same methods at the int8 monitor's test alarm rate.
+    pub equal_rate: Vec<MethodResult>,
+    pub equal_rate_target: f64,
+    /// The float monitor on the first test episodes, with the int8 monitor on the same ones.
+    pub float_rows: Vec<MethodResult>,
+    pub float_episodes: usize,
+    pub seconds: f64,
+}
+
+fn subset(data: &Dataset, idx: &[usize]) -> Dataset {
+    Dataset { episodes: idx.iter().map(|&i| data.episodes[i].clone()).collect(), ..data.clone() }
+}
+
+fn failure_scores(v: &[EpisodeVerdicts]) -> Vec<Vec<Option<f32>>> {
+    v.iter().map(|e| e.steps.iter().map(|s| s.failure_score).collect()).collect()
+}
+
+fn ood_flags(v: &[EpisodeVerdicts]) -> Vec<Vec<bool>> {
+    v.iter().map(|e| e.flags(AlarmSource::OodOnly)).collect()
+}
+
+fn source_flags(v: &[EpisodeVerdicts], s: AlarmSource) -> Vec<Vec<bool>> {
+    v.iter().map(|e| e.flags(s)).collect()
+}
+
+fn stage(text: &str, t0: Instant) {
+    eprintln!("[{:>6.1} s] {text}", t0.elapsed().as_secs_f64());
+}
+
+/// The trained monitor model and its split: reused from a `foresight train` directory, or
+/// trained now into `out/model` (resumable).
+fn monitor_model(o: &CompareOptions) -> Result<(FloatModel, TrainReport)> {
+    if let Some(dir) = &o.model_dir {
+        let model: FloatModel = serde_json::from_str(
+            &std::fs::read_to_string(dir.join("model.json"))
+                .with_context(|| format!("reading {}", dir.display()))?,
+        )?;
+        model.check()?;
+        let report: TrainReport =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("train_report.json"))?)?;
+        return Ok((model, report));
+    }
+    let dir = o.out.join("model");
+    let opts = TrainOptions {
+        progress: o.progress,
+        checkpoint_dir: Some(dir.join("checkpoints")),
+        resume: true,
+        ..Default::default()
+    };
+    let out = train::train_with(&o.train_data, &o.train, &opts)?;
+    shadow::write_text(&dir.join("model.json"), &serde_json::to_string(&out.model)?)?;
+    shadow::write_text(&dir.join("train_report.json"), &serde_json::to_string_pretty(&out.report)?)?;
+    crate::plot::plot_training(&dir.join("plots"), &out.report)?;
+    Ok((out.model, out.report))
+}
+
+/// PATO's two tests: the policy ensemble's action variance and the goal cVAE's prior-sample
+/// variance (FIELD-NOTES: 5 policies, 1024 prior samples; we draw `samples`).
+pub fn pato_scores(
+    thrifty: &thrifty::Thrifty,
+    goal: &cvae::Cvae,
+    data: &Dataset,
+    obs: &[Vec<f32>],
+    samples: usize,
+    seed: u64,
+) -> (Scores, Scores) {
+    let (d, a) = (data.obs_dim(), data.action_dim);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let action: Scores = obs
+        .iter()
+        .map(|x| thrifty::ensemble_variance(&thrifty::ensemble_actions(&thrifty.policies, x, d), a))
+        .collect();
+    let goal_var: Scores = obs.iter().map(|x| goal.prior_variance(x, samples, &mut rng)).collect();
+    (action, goal_var)
+}
+
+/// MoMaRT's test: the cVAE's reconstruction error of the observation from the one
+/// [`cvae::AHEAD`] steps before it; the first 10 steps of an episode are not scored.
+pub fn momart_scores(model: &cvae::Cvae, data: &Dataset, obs: &[Vec<f32>]) -> Scores {
+    let d = data.obs_dim();
+    obs.iter()
+        .map(|x| {
+            let n = x.len() / d;
+            if n <= cvae::AHEAD {
+                return vec![f32::NAN; n];
+            }
+            let err = model.reconstruction_error(&x[..(n - cvae::AHEAD) * d], &x[cvae::AHEAD * d..]);
+            let mut s = vec![f32::NAN; cvae::AHEAD];
+            s.extend(err);
+            for v in s.iter_mut().take(10) {
+                *v = f32::NAN;
+            }
+            s
+        })
+        .collect()
+}
+
+/// A baseline's tests on the validation and the test episodes.
+struct Baseline {
+    name: String,
+    val: Vec<Scores>,
+    test: Vec<Scores>,
+}
+
+/// Runs the comparison and writes `table3.txt`, `table3.md`, `table3.json` and the plots into
+/// `out`. Returns the terminal text.
+pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
+    let t0 = Instant::now();
+    std::fs::create_dir_all(o.out.join("plots")).with_context(|| format!("creating {}", o.out.display()))?;
+    if o.test_data.obs_keys != o.train_data.obs_keys || o.test_data.action_dim != o.train_data.action_dim {
+        bail!("the test file's observation keys or action width differ from the training file's");
+    }
+    stage("the monitor's model (trained, or read from --model)", t0);
+    let (mut model, report) = monitor_model(o)?;
+    let split: Split = report.split.clone().context("the training report has no split")?;
+    if split.val.is_empty() {
+        bail!("the training split has no validation episodes (val_fraction 0): nothing to calibrate on");
+    }
+    let val_data = subset(&o.train_data, &split.val);
+    let val_eps: Vec<&Episode> = val_data.episodes.iter().collect();
+
+    stage("exporting the int8 bundle", t0);
+    let mut exported =
+        pipeline::export_from_dataset(&model, &o.train_data, &pipeline::default_export_options())?;
+    stage("calibrating beta and K of P on the validation episodes (int8 core)", t0);
+    let val_verdicts = shadow::run_int8(&exported.bundle_bytes, &val_data)?;
+    let (gate, gate_candidates) =
+        thresholds::calibrate_gate(&val_eps, &failure_scores(&val_verdicts), o.rate);
+    let header = &mut exported.quantized.header.config;
+    header.failure_threshold = gate.beta;
+    header.gate_count = gate.k;
+    header.gate_window = gate.p;
+    exported.bundle_bytes = exported.quantized.to_bundle()?;
+    let config: MonitorConfig = exported.quantized.header.config;
+    model.config = config;
+    let bundle_path = o.out.join("monitor.fsb");
+    exported.save(&bundle_path)?;
+    shadow::write_text(&o.out.join("model.json"), &serde_json::to_string(&model)?)?;
+
+    stage("shadowing the test episodes with the int8 core", t0);
+    let test = &o.test_data;
+    let int8 = shadow::run_int8(&exported.bundle_bytes, test)?;
+    shadow::write_csv(&o.out.join("verdicts_int8.csv"), test, &int8)?;
+    let ood_test = ood_flags(&int8);
+    let gated_test = source_flags(&int8, AlarmSource::FailureOnly);
+    let verdict_test = thresholds::any(&[ood_test.clone(), gated_test.clone()]);
+    let paper = MonitorConfig::PAPER;
+    let paper_gated = thresholds::gated_flags(
+        &failure_scores(&int8),
+        paper.failure_threshold,
+        paper.gate_count,
+        paper.gate_window,
+    );
+    let gate_text = format!("beta {:.3}, K {} of P {}", gate.beta, gate.k, gate.p);
+    let alpha_text = format!("alpha {:.4}", config.ood_threshold);
+    let val_ood = ood_flags(&val_verdicts);
+    let val_gated = thresholds::gated_flags(&failure_scores(&val_verdicts), gate.beta, gate.k, gate.p);
+    let val_rate = |f: &[Vec<bool>]| Some(thresholds::nominal_alarm_rate(&val_eps, f));
+    let mut rows = vec![
+        result(
+            "Foresight int8",
+            format!("{alpha_text}; {gate_text}"),
+            val_rate(&thresholds::any(&[val_ood.clone(), val_gated.clone()])),
+            test,
+            &verdict_test,
+        ),
+        result("Foresight int8, OOD only", alpha_text.clone(), val_rate(&val_ood), test, &ood_test),
+        result("Foresight int8, failure only", gate_text.clone(), val_rate(&val_gated), test, &gated_test),
+        result(
+            "Foresight int8, paper beta/gate",
+            format!("{alpha_text}; beta 0.6, K 5 of P 10"),
+            None,
+            test,
+            &thresholds::any(&[ood_test.clone(), paper_gated]),
+        ),
+    ];
+
+    stage("training the baselines on the same training episodes", t0);
+    let norm = train::obs_normalization(&o.train_data, &split.train);
+    let obs_train = features::normalized(&o.train_data, &norm);
+    let obs_val = features::normalized(&val_data, &norm);
+    let obs_test = features::normalized(test, &norm);
+    let seed = o.train.seed;
+    let fit = &o.baseline_fit;
+    let set = features::TrainingSet {
+        data: &o.train_data,
+        obs: &obs_train,
+        train: &split.train,
+        val: &split.val,
+        fit,
+        progress: o.progress,
+    };
+    let mut baselines = Vec::new();
+    {
+        let w = window::WindowClassifier::train(&set, seed ^ 0x31);
+        baselines.push(Baseline {
+            name: "window classifier (no imagination)".into(),
+            val: vec![w.scores(&val_data, &obs_val)],
+            test: vec![w.scores(test, &obs_test)],
+        });
+    }
+    let thrifty = thrifty::Thrifty::train(&set, seed ^ 0x71);
+    {
+        let (vn, vr) = thrifty.scores(&val_data, &obs_val);
+        let (tn, trk) = thrifty.scores(test, &obs_test);
+        baselines.push(Baseline { name: "ThriftyDAgger".into(), val: vec![vn, vr], test: vec![tn, trk] });
+    }
+    let goal = cvae::Cvae::train(&set, seed ^ 0xC7);
+    {
+        stage("scoring PATO (prior samples per step)", t0);
+        let (va_, vg) = pato_scores(&thrifty, &goal, &val_data, &obs_val, o.pato_samples, seed ^ 0x9A);
+        let (ta, tg) = pato_scores(&thrifty, &goal, test, &obs_test, o.pato_samples, seed ^ 0x9B);
+        baselines.push(Baseline { name: "PATO".into(), val: vec![va_, vg], test: vec![ta, tg] });
+        baselines.push(Baseline {
+            name: "MoMaRT".into(),
+            val: vec![momart_scores(&goal, &val_data, &obs_val)],
+            test: vec![momart_scores(&goal, test, &obs_test)],
+        });
+    }
+    let mut equal = Vec::new();
+    let target = thresholds::alarm_rate(&verdict_test);
+    for b in &baselines {
+        let th = thresholds::calibrate(&val_eps, &b.val, o.rate);
+        let text = th.iter().map(|t| format!("{t:.4}")).collect::<Vec<_>>().join(", ");
+        let vflags = thresholds::alarms(&b.val, &th);
+        rows.push(result(&b.name, text, val_rate(&vflags), test, &thresholds::alarms(&b.test, &th)));
+        equal.push(result(
+            &b.name,
+            "rate-matched".into(),
+            None,
+            test,
+            &thresholds::alarms_at_rate(&b.test, target),
+        ));
+    }
+    let always: Vec<Vec<bool>> = test.episodes.iter().map(|e| vec![true; e.len()]).collect();
+    rows.push(result("alarm on every step", "-".into(), None, test, &always));
+    let mut equal_rate = vec![rows[0].clone()];
+    equal_rate.extend(equal);
+
+    let n_float = o.float_episodes.unwrap_or(test.episodes.len()).min(test.episodes.len());
+    let mut float_rows = Vec::new();
+    if n_float > 0 {
+        stage(&format!("shadowing {n_float} test episodes with the float monitor"), t0);
+        let sub = Dataset { episodes: test.episodes[..n_float].to_vec(), ..test.clone() };
+        let float = shadow::run_float(&model, &pipeline::float_config(&exported), &sub);
+        let int8_sub = &int8[..n_float];
+        for (name, v) in [("Foresight int8", int8_sub), ("Foresight float", &float[..])] {
+            let ood = ood_flags(v);
+            let gated = source_flags(v, AlarmSource::FailureOnly);
+            let verdict = thresholds::any(&[ood.clone(), gated.clone()]);
+            float_rows.push(result(name, gate_text.clone(), None, &sub, &verdict));
+            float_rows.push(result(&format!("{name}, OOD only"), alpha_text.clone(), None, &sub, &ood));
+            float_rows.push(result(&format!("{name}, failure only"), gate_text.clone(), None, &sub, &gated));
+        }
+    }
+
+    let cmp = Comparison {
+        rate: o.rate,
+        train_episodes: split.train.len(),
+        val_episodes: split.val.len(),
+        test_episodes: test.episodes.len(),
+        gate,
+        gate_candidates,
+        ood_threshold: config.ood_threshold,
+        by_rule: rows,
+        equal_rate,
+        equal_rate_target: target,
+        float_rows,
+        float_episodes: n_float,
+        seconds: t0.elapsed().as_secs_f64(),
+    };
+    let text = render_text(&cmp);
+    shadow::write_text(&o.out.join("table3.txt"), &text)?;
+    shadow::write_text(&o.out.join("table3.md"), &render_markdown(&cmp))?;
+    shadow::write_text(&o.out.join("table3.json"), &serde_json::to_string_pretty(&cmp)?)?;
+    let bars = |f: fn(&MethodResult) -> Option<f64>| -> Vec<(String, Option<f32>)> {
+        cmp.by_rule.iter().map(|r| (r.method.clone(), f(r).map(|v| v as f32))).collect()
+    };
+    crate::plot::plot_bars(
+        &o.out.join("plots/iou.png"),
+        "IOU (pooled over test steps; higher is better)",
+        "IOU",
+        &bars(|r| r.iou_pooled),
+    )?;
+    crate::plot::plot_bars(
+        &o.out.join("plots/dci.png"),
+        "DCI (mean per episode; lower is better)",
+        "DCI",
+        &bars(|r| r.dci),
+    )?;
+    Ok((text, cmp))
+}
+
+fn opt(v: Option<f64>, p: usize) -> String {
+    v.map_or("-".into(), |x| format!("{x:.p$}"))
+}
+
+fn pct(v: Option<f64>) -> String {
+    v.map_or("-".into(), |x| format!("{:.1}%", 100.0 * x))
+}
+
+const HEADER: [&str; 8] = ["method", "IOU(p)", "IOU", "DCI", "DCI(p)", "val nom.", "alarms", "thresholds"];
+
+fn cells(r: &MethodResult) -> [String; 8] {
+    [
+        r.method.clone(),
+        opt(r.iou_pooled, 3),
+        opt(r.iou, 3),
+        opt(r.dci, 1),
+        opt(r.dci_pooled, 1),
+        pct(r.val_nominal_rate),
+        pct(Some(r.test_alarm_rate)),
+        r.thresholds.clone(),
+    ]
+}
+
+fn table(rows: &[MethodResult]) -> String {
+    let line = |c: &[String]| {
+        let mut s = format!("{:<36}", c[0]);
+        for v in &c[1..7] {
+            let _ = write!(s, " {v:>8}");
+        }
+        format!("{s}  {}\n", c[7])
+    };
+    let mut s = line(&HEADER.map(String::from));
+    for r in rows {
+        s.push_str(&line(&cells(r)));
+    }
+    s
+}
+
+fn render_text(c: &Comparison) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "episodes: {} train, {} validation (of the training file), {} test; rule: at most {:.1} % alarms on nominal validation steps",
+        c.train_episodes,
+        c.val_episodes,
+        c.test_episodes,
+        100.0 * c.rate
+    );
+    let _ = writeln!(s, "gate candidates on validation (beta at the rate; pooled IOU):");
+    for g in &c.gate_candidates {
+        let _ = writeln!(
+            s,
+            "  K {} of P {:>2}: beta {:.3}, nominal alarms {:.1} %, val IOU {}",
+            g.k,
+            g.p,
+            g.beta,
+            100.0 * g.nominal_rate,
+            opt(g.val_iou, 3)
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nTable III analogue, thresholds by the rule (IOU(p) pooled over steps, IOU and DCI mean per episode):"
+    );
+    s.push_str(&table(&c.by_rule));
+    let _ = writeln!(s, "\nat the int8 monitor's test alarm rate ({:.1} %):", 100.0 * c.equal_rate_target);
+    s.push_str(&table(&c.equal_rate));
+    if !c.float_rows.is_empty() {
+        let _ = writeln!(s, "\nint8 and float monitor on the first {} test episodes:", c.float_episodes);
+        s.push_str(&table(&c.float_rows));
+    }
+    let _ = writeln!(s, "({:.0} s)", c.seconds);
+    s
+}
+
+fn md_table(rows: &[MethodResult]) -> String {
+    let line = |c: &[String]| format!("| {} |\n", c.join(" | "));
+    let mut s = line(&HEADER.map(String::from));
+    s.push_str(&line(&vec!["---".to_string(); HEADER.len()]));
+    for r in rows {
+        s.push_str(&line(&cells(r)));
+    }
+    s
+}
+
+fn render_markdown(c: &Comparison) -> String {
+    let mut s = format!(
+        "# Shadowing comparison\n\n{} training, {} validation, {} test episodes. Rule: every threshold is set so that at most {:.1} % of the nominal validation steps alarm (two-test methods: half each); the monitor's K of P is the candidate with the best validation IOU at that rate.\n\n## Thresholds by the rule\n\n",
+        c.train_episodes,
+        c.val_episodes,
+        c.test_episodes,
+        100.0 * c.rate
+    );
+    s.push_str(&md_table(&c.by_rule));
+    let _ =
+        write!(s, "\n## At the int8 monitor's test alarm rate ({:.1} %)\n\n", 100.0 * c.equal_rate_target);
+    s.push_str(&md_table(&c.equal_rate));
+    if !c.float_rows.is_empty() {
+        let _ = write!(s, "\n## int8 and float on the first {} test episodes\n\n", c.float_episodes);
+        s.push_str(&md_table(&c.float_rows));
+    }
+    s
+}
+
+/// Reads one robomimic file for the comparison (plain demo files' steps are demonstrations).
+pub fn read(path: &Path, keys: Option<Vec<String>>) -> Result<Dataset> {
+    let opts = crate::data::hdf5::ReadOptions {
+        obs_keys: keys,
+        default_action_mode: Some(crate::data::action_mode::DEMO),
+        ..Default::default()
+    };
+    Ok(crate::data::hdf5::read(path, &opts)?)
+}

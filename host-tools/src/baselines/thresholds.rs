@@ -1,0 +1,284 @@
+//! Thresholds from training data: one rule for every method, and the monitor's failure
+//! threshold (beta) and K-of-P gate.
+//!
+//! **The rule.** A method alarms on a step when its score exceeds its threshold. The threshold is
+//! set so that the method alarms on at most a fraction `rate` of the *nominal* steps of the
+//! validation episodes (episodes of the training file that no method trained on): robot steps
+//! the supervisor labelled normal (`action_modes` 0, class 0; neither pre-intervention nor
+//! human). This is a stated false-alarm rate, the way the OOD threshold alpha is set on held-out
+//! demonstrations. A method with two tests (ThriftyDAgger, PATO) gives each test half the rate.
+//! No test episode and no test label is ever read here.
+//!
+//! **The monitor's gate.** The failure score is the fraction of imagined futures the classifier
+//! calls class 1; a tick is a failure tick when the score is at least beta, and the monitor asks
+//! for help when K of the last P scored ticks were failure ticks (the core's `Gate`, replayed
+//! here on recorded scores: the scores do not depend on beta, K or P, so the replay is exact).
+//! For each candidate (K, P) of [`GATE_CANDIDATES`], beta is the lowest score level whose gated
+//! alarms stay within `rate` of the nominal validation steps (1, the highest a score reaches,
+//! when none does); of the candidates within the rate, the one with the highest pooled IOU on
+//! the validation episodes is kept (ties: the earlier candidate); when none is within the rate,
+//! the one with the lowest nominal alarm rate.
+
+use foresight_core::monitor::Gate;
+use serde::Serialize;
+
+use crate::data::{Episode, StepClass, action_mode};
+use crate::metrics::ShadowReport;
+
+/// A score per step of every episode; NaN where the method gives none (it never alarms there).
+pub type Scores = Vec<Vec<f32>>;
+
+/// Whether step `t` is a nominal step: the robot acting, labelled normal.
+pub fn is_nominal(ep: &Episode, t: usize) -> bool {
+    ep.action_modes[t] == action_mode::ROBOT && ep.classes[t] == StepClass::Normal
+}
+
+/// The scores of the nominal steps (finite ones only).
+pub fn nominal_scores(episodes: &[&Episode], scores: &Scores) -> Vec<f32> {
+    episodes
+        .iter()
+        .zip(scores)
+        .flat_map(|(ep, s)| (0..ep.len()).filter(|&t| is_nominal(ep, t) && s[t].is_finite()).map(|t| s[t]))
+        .collect()
+}
+
+/// The smallest threshold `v` among the scores such that at most `floor(rate * n)` of the `n`
+/// scores exceed it (`+inf` without scores): alarms are `score > v`.
+pub fn threshold_at_rate(scores: &[f32], rate: f64) -> f32 {
+    let mut s: Vec<f32> = scores.iter().copied().filter(|v| v.is_finite()).collect();
+    if s.is_empty() {
+        return f32::INFINITY;
+    }
+    s.sort_by(f32::total_cmp);
+    let allowed = ((rate.clamp(0.0, 1.0) * s.len() as f64).floor() as usize).min(s.len() - 1);
+    s[s.len() - 1 - allowed]
+}
+
+/// Alarm flags `score > threshold` (NaN never alarms).
+pub fn flags_above(scores: &Scores, threshold: f32) -> Vec<Vec<bool>> {
+    scores.iter().map(|s| s.iter().map(|v| *v > threshold).collect()).collect()
+}
+
+/// Element-wise OR of several flag sets over the same steps.
+pub fn any(sets: &[Vec<Vec<bool>>]) -> Vec<Vec<bool>> {
+    let mut out = sets[0].clone();
+    for set in &sets[1..] {
+        for (o, s) in out.iter_mut().zip(set) {
+            for (a, b) in o.iter_mut().zip(s) {
+                *a |= *b;
+            }
+        }
+    }
+    out
+}
+
+/// Fraction of the nominal steps that alarm.
+pub fn nominal_alarm_rate(episodes: &[&Episode], flags: &[Vec<bool>]) -> f64 {
+    let (mut alarms, mut n) = (0usize, 0usize);
+    for (ep, f) in episodes.iter().zip(flags) {
+        for t in (0..ep.len()).filter(|&t| is_nominal(ep, t)) {
+            n += 1;
+            alarms += usize::from(f[t]);
+        }
+    }
+    if n == 0 { 0.0 } else { alarms as f64 / n as f64 }
+}
+
+/// Fraction of all steps that alarm.
+pub fn alarm_rate(flags: &[Vec<bool>]) -> f64 {
+    let n: usize = flags.iter().map(Vec::len).sum();
+    let a: usize = flags.iter().flatten().filter(|x| **x).count();
+    if n == 0 { 0.0 } else { a as f64 / n as f64 }
+}
+
+/// Thresholds of a method's tests by [the rule](self): each of the `channels` tests at
+/// `rate / channels` of the nominal validation steps. Returns the thresholds.
+pub fn calibrate(val: &[&Episode], channels: &[Scores], rate: f64) -> Vec<f32> {
+    let share = rate / channels.len().max(1) as f64;
+    channels.iter().map(|c| threshold_at_rate(&nominal_scores(val, c), share)).collect()
+}
+
+/// The flags of a method's tests at the given thresholds (OR over the tests).
+pub fn alarms(channels: &[Scores], thresholds: &[f32]) -> Vec<Vec<bool>> {
+    let sets: Vec<Vec<Vec<bool>>> =
+        channels.iter().zip(thresholds).map(|(c, t)| flags_above(c, *t)).collect();
+    any(&sets)
+}
+
+/// The alarms of a method whose tests all alarm on the same fraction `share` of the given steps'
+/// scores (not of the nominal ones): used to compare methods at one alarm rate.
+fn alarms_at_share(channels: &[Scores], share: f64) -> Vec<Vec<bool>> {
+    let thresholds: Vec<f32> = channels
+        .iter()
+        .map(|c| threshold_at_rate(&c.iter().flatten().copied().collect::<Vec<f32>>(), share))
+        .collect();
+    alarms(channels, &thresholds)
+}
+
+/// The alarms of a method at (as close as its scores allow, from below) an overall alarm rate
+/// `target` on these episodes: its tests share one rate, found by bisection. Label-free: the
+/// comparison "at equal alarm rate" reads only the method's own scores.
+pub fn alarms_at_rate(channels: &[Scores], target: f64) -> Vec<Vec<bool>> {
+    let (mut lo, mut hi) = (0.0f64, target.clamp(0.0, 1.0));
+    let mut best = alarms_at_share(channels, lo);
+    for _ in 0..30 {
+        let mid = 0.5 * (lo + hi);
+        let f = alarms_at_share(channels, mid);
+        if alarm_rate(&f) <= target {
+            lo = mid;
+            best = f;
+        } else {
+            hi = mid;
+        }
+    }
+    let top = alarms_at_share(channels, hi);
+    if alarm_rate(&top) <= target { top } else { best }
+}
+
+/// The (K, P) gates tried: a single tick, growing windows through the paper's 5 of 10, and two
+/// stricter ones.
+pub const GATE_CANDIDATES: [(u16, u16); 7] = [(1, 1), (2, 3), (3, 5), (5, 10), (7, 10), (10, 10), (16, 20)];
+
+/// One calibrated gate.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct GateChoice {
+    pub beta: f32,
+    pub k: u16,
+    pub p: u16,
+    /// Gated alarms on the nominal validation steps.
+    pub nominal_rate: f64,
+    /// Pooled IOU of the gated alarms on the validation episodes.
+    pub val_iou: Option<f64>,
+}
+
+/// Gated failure alarms for recorded per-tick failure scores (`None`: not scored, the gate
+/// does not move), as the core computes them.
+pub fn gated_flags(failure_scores: &[Vec<Option<f32>>], beta: f32, k: u16, p: u16) -> Vec<Vec<bool>> {
+    failure_scores
+        .iter()
+        .map(|ep| {
+            let mut gate = Gate::new(usize::from(k), usize::from(p));
+            ep.iter()
+                .map(|s| match s {
+                    Some(v) => {
+                        gate.push(*v >= beta);
+                        gate.gated()
+                    }
+                    None => false,
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// Calibrates beta and K-of-P on validation episodes by [the rule](self). Returns the choice and
+/// every candidate.
+pub fn calibrate_gate(
+    val: &[&Episode],
+    failure_scores: &[Vec<Option<f32>>],
+    rate: f64,
+) -> (GateChoice, Vec<GateChoice>) {
+    let mut levels: Vec<f32> =
+        failure_scores.iter().flatten().flatten().copied().filter(|v| *v > 0.0 && *v < 1.0).collect();
+    levels.sort_by(f32::total_cmp);
+    levels.dedup();
+    // The highest threshold a score can reach (every future a failure).
+    levels.push(1.0);
+    let candidates: Vec<GateChoice> = GATE_CANDIDATES
+        .iter()
+        .map(|&(k, p)| {
+            // The rate falls as beta rises: the first level within the rate is the lowest; when
+            // even beta = 1 exceeds it, beta = 1.
+            let flags_of = |b: f32| gated_flags(failure_scores, b, k, p);
+            let (beta, flags) = levels
+                .iter()
+                .map(|&b| (b, flags_of(b)))
+                .find(|(_, f)| nominal_alarm_rate(val, f) <= rate)
+                .unwrap_or_else(|| (1.0, flags_of(1.0)));
+            let report = ShadowReport::of_episodes(val.iter().copied().zip(flags.iter().map(Vec::as_slice)));
+            GateChoice {
+                beta,
+                k,
+                p,
+                nominal_rate: nominal_alarm_rate(val, &flags),
+                val_iou: report.iou_pooled,
+            }
+        })
+        .collect();
+    // Candidates within the rate compete on validation IOU; when none is, the lowest rate wins.
+    let within: Vec<GateChoice> = candidates.iter().copied().filter(|c| c.nominal_rate <= rate).collect();
+    let best = if within.is_empty() {
+        candidates
+            .iter()
+            .copied()
+            .fold(candidates[0], |b, c| if c.nominal_rate < b.nominal_rate { c } else { b })
+    } else {
+        within
+            .iter()
+            .copied()
+            .fold(within[0], |b, c| if c.val_iou.unwrap_or(0.0) > b.val_iou.unwrap_or(0.0) { c } else { b })
+    };
+    (best, candidates)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::labels;
+
+    fn episode(modes: Vec<i8>) -> Episode {
+        let classes = labels::classes_from_action_modes(&modes);
+        Episode { name: "e".into(), action_modes: modes, classes, ..Default::default() }
+    }
+
+    #[test]
+    fn the_threshold_keeps_the_stated_rate() {
+        let s: Vec<f32> = (0..100).map(|i| i as f32).collect();
+        let t = threshold_at_rate(&s, 0.05);
+        assert_eq!(s.iter().filter(|v| **v > t).count(), 5);
+        assert_eq!(threshold_at_rate(&s, 0.0), 99.0);
+        assert_eq!(threshold_at_rate(&[], 0.1), f32::INFINITY);
+        // NaN scores are not steps of the rate.
+        assert_eq!(threshold_at_rate(&[f32::NAN, 1.0, 2.0], 0.5), 1.0);
+    }
+
+    #[test]
+    fn equal_rate_alarms_do_not_exceed_the_target() {
+        let a: Scores = vec![(0..200).map(|i| (i % 37) as f32).collect()];
+        let b: Scores = vec![(0..200).map(|i| ((i * 7) % 53) as f32).collect()];
+        let f = alarms_at_rate(&[a, b], 0.1);
+        let r = alarm_rate(&f);
+        assert!(r <= 0.1 && r > 0.05, "{r}");
+    }
+
+    #[test]
+    fn the_gate_is_calibrated_on_nominal_steps_and_matches_the_core() {
+        // 60 robot steps, then human control: steps 45..60 are pre-intervention.
+        let mut modes = vec![action_mode::ROBOT; 60];
+        modes.extend([action_mode::HUMAN; 10]);
+        let ep = episode(modes);
+        // The failure score rises before the intervention, with noise on nominal steps.
+        let scores: Vec<Option<f32>> = (0..70)
+            .map(|t| {
+                (t >= 3).then(|| {
+                    if (42..60).contains(&t) {
+                        0.8
+                    } else if t % 7 == 0 {
+                        0.5
+                    } else {
+                        0.1
+                    }
+                })
+            })
+            .collect();
+        let (choice, all) = calibrate_gate(&[&ep], &[scores.clone()], 0.05);
+        assert_eq!(all.len(), GATE_CANDIDATES.len());
+        assert!(all.iter().all(|c| c.nominal_rate <= 0.05 || c.beta == 1.0));
+        // The single-tick gate must rise above the 0.5 blips; a gate can keep them out at 0.5.
+        assert!(all[0].beta > 0.5);
+        assert!(choice.val_iou.unwrap() > 0.5, "{choice:?}");
+        // The replay is the core's gate: 3 of 5 with beta 0.8 fires at the third 0.8 tick.
+        let f = gated_flags(&[scores], 0.8, 3, 5);
+        assert!(!f[0][43] && f[0][44]);
+    }
+}
