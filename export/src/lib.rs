@@ -4,7 +4,8 @@
 //! - [`calibrate`]: activation ranges (float model incl. imagined rollouts) and trusted inputs.
 //! - [`quantize`]: the one quantization rule of `docs/DESIGN.md` into the core's format types.
 //! - [`bank`]: the demo bank by k-center greedy on L2-normalised latents.
-//! - [`write`]: atomic file writes. [`aligned`]: a 16-aligned copy of a bundle for loading. [`parity`]: float vs int8 report. [`inspect`]: bundle summary.
+//! - [`write`]: atomic file writes. [`parity`]: float vs int8 report. [`inspect`]: bundle summary.
+//! - [`aligned`]: a 16-aligned copy of a bundle, for loading.
 //! - [`export()`]: all of it in one call.
 
 pub mod aligned;

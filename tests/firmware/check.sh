@@ -17,6 +17,8 @@
 #    program asks Linux for tile data) at `-C target-cpu=sapphirerapids`: it must link, and it runs
 #    where /proc/cpuinfo lists amx_int8 (exit status 7: the kernel refused tile data, reported as
 #    skipped).
+# 5. foresight-core with the `defmt` feature (load-error and verdict logs) type-checks (a library
+#    check: linking needs the firmware's defmt logger).
 set -eu
 cd "$(dirname "$0")"
 : "${CARGO_TARGET_DIR:=$(pwd)/target}"
@@ -66,4 +68,6 @@ if [ "${FORESIGHT_FW_NATIVE:-1}" != 0 ]; then
     FW_FEATURES=amx build_and_run fw-no-panic "$CARGO_TARGET_DIR/amx" "-C target-cpu=sapphirerapids" "$(runs_here amx_int8)"
     [ "$(runs_here amx_int8)" = run ] || echo "   (AMX run skipped: this CPU lacks amx_int8)"
 fi
+echo "== checking foresight-core with the defmt feature"
+cargo check --manifest-path ../../core/Cargo.toml --lib --features defmt
 echo "== ok: no std, no alloc, no panic paths (load + tick) on every kernel path (AMX included), host-identical verdicts"

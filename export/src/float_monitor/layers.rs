@@ -56,7 +56,7 @@ const GEMM_MIN_DIM: usize = 6;
 
 /// `y += x W^T` with `x` `rows x k`, `W` `n x k`, `y` `rows x n`, all row-major.
 ///
-/// Batches of at least [`GEMM_MIN_DIM`] in every dimension: one nalgebra `gemm` over strided
+/// Batches of at least `GEMM_MIN_DIM` in every dimension: one nalgebra `gemm` over strided
 /// views of the row-major slices (no copies), which runs `matrixmultiply::sgemm`. Smaller ones:
 /// one `gemv_tr` a row over contiguous views (`W` row-major is `W^T` column-major), dot
 /// products only.

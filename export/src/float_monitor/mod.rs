@@ -1,4 +1,5 @@
-//! The float (f32) reference monitor: the whole tick of `docs/DESIGN.md` over a [`FloatModel`].
+//! The float (f32) reference monitor: the whole tick of `docs/DESIGN.md` over a
+//! [`FloatModel`](crate::FloatModel).
 //!
 //! Same structure as the core's tick and exactly the same random draws (the draws come from
 //! [`crate::draws`], which uses the core's PRNG, counter layout, purposes and gaussian table), so

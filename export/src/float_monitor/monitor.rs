@@ -92,7 +92,7 @@ impl<'m> FloatMonitor<'m> {
             && self.trusted.as_ref().is_none_or(|r| r.admits(obs, act))
     }
 
-    /// One tick, handing every layer application to `rec` (a [`Trace`], calibration statistics).
+    /// One tick, handing every layer application to `rec` (a [`super::Trace`], calibration statistics).
     pub fn step_recorded(&mut self, obs: &[f32], act: &[f32], rec: &mut dyn Recorder) -> FloatVerdict {
         let m = self.nets.model;
         if !self.admits(obs, act) {

@@ -1,5 +1,5 @@
-//! Quantization: a [`FloatModel`] and its [`Calibration`] to the core's int8 payload, by the one
-//! rule of `docs/DESIGN.md` ("Quantization").
+//! Quantization: a [`FloatModel`](crate::FloatModel) and its [`Calibration`](crate::Calibration)
+//! to the core's int8 payload, by the one rule of `docs/DESIGN.md` ("Quantization").
 //!
 //! Every dense layer goes through [`quantize_dense`]: each input column's scale (and constant
 //! offset) is folded into the float weights (`W'_oi = W_oi s_in_i`, `b'_o = b_o + sum_i W_oi
@@ -23,7 +23,7 @@
 //!
 //! - [`rule`]: the rule itself, one dense layer (or LSTM gate layer) at a time.
 //! - [`layers`]: the owned quantized layers ([`QDense`], [`QLstm`], [`QLayerNorm`], [`QBlock`]).
-//! - [`model`]: [`quantize`], every network of a [`FloatModel`] at its scales, into a
+//! - [`model`]: [`quantize`], every network of a [`FloatModel`](crate::FloatModel) at its scales, into a
 //!   [`QuantModel`].
 //! - [`serialize`]: [`QuantModel`] to the rkyv payload and the bundle file.
 

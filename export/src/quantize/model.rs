@@ -1,5 +1,5 @@
 //! [`quantize`]: every network of a [`FloatModel`] at the scales of its [`Calibration`] (see the
-//! module docs of [`crate::quantize`] for which scale goes where), the demo bank and the header.
+//! [module docs](super) for which scale goes where), the demo bank and the header.
 
 use foresight_core::format::{self, Dims, FORMAT_VERSION, Header};
 use foresight_core::kernels::{
