@@ -232,6 +232,16 @@ mod tests {
     }
 
     #[test]
+    fn a_classifier_that_always_says_failure_gets_the_strictest_gate() {
+        let ep = episode(vec![action_mode::ROBOT; 40]);
+        let scores: Vec<Option<f32>> = (0..40).map(|t| (t >= 3).then_some(1.0)).collect();
+        let (choice, all) = calibrate_gate(&[&ep], &[scores], 0.05);
+        // No beta keeps the rate: every candidate takes beta = 1, the fewest alarms win.
+        assert!(all.iter().all(|c| c.beta == 1.0 && c.nominal_rate > 0.05));
+        assert_eq!((choice.k, choice.p), (16, 20));
+    }
+
+    #[test]
     fn the_threshold_keeps_the_stated_rate() {
         let s: Vec<f32> = (0..100).map(|i| i as f32).collect();
         let t = threshold_at_rate(&s, 0.05);
