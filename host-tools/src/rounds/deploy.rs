@@ -148,10 +148,15 @@ pub fn deploy(
         let successes = episodes.iter().filter(|e| e.success).count();
         bar.tick(format!("{successes}/{} succeeded, {takeovers} takeovers", episodes.len()));
     }
-    bar.finish(format!(
-        "{}/{n} succeeded, {takeovers} takeovers",
+    let summary = format!(
+        "{}/{n} succeeded, {takeovers} takeovers, {watched} watched steps",
         episodes.iter().filter(|e| e.success).count()
-    ));
+    );
+    bar.finish(summary.clone());
+    if progress {
+        // One line per deployment also when stderr is a log file (the bar then draws nothing).
+        eprintln!("deployment {asker:?}: {summary}");
+    }
     let kind = match asker {
         Asker::Always => "supervised",
         Asker::Nobody => "robot",

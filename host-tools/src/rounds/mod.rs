@@ -42,7 +42,7 @@ use crate::pipeline::{
     concat, create_run_dirs, default_export_options, export_from_dataset, stage, write_run_data,
 };
 use crate::plot::{RoundSeries, plot_rounds};
-use crate::train::{self, TrainConfig, TrainOptions};
+use crate::train::{self, ClassifierSelect, TrainConfig, TrainOptions, WorldSelect};
 
 /// Which robot the rounds deploy.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -76,9 +76,17 @@ impl RoundsPlan {
     /// solved 0 of 16 episodes after 100 joint batches (the quick preset) and 8 of 16 after
     /// 1,000 (it then misses the hole by 6-21 mm when it fails; 5 mm enters). Hence
     /// [`Self::with_world_model_batches`] here, and more demonstrations than the monitor needs.
+    ///
+    /// Each stage keeps its last epoch and runs every epoch (no validation selection or early
+    /// stopping): a selection by imagination error may keep an encoder too early for the policy
+    /// that acts on it, and the rounds' published tables were measured this way.
     pub fn new(quick: bool, seed: u64) -> Self {
         let mut train = if quick { TrainConfig::quick() } else { TrainConfig::controller() };
         train.seed = seed;
+        train.world_model.select = WorldSelect::Last;
+        train.world_model.patience = None;
+        train.classifier.select = ClassifierSelect::Last;
+        train.classifier.patience = None;
         Self {
             seed,
             demos: if quick { 32 } else { 64 },
