@@ -161,11 +161,13 @@ fn one() -> f64 {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum WorldSelect {
-    /// The last epoch run.
+    /// The last epoch run (the presets' choice: on the Nut Assembly development data the
+    /// validation imagination error rose from the first epoch on, so `PriorRolloutMse` kept
+    /// epoch 1, and the held-out IOU was no better than with the last epoch).
+    #[default]
     Last,
     /// The lowest validation `prior_rollout_mse`: the imagination error of rollouts whose z come
     /// from the prior, as in the monitor.
-    #[default]
     PriorRolloutMse,
     /// The lowest validation total loss.
     Total,
@@ -175,10 +177,10 @@ pub enum WorldSelect {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ClassifierSelect {
-    /// The last epoch run.
+    /// The last epoch run (the presets' choice, with which the README's figures were measured).
+    #[default]
     Last,
     /// The highest validation balanced accuracy (mean per-class recall).
-    #[default]
     BalancedAccuracy,
     /// The highest validation recall of class 1 (pre-intervention).
     PreInterventionRecall,
@@ -300,8 +302,8 @@ impl TrainConfig {
                 grad_clip_norm: Some(10.0),
                 max_batches_per_epoch: Some(100),
                 max_val_windows: 512,
-                select: WorldSelect::PriorRolloutMse,
-                patience: Some(3),
+                select: WorldSelect::Last,
+                patience: None,
                 weight_decay: 0.0,
                 obs_noise_std: 0.0,
                 policy_weight: 1.0,
@@ -313,8 +315,8 @@ impl TrainConfig {
                 samples_per_epoch: Some(8192),
                 grad_clip_norm: Some(10.0),
                 max_val_windows: 2048,
-                select: ClassifierSelect::BalancedAccuracy,
-                patience: Some(3),
+                select: ClassifierSelect::Last,
+                patience: None,
                 weight_decay: 0.0,
                 latent_noise_std: 0.0,
             },
