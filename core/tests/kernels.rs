@@ -77,7 +77,11 @@ impl Dense {
     /// Accumulators from the row-major weights (independent of the packed layout): the exact
     /// product by nalgebra, in i64 (nalgebra multiplies in the element type: widen first).
     fn acc_ref(&self, x: &[i8], batch: usize) -> Vec<i64> {
-        let w = DMatrix::from_row_iterator(self.out_dim, self.in_dim, self.row_major.iter().map(|&v| i64::from(v)));
+        let w = DMatrix::from_row_iterator(
+            self.out_dim,
+            self.in_dim,
+            self.row_major.iter().map(|&v| i64::from(v)),
+        );
         // Column b of the input matrix is batch row b.
         let x = DMatrix::from_iterator(self.in_dim, batch, x.iter().map(|&v| i64::from(v)));
         let bias = DVector::from_iterator(self.out_dim, self.bias.iter().map(|&b| i64::from(b)));
