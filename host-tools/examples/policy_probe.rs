@@ -25,7 +25,7 @@ use foresight_host::policy::{CHUNK, LearnedPolicy, ModeRule};
 use foresight_host::robosuite::{BridgeSetup, SimServer};
 use foresight_host::rounds::{BuiltinTask, RobosuiteTask, RoundsPlan, Task, Watch};
 use foresight_host::sim::{self, Supervision, task::View};
-use foresight_host::train::{self, TrainConfig, TrainOptions};
+use foresight_host::train::{self, TrainOptions};
 
 fn setting<T: std::str::FromStr>(key: &str, default: T) -> T {
     std::env::var(key).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
@@ -44,11 +44,9 @@ fn episode_seed(i: usize) -> u64 {
 }
 
 fn train(data: &Dataset) -> Result<FloatModel> {
-    let mut plan = RoundsPlan::new(true, 7).with_policy_epochs(setting("POLICY_EPOCHS", 20));
-    plan.train.world_model.epochs = TrainConfig::quick().world_model.epochs;
-    if let Ok(b) = std::env::var("WM_BATCHES") {
-        plan = plan.with_world_model_batches(b.parse()?);
-    }
+    let mut plan = RoundsPlan::new(true, 7)
+        .with_world_model_batches(setting("WM_BATCHES", 100))
+        .with_policy_epochs(setting("POLICY_EPOCHS", 20));
     plan.train.classifier.epochs = 0;
     let t0 = Instant::now();
     let model = train::train_with(data, &plan.train, &TrainOptions::default())?.model;

@@ -83,7 +83,7 @@ impl<'m> LearnedPolicy<'m> {
         let modes = m.policy.modes;
         let logits = &raw[2 * modes * a..2 * modes * a + modes];
         let mode = match self.rule {
-            ModeRule::MostLikely => (0..modes).fold(0, |b, i| if logits[i] > logits[b] { i } else { b }),
+            ModeRule::MostLikely => foresight_export::float_monitor::argmax(logits),
             ModeRule::Sampled => sample_logits(logits, &mut self.rng),
         };
         raw[mode * a..(mode + 1) * a].iter().map(|v| v.tanh()).collect()
