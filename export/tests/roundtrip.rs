@@ -1,5 +1,5 @@
 //! Random float model -> bundle -> core load -> ticks, with the parity figures asserted against
-//! issue 3's targets (verdict agreement >= 99 % of ticks, alarm-timeline IOU >= 0.99).
+//! the exporter's parity targets (verdict agreement >= 99 % of ticks, alarm-timeline IOU >= 0.99).
 //!
 //! Inputs that exercise the model: random walks in the calibrated range; the classifier and prior
 //! heads sharpened so that the failure vote and the mode picks depend on the input; alpha and beta
