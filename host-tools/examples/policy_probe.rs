@@ -13,6 +13,11 @@
 //! `EPISODES` (16), `WM_BATCHES` (joint-stage batches, default the quick preset's 100),
 //! `POLICY_EPOCHS` (20), `MODE` (`likely` or `sampled`, see `foresight_host::policy::ModeRule`).
 //! robosuite's demonstrations are cached in `target/policy-probe/` (they cost seconds each).
+//!
+//! Retraining as the rounds do: `DATA=a.hdf5,b.hdf5` trains on those files (e.g. a rounds run's
+//! `data/round0_demos.hdf5,data/round1.hdf5`) instead of fresh demonstrations, `FULL=1` uses the
+//! full rounds plan's training (else the quick one), and `W_DEMO`, `W_ROBOT`, `W_INTV`, `W_PRE`
+//! override the policy's sample weights (`train::SampleWeights`).
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -44,10 +49,21 @@ fn episode_seed(i: usize) -> u64 {
 }
 
 fn train(data: &Dataset) -> Result<FloatModel> {
-    let mut plan = RoundsPlan::new(true, 7)
-        .with_world_model_batches(setting("WM_BATCHES", 100))
-        .with_policy_epochs(setting("POLICY_EPOCHS", 20));
+    let full = setting("FULL", 0) == 1;
+    let mut plan = RoundsPlan::new(!full, 7);
+    if !full || std::env::var("WM_BATCHES").is_ok() {
+        plan = plan.with_world_model_batches(setting("WM_BATCHES", 100));
+    }
+    if !full || std::env::var("POLICY_EPOCHS").is_ok() {
+        plan = plan.with_policy_epochs(setting("POLICY_EPOCHS", 20));
+    }
     plan.train.classifier.epochs = 0;
+    let w = &mut plan.train.sample_weights;
+    w.demo = setting("W_DEMO", w.demo);
+    w.robot = setting("W_ROBOT", w.robot);
+    w.intervention = setting("W_INTV", w.intervention);
+    w.pre_intervention = setting("W_PRE", w.pre_intervention);
+    println!("sample weights {w:?}");
     let t0 = Instant::now();
     let model = train::train_with(data, &plan.train, &TrainOptions::default())?.model;
     println!("trained on {} demonstrations in {:.1} s", data.episodes.len(), t0.elapsed().as_secs_f64());
@@ -62,7 +78,16 @@ fn main() -> Result<()> {
         return robosuite(demos, noise, episodes);
     }
     let mut task = BuiltinTask::default();
-    let data = task.demos(demos, 7, noise)?;
+    let data = match std::env::var("DATA") {
+        Ok(files) => {
+            let keys: Vec<String> = task.obs_keys().into_iter().map(|k| k.name).collect();
+            let opts = hdf5::ReadOptions { obs_keys: Some(keys), ..Default::default() };
+            let read = |f: &str| -> Result<Dataset> { Ok(hdf5::read(&PathBuf::from(f), &opts)?) };
+            let parts = files.split(',').map(read).collect::<Result<Vec<_>>>()?;
+            foresight_host::pipeline::concat(&parts.iter().collect::<Vec<_>>())?
+        }
+        Err(_) => task.demos(demos, 7, noise)?,
+    };
     let model = train(&data)?;
     let mut outcomes: BTreeMap<String, usize> = BTreeMap::new();
     for i in 0..episodes {

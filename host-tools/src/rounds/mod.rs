@@ -13,8 +13,8 @@
 //!   rules decide whether to intervene (so the labels stay the human's judgment). The monitor is
 //!   int8, one tick per control step.
 //! - After every round the policy and the monitor are retrained on the union of all data so far,
-//!   the policy with Sirius-style weights (`TrainConfig::sample_weights`: human intervention
-//!   steps up, the robot's pre-intervention steps down).
+//!   the policy with Sirius-style weights ([`ROUNDS_SAMPLE_WEIGHTS`]: human intervention steps
+//!   up, the robot's own steps out).
 //!
 //! Compared in rounds 2 and 3 on the same episodes (same seeds) and the same round's model: the
 //! full monitor, its OOD test alone, random requests that make the supervisor watch as many steps
@@ -42,7 +42,22 @@ use crate::pipeline::{
     concat, create_run_dirs, default_export_options, export_from_dataset, stage, write_run_data,
 };
 use crate::plot::{RoundSeries, plot_rounds};
-use crate::train::{self, ClassifierSelect, TrainConfig, TrainOptions, WorldSelect};
+use crate::train::{self, ClassifierSelect, SampleWeights, TrainConfig, TrainOptions, WorldSelect};
+
+/// The policy's loss weights in the rounds: demonstrations 1, human interventions 2 (Sirius's
+/// "intervention up"), every robot step 0 (HG-DAgger's choice; Sirius keeps the robot's
+/// non-pre-intervention steps at 1).
+///
+/// Measured on the built-in task, retraining on a full run's demonstrations and round 1 (64 + 40
+/// episodes) and deploying the policy alone on the 40 episodes of round 1
+/// (`host-tools/examples/policy_probe.rs`, `DATA=...round0_demos.hdf5,...round1.hdf5 FULL=1`):
+/// with 1,000 joint batches the training config's defaults (robot 1, pre-intervention 0.1) solved
+/// 3 of 40 (37 timeouts: the policy copied its own hesitant approach), robot 0 also 3 of 40
+/// (37 jams), and demonstrations alone 16 of 40, against 7 of 40 for round 0's policy. With robot
+/// 0 and 2,000 joint batches ([`RoundsPlan::new`]) it solved 26 of 40: the interventions help
+/// once the encoder has trained enough to tell a jammed peg from an approach.
+pub const ROUNDS_SAMPLE_WEIGHTS: SampleWeights =
+    SampleWeights { demo: 1.0, robot: 0.0, intervention: 2.0, pre_intervention: 0.0 };
 
 /// Which robot the rounds deploy.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -74,7 +89,8 @@ impl RoundsPlan {
     /// The deployed policy acts on the encoder's latents, so the encoder needs more training than
     /// the monitor alone would: with 64 demonstrations and the policy stage, the policy alone
     /// solved 0 of 16 episodes after 100 joint batches (the quick preset) and 8 of 16 after
-    /// 1,000 (it then misses the hole by 6-21 mm when it fails; 5 mm enters). Hence
+    /// 1,000 (it then misses the hole by 6-21 mm when it fails; 5 mm enters). Retrained on the
+    /// first round's data too, it needs 2,000 (see [`ROUNDS_SAMPLE_WEIGHTS`]). Hence
     /// [`Self::with_world_model_batches`] here, and more demonstrations than the monitor needs.
     ///
     /// Each stage keeps its last epoch and runs every epoch (no validation selection or early
@@ -87,6 +103,7 @@ impl RoundsPlan {
         train.world_model.patience = None;
         train.classifier.select = ClassifierSelect::Last;
         train.classifier.patience = None;
+        train.sample_weights = ROUNDS_SAMPLE_WEIGHTS;
         Self {
             seed,
             demos: if quick { 32 } else { 64 },
@@ -96,7 +113,7 @@ impl RoundsPlan {
             bank_size: if quick { 1024 } else { foresight_export::ExportOptions::default().bank_size },
             robot: RobotKind::Learned,
         }
-        .with_world_model_batches(if quick { 500 } else { 1000 })
+        .with_world_model_batches(if quick { 500 } else { 2000 })
         .with_policy_epochs(if quick { 20 } else { 40 })
     }
 
@@ -125,7 +142,7 @@ impl RoundsPlan {
         plan.episodes = if quick { 8 } else { 30 };
         // The quick run keeps the quick preset's 100 joint batches to stay within 20 minutes
         // (a robosuite episode costs seconds); its policy is then too weak to act alone.
-        let batches = if quick { 100 } else { 1000 };
+        let batches = if quick { 100 } else { 2000 };
         plan.with_world_model_batches(batches).with_policy_epochs(if quick { 40 } else { 80 })
     }
 }
