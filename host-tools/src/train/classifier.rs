@@ -108,15 +108,17 @@ struct Sample {
     class: usize,
 }
 
-fn samples(data: &Dataset, episodes: &[usize], w: usize) -> Vec<Sample> {
+/// Every window of `w` steps of `episodes`, labelled with the class of the step `shift` steps
+/// before its end (`ClassifierSchedule::label_shift`).
+fn samples(data: &Dataset, episodes: &[usize], w: usize, shift: usize) -> Vec<Sample> {
     episodes
         .iter()
         .flat_map(|&e| {
             let ep = &data.episodes[e];
-            (w.saturating_sub(1)..ep.len()).map(move |end| Sample {
+            (w.saturating_sub(1).max(shift)..ep.len()).map(move |end| Sample {
                 episode: e,
                 end,
-                class: ep.classes[end] as usize,
+                class: ep.classes[end - shift] as usize,
             })
         })
         .collect()
@@ -233,11 +235,11 @@ pub fn train_classifier(
     let w = model.classifier.window;
     let e = model.latent_dim;
     let latents = encode_latents(model, data);
-    let train = samples(data, &split.train, w);
+    let train = samples(data, &split.train, w, s.label_shift);
     if train.is_empty() {
         bail!("no training episode has the {w} steps of one classifier window");
     }
-    let val = evenly_spaced(&samples(data, &split.val, w), s.max_val_windows);
+    let val = evenly_spaced(&samples(data, &split.val, w, s.label_shift), s.max_val_windows);
     let mut by_class: [Vec<Sample>; 3] = Default::default();
     for smp in &train {
         by_class[smp.class].push(*smp);
@@ -370,4 +372,38 @@ pub fn train_classifier(
     let best_epoch = selection.best.as_ref().map(|b| b.epoch);
     let classifier = selection.best.map_or_else(|| net.to_float(w), |b| b.weights);
     Ok(ClassifierOutput { classifier, train_counts, epochs, best_epoch, stopped_early })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::{Episode, StepClass};
+
+    #[test]
+    fn a_shifted_label_is_the_class_of_the_step_that_many_before_the_window_end() {
+        let classes = [0, 0, 0, 1, 1, 2, 2, 0].map(|c| match c {
+            0 => StepClass::Normal,
+            1 => StepClass::PreIntervention,
+            _ => StepClass::Intervention,
+        });
+        let n = classes.len();
+        let ep = Episode {
+            name: "demo_0".into(),
+            obs: vec![0.0; n],
+            actions: vec![0.0; n],
+            action_modes: vec![0; n],
+            classes: classes.to_vec(),
+            rewards: vec![0.0; n],
+            success: false,
+        };
+        let data = Dataset { obs_keys: Vec::new(), action_dim: 1, episodes: vec![ep], env_args: String::new() };
+        let got = |w, shift| -> Vec<(usize, usize)> {
+            samples(&data, &[0], w, shift).iter().map(|s| (s.end, s.class)).collect()
+        };
+        assert_eq!(got(3, 0), [(2, 0), (3, 1), (4, 1), (5, 2), (6, 2), (7, 0)]);
+        // Shift 2: the window ending at 5 (human in control there) labels step 3 (pre-intervention).
+        assert_eq!(got(3, 2), [(2, 0), (3, 0), (4, 0), (5, 1), (6, 1), (7, 2)]);
+        // A shift longer than the window starts the windows later.
+        assert_eq!(got(2, 4), [(4, 0), (5, 0), (6, 0), (7, 1)]);
+    }
 }

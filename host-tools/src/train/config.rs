@@ -214,6 +214,14 @@ pub struct ClassifierSchedule {
     /// keeps it from keying on details of the real latents that imagination does not reproduce.
     #[serde(default)]
     pub latent_noise_std: f64,
+    /// Steps between a window's end and the step whose class labels it (0: the window's own
+    /// last step). In the monitor the window ends at imagined step `classifier_lookahead`
+    /// (SPEC.md step 4), so with a shift of that many steps the classifier answers "is the
+    /// present a pre-intervention state, judging by where it is heading?" instead of "will the
+    /// state `C` steps ahead be one?". The second misses the last `C` steps before an
+    /// intervention: their state `C` steps ahead is already under human control (class 2).
+    #[serde(default)]
+    pub label_shift: usize,
 }
 
 /// Per-step weights of the policy's behaviour-cloning loss by who acted and how the step is
@@ -319,6 +327,7 @@ impl TrainConfig {
                 patience: None,
                 weight_decay: 0.0,
                 latent_noise_std: 0.0,
+                label_shift: 0,
             },
             policy: super::policy_stage::PolicySchedule::default(),
             sample_weights: SampleWeights::default(),
