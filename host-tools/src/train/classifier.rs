@@ -396,7 +396,8 @@ mod tests {
             rewards: vec![0.0; n],
             success: false,
         };
-        let data = Dataset { obs_keys: Vec::new(), action_dim: 1, episodes: vec![ep], env_args: String::new() };
+        let data =
+            Dataset { obs_keys: Vec::new(), action_dim: 1, episodes: vec![ep], env_args: String::new() };
         let got = |w, shift| -> Vec<(usize, usize)> {
             samples(&data, &[0], w, shift).iter().map(|s| (s.end, s.class)).collect()
         };
