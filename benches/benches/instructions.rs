@@ -1,8 +1,8 @@
 //! Instruction counts (gungraun 0.20 on callgrind) of one full monitor tick, after warm-up, for
 //! three different input streams: equal counts show the tick's control flow does not depend on
-//! its inputs. Counts this build's kernels path (scalar unless `RUSTFLAGS` enable more; valgrind
-//! 3.19 decodes AVX2 but not AVX-512 or AVX-VNNI). The `summary` bench repeats the count for the
-//! AVX2 build and asserts equality.
+//! its inputs. Counts the kernel path `paths::counted` names (AVX2 where the CPU has it, else
+//! scalar; `FORESIGHT_PROBE_PATH=scalar` for another: valgrind 3.19 decodes AVX2 but not AVX-512
+//! or AVX-VNNI). The `summary` bench reuses these counts and asserts equality.
 //!
 //! Needs the runner: `cargo install gungraun-runner --version 0.20.0 --locked` (about 2.5 min),
 //! on PATH or named at build time by `GUNGRAUN_RUNNER`; and valgrind (`apt-get install valgrind`).
@@ -10,6 +10,7 @@
 use std::hint::black_box;
 
 use foresight_benches::fixture::{self, AMPLITUDE, full, warm_up};
+use foresight_benches::paths;
 use foresight_core::bundle::Bundle;
 use foresight_core::monitor::{Monitor, Verdict};
 use foresight_export::AlignedBytes;
@@ -31,6 +32,7 @@ fn warmed_up(stream: u64) -> Ready {
     let bundle = Bundle::load(aligned.as_slice()).expect("the bundle loads");
     let scratch: &'static mut [u8] = vec![0u8; Monitor::scratch_bytes(&bundle)].leak();
     let mut monitor = Monitor::new(&bundle, scratch).expect("scratch is large enough");
+    monitor.set_kernels(paths::counted_kernels());
     let (mut obs, mut act) = (vec![0.0f32; fixture::DIMS.obs_dim], vec![0.0f32; fixture::DIMS.action_dim]);
     let t = warm_up(&mut monitor, stream, &mut obs, &mut act);
     fixture::input(stream, t, AMPLITUDE, &mut obs, &mut act);

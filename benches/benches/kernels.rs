@@ -2,8 +2,7 @@
 //! instruction-set path side by side.
 //!
 //! The kernels and their shapes come from `workload::tick_calls`, so the summary can multiply each
-//! median by the kernel's calls per tick. A path is benchmarked only where the core exposes it as a
-//! function and this CPU runs it. Criterion group = `KernelCall::bench_id`, function = path name;
+//! median by the kernel's calls per tick. A path is benchmarked where this CPU runs it. Criterion group = `KernelCall::bench_id`, function = path name;
 //! throughput in int8 GMAC/s.
 //!
 //! `FORESIGHT_BENCH_QUICK=1` shortens the sampling.
@@ -13,9 +12,9 @@ use std::time::Duration;
 
 use criterion::{BenchmarkGroup, Criterion, Throughput};
 use foresight_benches::fixture::{self, Lcg};
-use foresight_benches::paths::BuildPath;
+use foresight_benches::paths;
 use foresight_benches::workload::{KernelCall, Op};
-use foresight_core::kernels::{self, DenseParams, KnnBank};
+use foresight_core::kernels::{self, DenseParams, Kernels};
 
 #[path = "support/cpu_time.rs"]
 mod cpu_time;
@@ -69,55 +68,10 @@ impl DenseLayer {
     }
 }
 
-type DenseFn = fn(&DenseParams<'_>, &[i8], usize, &mut [i8]);
-type KnnFn = fn(&KnnBank<'_>, &[i8], usize, usize, &mut [u32]);
-type CellFn = fn(&[i8], &mut [i8], &mut [i16]);
-
-/// The dense paths this CPU runs, named as in `paths::ALL`.
-fn dense_paths() -> Vec<(&'static str, DenseFn)> {
-    let mut v: Vec<(&'static str, DenseFn)> = vec![("scalar", kernels::dense_s8_scalar)];
-    // SAFETY (each closure): only listed when the CPU has the function's target features.
-    if BuildPath::by_name("avx2").is_some_and(BuildPath::runs_here) {
-        v.push(("avx2", |p, x, b, y| unsafe { kernels::dense_s8_avx2(p, x, b, y) }));
-    }
-    if BuildPath::by_name("avx-vnni-256").is_some_and(BuildPath::runs_here) {
-        v.push(("avx-vnni-256", |p, x, b, y| unsafe { kernels::dense_s8_avxvnni(p, x, b, y) }));
-    }
-    if BuildPath::by_name("avx512-vnni").is_some_and(BuildPath::runs_here) {
-        v.push(("avx512-vnni", |p, x, b, y| unsafe { kernels::dense_s8_avx512vnni(p, x, b, y) }));
-    }
-    v
-}
-
-/// The LSTM cell paths this CPU runs. The AVX2 cell is what the AVX2, AVX-VNNI and AVX-512 builds
-/// all use, so it is listed under each of their names.
-fn cell_paths() -> Vec<(&'static str, CellFn)> {
-    let mut v: Vec<(&'static str, CellFn)> = vec![("scalar", kernels::lstm_cells_s8_scalar)];
-    for name in ["avx2", "avx-vnni-256", "avx512-vnni"] {
-        if BuildPath::by_name(name).is_some_and(BuildPath::runs_here) {
-            // SAFETY: listed only when the CPU has AVX2 (every one of these paths implies it).
-            v.push((name, |g, h, c| unsafe { kernels::lstm_cells_s8_avx2(g, h, c) }));
-        }
-    }
-    v
-}
-
-/// The kNN paths this CPU runs, named as in `paths::ALL`.
-fn knn_paths() -> Vec<(&'static str, KnnFn)> {
-    let mut v: Vec<(&'static str, KnnFn)> = vec![("scalar", kernels::knn_distance_s8_scalar)];
-    // SAFETY (each closure): only listed when the CPU has the function's target features.
-    if BuildPath::by_name("avx2").is_some_and(BuildPath::runs_here) {
-        v.push(("avx2", |b, q, n, k, o| unsafe { kernels::knn_distance_s8_avx2(b, q, n, k, o) }));
-    }
-    if BuildPath::by_name("avx-vnni-256").is_some_and(BuildPath::runs_here) {
-        v.push(("avx-vnni-256", |b, q, n, k, o| unsafe { kernels::knn_distance_s8_avxvnni(b, q, n, k, o) }));
-    }
-    if BuildPath::by_name("avx512-vnni").is_some_and(BuildPath::runs_here) {
-        v.push(("avx512-vnni", |b, q, n, k, o| unsafe {
-            kernels::knn_distance_s8_avx512vnni(b, q, n, k, o)
-        }));
-    }
-    v
+/// The kernel paths this CPU (and, for AMX, the OS) runs, named as in `paths::ALL`: the core
+/// picks its kernels at run time, so every path is benchmarked from this one binary.
+fn kernel_paths() -> Vec<Kernels> {
+    paths::ALL.iter().filter_map(|p| p.kernels()).collect()
 }
 
 fn bench_call(c: &mut Criterion<ThreadCpu>, call: &KernelCall, quick: bool, rng: &mut Lcg) {
@@ -130,25 +84,27 @@ fn bench_call(c: &mut Criterion<ThreadCpu>, call: &KernelCall, quick: bool, rng:
             let p = layer.params();
             let input: Vec<i8> = (0..batch * in_dim).map(|_| rng.activation()).collect();
             let mut out = vec![0i8; batch * out_dim];
-            for (name, f) in dense_paths() {
-                g.bench_function(name, |b| b.iter(|| f(black_box(&p), black_box(&input), batch, &mut out)));
+            for kx in kernel_paths() {
+                g.bench_function(kx.name(), |b| {
+                    b.iter(|| kx.dense_s8(black_box(&p), black_box(&input), batch, &mut out))
+                });
             }
         }
         Op::LstmCell { hidden } => {
-            // Row layout of `lstm_step_s8`: per batch row `4H` gates (i, f, g, o) and `H` units.
+            // Row layout of `Kernels::lstm_step_s8`: per batch row `4H` gates (i, f, g, o) and `H` units.
             let gates: Vec<i8> = (0..batch * 4 * hidden).map(|_| rng.activation()).collect();
             let mut c_state: Vec<i16> =
                 (0..batch * hidden).map(|_| (rng.next() % 8192) as i16 - 4096).collect();
             let mut h = vec![0i8; batch * hidden];
-            for (name, f) in cell_paths() {
-                g.bench_function(name, |b| {
+            for kx in kernel_paths() {
+                g.bench_function(kx.name(), |b| {
                     b.iter(|| {
                         for ((gr, hr), cr) in gates
                             .chunks_exact(4 * hidden)
                             .zip(h.chunks_exact_mut(hidden))
                             .zip(c_state.chunks_exact_mut(hidden))
                         {
-                            f(black_box(gr), hr, cr);
+                            kx.lstm_cells_s8(black_box(gr), hr, cr);
                         }
                         black_box(&h);
                     })
@@ -199,9 +155,11 @@ fn bench_call(c: &mut Criterion<ThreadCpu>, call: &KernelCall, quick: bool, rng:
             let b_params = stored.params();
             let queries: Vec<i8> = (0..batch * dim).map(|_| rng.activation()).collect();
             let mut out = vec![0u32; batch];
-            for (name, f) in knn_paths() {
-                g.bench_function(name, |b| {
-                    b.iter(|| f(black_box(&b_params), black_box(&queries), batch, k, &mut out))
+            for kx in kernel_paths() {
+                g.bench_function(kx.name(), |b| {
+                    b.iter(|| {
+                        kx.knn_distance_s8(black_box(&b_params), black_box(&queries), batch, k, &mut out)
+                    })
                 });
             }
         }

@@ -1,23 +1,23 @@
 //! The last bench of `cargo bench -p foresight-benches`: the whole-tick comparison across
 //! instruction-set paths, the int8 peak, the per-kernel breakdown, and one short table.
 //!
-//! The core chooses its kernels at compile time, so this bench builds the `tick-probe` binary once
-//! per path (`paths::ALL`, each with its own `-C target-feature` and target directory under this
-//! target directory's `foresight-bench/`), runs each for wall-clock (thread CPU time) and, where
-//! valgrind can decode the build, under callgrind for the instruction count of one tick with three
-//! different inputs. Per-kernel times come from the `kernels` bench's criterion estimates (run
-//! before this one by `cargo bench`).
+//! The core chooses its kernels at run time, so this bench runs one `tick-probe` binary (built by
+//! cargo with this bench) once per path (`paths::ALL`, named by `paths::PATH_ENV`), for
+//! wall-clock (thread CPU time) and, where valgrind can decode the path, under callgrind for the
+//! instruction count of one tick with three different inputs. Per-kernel times come from the
+//! `kernels` bench's criterion estimates (run before this one by `cargo bench`).
 //!
 //! Environment: `FORESIGHT_BENCH_QUICK=1` (fewer ticks and repeats, instruction counts for the
-//! AVX2 build only), `FORESIGHT_BENCH_PATHS=avx2,avx512-vnni` (a subset of paths),
+//! AVX2 path only), `FORESIGHT_BENCH_PATHS=avx2,avx512-vnni` (a subset of paths),
 //! `FORESIGHT_BENCH_STRICT=1` (fail if a tick's instruction count depends on its input).
 //!
-//! The build this bench itself runs in (the default: scalar) is counted by the `instructions`
-//! bench (gungraun) in the same `cargo bench` run; its callgrind files are reused here.
+//! The path the `instructions` bench counts (gungraun; `paths::counted`, AVX2 unless
+//! `FORESIGHT_PROBE_PATH` names another) in the same `cargo bench` run is not counted again: its
+//! callgrind files are reused here.
 
 use std::path::{Path, PathBuf};
 
-use foresight_benches::paths::{self, BuildPath};
+use foresight_benches::paths::{self, KernelPath};
 use foresight_benches::report::Report;
 use foresight_benches::{callgrind, clock, fixture, peak, workload};
 
@@ -25,7 +25,7 @@ use foresight_benches::{callgrind, clock, fixture, peak, workload};
 const COUNT_INPUTS: [u64; 3] = [1, 2, 3];
 
 struct PathResult {
-    path: BuildPath,
+    path: KernelPath,
     time: Result<Report, String>,
     counts: Result<Counts, String>,
 }
@@ -58,6 +58,7 @@ fn main() {
     let tick_macs = workload::tick_macs(&calls);
 
     let valgrind = callgrind::valgrind_version();
+    let exe = Path::new(env!("CARGO_BIN_EXE_tick-probe"));
     let mut results = Vec::new();
     for path in paths::ALL {
         if only.as_ref().is_some_and(|o| !o.iter().any(|n| n == path.name)) {
@@ -67,19 +68,11 @@ fn main() {
             results.push(PathResult { path, time: Err("CPU lacks it".into()), counts: Err("-".into()) });
             continue;
         }
-        eprintln!("[summary] {}: building the tick probe ...", path.name);
-        let exe = match build_probe(path, &work) {
-            Ok(exe) => exe,
-            Err(e) => {
-                results.push(PathResult { path, time: Err(e), counts: Err("-".into()) });
-                continue;
-            }
-        };
         eprintln!("[summary] {}: timing ticks ...", path.name);
         let ticks = if quick { 10 } else { 50 };
         let time =
-            run_probe(&exe, path, &["time".into(), bundle_file.display().to_string(), ticks.to_string()]);
-        let from_gungraun = if path == paths::compiled() { gungraun_counts(&target) } else { None };
+            run_probe(exe, path, &["time".into(), bundle_file.display().to_string(), ticks.to_string()]);
+        let from_gungraun = if path == paths::counted() { gungraun_counts(&target) } else { None };
         let counts = match (&valgrind, path.name) {
             _ if from_gungraun.is_some() => Ok(from_gungraun.expect("checked")),
             (None, _) => Err("valgrind not installed".into()),
@@ -92,7 +85,7 @@ fn main() {
                     path.name,
                     COUNT_INPUTS.len()
                 );
-                count_ticks(&exe, &bundle_file, &work.join(path.name))
+                count_ticks(exe, path, &bundle_file, &work.join(path.name))
             }
         };
         results.push(PathResult { path, time, counts });
@@ -113,22 +106,19 @@ fn target_dir() -> PathBuf {
     exe.ancestors().nth(3).expect("bench exe lives in <target>/<profile>/deps").to_path_buf()
 }
 
-fn build_probe(path: BuildPath, work: &Path) -> Result<PathBuf, String> {
-    foresight_benches::probe::build(path, work)
-}
-
-fn run_probe(exe: &Path, path: BuildPath, args: &[String]) -> Result<Report, String> {
+fn run_probe(exe: &Path, path: KernelPath, args: &[String]) -> Result<Report, String> {
     foresight_benches::probe::run(exe, path, args)
 }
 
 /// Ir of the first full tick for each of `COUNT_INPUTS`, counted here with callgrind.
-fn count_ticks(exe: &Path, bundle: &Path, dir: &Path) -> Result<Counts, String> {
+fn count_ticks(exe: &Path, path: KernelPath, bundle: &Path, dir: &Path) -> Result<Counts, String> {
     std::fs::create_dir_all(dir).map_err(|e| e.to_string())?;
     let (mut ir, mut files) = (Vec::new(), Vec::new());
     for seed in COUNT_INPUTS {
         let args = ["count".to_string(), bundle.display().to_string(), seed.to_string()];
         let out = dir.join(format!("callgrind.tick.input{seed}.out"));
-        let (n, _) = callgrind::count(exe, &args, fixture::MEASURED_TICK_SYMBOL, &out)?;
+        let env = [(paths::PATH_ENV, path.name)];
+        let (n, _) = callgrind::count(exe, &args, &env, fixture::MEASURED_TICK_SYMBOL, &out)?;
         ir.push(n);
         files.push(out);
     }

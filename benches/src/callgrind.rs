@@ -16,8 +16,15 @@ pub fn valgrind_version() -> Option<String> {
 
 /// Runs `exe args` under callgrind, collecting only inside functions matching `toggle`, and
 /// returns the instructions executed there (`Ir`) and the program's stdout.
-pub fn count(exe: &Path, args: &[String], toggle: &str, out_file: &Path) -> Result<(u64, String), String> {
+pub fn count(
+    exe: &Path,
+    args: &[String],
+    envs: &[(&str, &str)],
+    toggle: &str,
+    out_file: &Path,
+) -> Result<(u64, String), String> {
     let output = Command::new("valgrind")
+        .envs(envs.iter().copied())
         .arg("--tool=callgrind")
         .arg(format!("--toggle-collect={toggle}"))
         .arg(format!("--callgrind-out-file={}", out_file.display()))

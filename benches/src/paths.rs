@@ -1,108 +1,74 @@
-//! The instruction-set paths the core can be built for, and which one this build has.
+//! The kernel paths of the core, named as in the tables, and which ones this CPU runs.
 //!
-//! The core picks its kernels at compile time from `cfg(target_feature)`, so a whole-tick
-//! comparison needs one build per path; these are the `-C target-feature` sets used.
+//! The core picks its kernels at run time (`kernels::Kernels`), so one build of the tick probe
+//! runs every path: the probe is told which with [`PATH_ENV`].
 
-/// One build configuration of the core.
+use foresight_core::kernels::{AmxGrant, Kernels};
+
+/// One kernel path of the core.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct BuildPath {
-    /// Name in tables (matches `peak::PeakPath::name` where the path has a peak probe).
+pub struct KernelPath {
+    /// Name in tables: `Kernels::name` of the path (matches `peak::PeakPath::name` where the path
+    /// has a peak probe).
     pub name: &'static str,
-    /// Value for `-C target-feature=`; empty for the baseline x86-64 build (scalar kernels).
-    pub target_features: &'static str,
-    /// Whether the probe selects AMX at run time (`Kernels::Amx`, after the OS grants tile
-    /// data) on top of the compiled path; the probe is told with [`AMX_ENV`].
-    pub amx: bool,
 }
 
-/// Environment variable that makes the tick probe run `Kernels::Amx` (value `1`).
-pub const AMX_ENV: &str = "FORESIGHT_PROBE_AMX";
-
-const AVX512: &str = "+avx512f,+avx512bw,+avx512vl,+avx512vnni";
+/// Environment variable naming the path the tick probe and the `instructions` bench run (a
+/// [`KernelPath::name`]); unset: [`Kernels::detect`] for the probe, [`counted`] for the count.
+pub const PATH_ENV: &str = "FORESIGHT_PROBE_PATH";
 
 /// Every path, slowest first.
-pub const ALL: [BuildPath; 5] = [
-    BuildPath { name: "scalar", target_features: "", amx: false },
-    BuildPath { name: "avx2", target_features: "+avx2", amx: false },
-    BuildPath { name: "avx-vnni-256", target_features: "+avx2,+avxvnni", amx: false },
-    BuildPath { name: "avx512-vnni", target_features: AVX512, amx: false },
-    BuildPath { name: "amx", target_features: AVX512, amx: true },
+pub const ALL: [KernelPath; 5] = [
+    KernelPath { name: "scalar" },
+    KernelPath { name: "avx2" },
+    KernelPath { name: "avx-vnni-256" },
+    KernelPath { name: "avx512-vnni" },
+    KernelPath { name: "amx" },
 ];
 
-impl BuildPath {
+impl KernelPath {
     pub fn by_name(name: &str) -> Option<Self> {
         ALL.iter().copied().find(|p| p.name == name)
     }
 
-    /// `RUSTFLAGS` for this path's build: its target features, and LLVM's cmov-to-branch
-    /// conversion off (it turns the kernels' branch-free clamps back into data-dependent
-    /// branches in the baseline x86-64 build, so the tick's instruction count would vary by a
-    /// few thousand with the input; README, "SIMD paths").
-    pub fn rustflags(self) -> String {
-        let no_cmov_branches = "-C llvm-args=-x86-cmov-converter=false";
-        if self.target_features.is_empty() {
-            no_cmov_branches.to_string()
-        } else {
-            format!("-C target-feature={} {no_cmov_branches}", self.target_features)
+    /// The core's kernels for this path, if this CPU has it (for AMX: and the OS grants tile
+    /// data to this process, which says it will to the probe's).
+    pub fn kernels(self) -> Option<Kernels> {
+        if self.name == "amx" {
+            return AmxGrant::request().map(Kernels::Amx);
         }
+        Kernels::available().find(|k| k.name() == self.name)
     }
 
-    /// Whether this CPU can run the path's build (for AMX: and the OS grants tile data to this
-    /// process, which says it will to the probe's).
+    /// Whether this CPU (and OS) runs the path.
     pub fn runs_here(self) -> bool {
-        self.target_features
-            .split(',')
-            .filter(|f| !f.is_empty())
-            .all(|f| feature_detected(f.trim_start_matches('+')))
-            && (!self.amx || foresight_core::kernels::AmxGrant::request().is_some())
-    }
-
-    /// The build directory name: paths with the same target features share one build.
-    pub fn build_name(self) -> &'static str {
-        ALL.iter().find(|p| p.target_features == self.target_features).map_or(self.name, |p| p.name)
+        self.kernels().is_some()
     }
 }
 
-fn feature_detected(feature: &str) -> bool {
-    match feature {
-        "avx2" => std::is_x86_feature_detected!("avx2"),
-        "avxvnni" => std::is_x86_feature_detected!("avxvnni"),
-        "avx512f" => std::is_x86_feature_detected!("avx512f"),
-        "avx512bw" => std::is_x86_feature_detected!("avx512bw"),
-        "avx512vl" => std::is_x86_feature_detected!("avx512vl"),
-        "avx512vnni" => std::is_x86_feature_detected!("avx512vnni"),
-        _ => false,
+/// The path the `instructions` bench counts under callgrind: [`PATH_ENV`] if set, else AVX2
+/// where the CPU has it (valgrind 3.19 decodes AVX2 but not AVX-512 or AVX-VNNI), else scalar.
+pub fn counted() -> KernelPath {
+    from_env().unwrap_or_else(|| if ALL[1].runs_here() { ALL[1] } else { ALL[0] })
+}
+
+/// The path named by [`PATH_ENV`], if set (panics on an unknown name).
+fn from_env() -> Option<KernelPath> {
+    let name = std::env::var(PATH_ENV).ok().filter(|n| !n.is_empty())?;
+    Some(KernelPath::by_name(&name).unwrap_or_else(|| panic!("{PATH_ENV}={name}: no such kernel path")))
+}
+
+/// The kernels the tick probe runs: the path named by [`PATH_ENV`] (panics if this CPU or OS
+/// lacks it: the summary only asks where `runs_here` said yes), else [`Kernels::detect`].
+pub fn probe_kernels() -> Kernels {
+    match from_env() {
+        Some(p) => p.kernels().unwrap_or_else(|| panic!("{}: this CPU (or OS) lacks the path", p.name)),
+        None => Kernels::detect(),
     }
 }
 
-/// The path this binary runs: the compiled one, or AMX when [`AMX_ENV`] is `1` and the grant
-/// was obtained (`Kernels::Amx`).
-pub fn running(kernels: foresight_core::kernels::Kernels) -> BuildPath {
-    match kernels {
-        foresight_core::kernels::Kernels::Amx(_) => ALL[4],
-        _ => compiled(),
-    }
-}
-
-/// The kernels the tick probe should run: `Kernels::Amx` when [`AMX_ENV`] is `1` (panics if the
-/// grant is refused: the summary only asks where `runs_here` said yes), else the compiled path.
-pub fn probe_kernels() -> foresight_core::kernels::Kernels {
-    use foresight_core::kernels::{AmxGrant, Kernels};
-    if std::env::var(AMX_ENV).is_ok_and(|v| v == "1") {
-        Kernels::Amx(AmxGrant::request().expect("AMX requested but the CPU or OS does not grant it"))
-    } else {
-        Kernels::Compiled
-    }
-}
-
-/// The path this binary's core was compiled for, as the core reports it
-/// (`kernels::DENSE_PATH`).
-pub fn compiled() -> BuildPath {
-    let name = match foresight_core::kernels::DENSE_PATH {
-        "avx512vnni" => "avx512-vnni",
-        "avxvnni" => "avx-vnni-256",
-        "avx2" => "avx2",
-        _ => "scalar",
-    };
-    BuildPath::by_name(name).unwrap_or(ALL[0])
+/// The kernels the `instructions` bench counts ([`counted`]).
+pub fn counted_kernels() -> Kernels {
+    let p = counted();
+    p.kernels().unwrap_or_else(|| panic!("{}: this CPU (or OS) lacks the path", p.name))
 }

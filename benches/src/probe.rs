@@ -1,24 +1,31 @@
-//! Building and running the tick probe (`src/bin/tick-probe.rs`) once per instruction-set path:
-//! the core picks its kernels at compile time, so a whole-tick comparison needs one build per
-//! path. Used by the `summary` bench and by `foresight bench-peers`.
+//! Building and running the tick probe (`src/bin/tick-probe.rs`): one build runs every kernel
+//! path (the core chooses its kernels at run time; [`run`] names the path). Used by the `summary`
+//! bench and by `foresight bench-peers`.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use crate::paths::{self, BuildPath};
+use crate::paths::{self, KernelPath};
 use crate::report::Report;
 
-/// `cargo build --release` of the tick probe for `path`, in `work/paths/<build name>` (paths
-/// with the same target features share a build). Needs cargo and this source tree.
-pub fn build(path: BuildPath, work: &Path) -> Result<PathBuf, String> {
+/// `RUSTFLAGS` of the probe's build: none but LLVM's cmov-to-branch conversion off (it turns the
+/// kernels' branch-free clamps back into data-dependent branches, so the tick's instruction count
+/// would vary by a few thousand with the input; README, "SIMD paths"). No `-C target-cpu`: the
+/// binary runs on any x86-64 CPU and picks its kernels at run time.
+pub const RUSTFLAGS: &str = "-C llvm-args=-x86-cmov-converter=false";
+
+/// `cargo build --release` of the tick probe in `work/probe`, once for every path (`_path` is
+/// only the caller's: the probe is told which path to run by [`run`]). Needs cargo and this
+/// source tree.
+pub fn build(_path: KernelPath, work: &Path) -> Result<PathBuf, String> {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let target = work.join("paths").join(path.build_name());
+    let target = work.join("probe");
     let manifest = Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.toml");
     let status = Command::new(cargo)
         .args(["build", "--release", "--quiet", "--bin", "tick-probe", "--manifest-path"])
         .arg(&manifest)
         .env("CARGO_TARGET_DIR", &target)
-        .env("RUSTFLAGS", path.rustflags())
+        .env("RUSTFLAGS", RUSTFLAGS)
         .env_remove("CARGO_ENCODED_RUSTFLAGS")
         .status()
         .map_err(|e| format!("cannot run cargo: {e}"))?;
@@ -28,11 +35,11 @@ pub fn build(path: BuildPath, work: &Path) -> Result<PathBuf, String> {
     Ok(target.join("release").join("tick-probe"))
 }
 
-/// Runs the probe (told to select AMX when `path.amx`) and parses its report line.
-pub fn run(exe: &Path, path: BuildPath, args: &[String]) -> Result<Report, String> {
+/// Runs the probe on `path`'s kernels and parses its report line.
+pub fn run(exe: &Path, path: KernelPath, args: &[String]) -> Result<Report, String> {
     let out = Command::new(exe)
         .args(args)
-        .env(paths::AMX_ENV, if path.amx { "1" } else { "0" })
+        .env(paths::PATH_ENV, path.name)
         .output()
         .map_err(|e| format!("cannot run the probe: {e}"))?;
     let stdout = String::from_utf8_lossy(&out.stdout);

@@ -25,16 +25,17 @@ pub struct KernelCall {
 /// The operators whose cost the tick is made of.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Op {
-    /// `dense_s8`: `out x in` weights; `relu` selects the clamp.
+    /// `Kernels::dense_s8`: `out x in` weights; `relu` selects the clamp.
     Dense { in_dim: usize, out_dim: usize, relu: bool },
-    /// The cell half of `lstm_step_s8` (`lstm_cells_s8` per row: table sigmoids/tanh, c and h
-    /// updates); its gate half is a `Dense { in + H -> 4H }` listed separately.
+    /// The cell half of `Kernels::lstm_step_s8` (`Kernels::lstm_cells_s8` per row: table
+    /// sigmoids/tanh, c and h updates); its gate half is a `Dense { in + H -> 4H }` listed
+    /// separately.
     LstmCell { hidden: usize },
     /// `add_s8_to_s16`, the residual sum before a LayerNorm (no MACs).
     ResidualAdd { dim: usize },
     /// `layer_norm_s16` over `dim` (no MACs counted: a few integer ops per element).
     LayerNorm { dim: usize },
-    /// `knn_distance_s8`: every query against a `bank x dim` bank, `k` nearest kept.
+    /// `Kernels::knn_distance_s8`: every query against a `bank x dim` bank, `k` nearest kept.
     Knn { bank: usize, dim: usize, k: usize },
 }
 

@@ -220,8 +220,8 @@ pub struct LayerNorm<'a> {
 
 /// One LSTM layer in one direction (gate order `i, f, g, o`): the four gates are one dense layer
 /// over `[x, h]` (`4 hidden x (in_dim + hidden)`) requantized to `kernels::GATE_SCALE`, `h` at
-/// `kernels::HIDDEN_SCALE` (see `kernels::lstm_step_s8`). The exporter folds the input and hidden
-/// scales into the gate weights' columns and `b_ih + b_hh` into the bias.
+/// `kernels::HIDDEN_SCALE` (see `kernels::Kernels::lstm_step_s8`). The exporter folds the input
+/// and hidden scales into the gate weights' columns and `b_ih + b_hh` into the bias.
 #[derive(Archive, RkyvSerialize, Clone, Copy, Debug)]
 pub struct Lstm<'a> {
     pub in_dim: u32,

@@ -5,7 +5,8 @@
 //! - [`format`]: the bundle format (header, file layout, payload types), shared with the exporter.
 //! - [`bundle`]: [`bundle::Bundle::load`], the one place where a bundle is validated.
 //! - [`monitor`]: [`monitor::Monitor`], one tick (`step`, or `begin` + `advance`) in caller memory.
-//! - [`kernels`]: the int8 kernels, pure functions over flat slices.
+//! - [`kernels`]: the int8 kernels, pure functions over flat slices; [`kernels::Kernels`] picks
+//!   the SIMD path at run time (CPUID), so one build runs on any x86-64 CPU.
 //! - [`config`]: the monitor's hyperparameters and their defaults.
 #![no_std]
 

@@ -127,17 +127,20 @@ fn dense_matches_reference() {
             assert!(d.params().is_consistent());
             let x: Vec<i8> = (0..batch * in_dim).map(|_| rng.i8()).collect();
             let acc_ref = d.acc_ref(&x, batch);
-            let mut acc = vec![0; batch * out_dim];
-            dense_s8_acc(&d.params(), &x, batch, &mut acc);
-            let mut y = vec![0; batch * out_dim];
-            dense_s8(&d.params(), &x, batch, &mut y);
-            for (k, (&a, &yv)) in acc_ref.iter().zip(&y).enumerate() {
-                assert_eq!(acc[k] as i64, a);
-                let o = k % out_dim;
-                let real = a as f64 * multiplier_value(d.mult[o], d.shift[o]);
-                let want = real.clamp(lo as f64, 127.0);
-                // One rounding (half up) of the exact product, then the clamp.
-                assert!((yv as f64 - want).abs() <= 0.5 + 1e-9, "{out_dim}x{in_dim} {k}: {yv} {want}");
+            for kx in Kernels::available() {
+                let mut acc = vec![0; batch * out_dim];
+                kx.dense_s8_acc(&d.params(), &x, batch, &mut acc);
+                let mut y = vec![0; batch * out_dim];
+                kx.dense_s8(&d.params(), &x, batch, &mut y);
+                for (k, (&a, &yv)) in acc_ref.iter().zip(&y).enumerate() {
+                    assert_eq!(acc[k] as i64, a, "{}", kx.name());
+                    let o = k % out_dim;
+                    let real = a as f64 * multiplier_value(d.mult[o], d.shift[o]);
+                    let want = real.clamp(lo as f64, 127.0);
+                    // One rounding (half up) of the exact product, then the clamp.
+                    let at = format!("{} {out_dim}x{in_dim} {k}: {yv} {want}", kx.name());
+                    assert!((yv as f64 - want).abs() <= 0.5 + 1e-9, "{at}");
+                }
             }
         }
     }
@@ -148,17 +151,19 @@ fn dense_is_total_on_inconsistent_shapes() {
     let mut rng = Rng(3);
     let d = Dense::random(&mut rng, 20, 9, -128);
     let x = vec![1i8; 9 * 3];
-    let mut y = vec![0i8; 5];
-    dense_s8(&d.params(), &x, 3, &mut y); // output too short
-    let mut y = vec![0i8; 200];
-    dense_s8(&d.params(), &x[..7], 3, &mut y); // input too short
     let short = DenseParams { weights: &d.packed[..100], bias: &d.bias[..3], ..d.params() };
     assert!(!short.is_consistent());
-    dense_s8(&short, &x, 3, &mut y);
     let zero = DenseParams { in_dim: 0, ..d.params() };
-    dense_s8(&zero, &x, 3, &mut y);
-    let mut acc = vec![0i32; 7];
-    dense_s8_acc(&short, &x, 3, &mut acc);
+    for kx in Kernels::available() {
+        let mut y = vec![0i8; 5];
+        kx.dense_s8(&d.params(), &x, 3, &mut y); // output too short
+        let mut y = vec![0i8; 200];
+        kx.dense_s8(&d.params(), &x[..7], 3, &mut y); // input too short
+        kx.dense_s8(&short, &x, 3, &mut y);
+        kx.dense_s8(&zero, &x, 3, &mut y);
+        let mut acc = vec![0i32; 7];
+        kx.dense_s8_acc(&short, &x, 3, &mut acc);
+    }
     // A wrong weight sum is caught by the loader check.
     let mut bad = d.sums.clone();
     bad[4] += 1;
@@ -258,7 +263,7 @@ fn lstm_step_is_gates_then_cell() {
             cat.extend_from_slice(&h[b * hd..(b + 1) * hd]);
         }
         let mut g = vec![0i8; batch * 4 * hd];
-        dense_s8(&gates.params(), &cat, batch, &mut g);
+        dense_s8_scalar(&gates.params(), &cat, batch, &mut g);
         let (mut h_ref, mut c_ref) = (h.clone(), c.clone());
         for b in 0..batch {
             for u in 0..hd {
@@ -269,14 +274,20 @@ fn lstm_step_is_gates_then_cell() {
                 h_ref[b * hd + u] = nh;
             }
         }
-        lstm_step_s8(&p, &x, batch, &mut h, &mut c, &mut scratch);
-        assert_eq!(h, h_ref);
-        assert_eq!(c, c_ref);
+        for kx in Kernels::available() {
+            let (mut h_got, mut c_got) = (h.clone(), c.clone());
+            kx.lstm_step_s8(&p, &x, batch, &mut h_got, &mut c_got, &mut scratch);
+            assert_eq!(h_got, h_ref, "{}", kx.name());
+            assert_eq!(c_got, c_ref, "{}", kx.name());
+        }
+        (h, c) = (h_ref, c_ref);
     }
     // Too little scratch: nothing happens (and no panic).
     let before = h.clone();
-    lstm_step_s8(&p, &[0; 21], batch, &mut h, &mut c, &mut scratch[..10]);
-    assert_eq!(h, before);
+    for kx in Kernels::available() {
+        kx.lstm_step_s8(&p, &[0; 21], batch, &mut h, &mut c, &mut scratch[..10]);
+        assert_eq!(h, before, "{}", kx.name());
+    }
 }
 
 #[test]
@@ -437,7 +448,12 @@ fn knn_matches_float() {
         queries[..dim].copy_from_slice(&bank.rows[..dim]);
         queries[dim..2 * dim].iter_mut().for_each(|v| *v = 0);
         let mut out = vec![0u32; batch];
-        knn_distance_s8(&bank.params(), &queries, batch, k, &mut out);
+        knn_distance_s8_scalar(&bank.params(), &queries, batch, k, &mut out);
+        for kx in Kernels::available() {
+            let mut got = vec![0u32; batch];
+            kx.knn_distance_s8(&bank.params(), &queries, batch, k, &mut got);
+            assert_eq!(got, out, "{}", kx.name());
+        }
         for b in 0..batch {
             let q = &queries[b * dim..(b + 1) * dim];
             let nq: f64 = q.iter().map(|&a| (a as f64).powi(2)).sum::<f64>().sqrt();
@@ -493,7 +509,7 @@ proptest! {
         }
         let x: Vec<i8> = (0..2 * in_dim).map(|_| rng.i8()).collect();
         let mut acc = vec![0; 2 * out_dim];
-        dense_s8_acc(&d.params(), &x, 2, &mut acc);
+        dense_s8_acc_scalar(&d.params(), &x, 2, &mut acc);
         let want: Vec<i32> = d.acc_ref(&x, 2).into_iter().map(|a| a as i32).collect();
         prop_assert_eq!(acc, want);
     }

@@ -1,8 +1,7 @@
 //! Every SIMD path equals the scalar reference bit for bit, on random shapes (tails in rows,
-//! channels and inputs) and values including the saturation edges. Paths the CPU lacks are
+//! channels and inputs) and values including the saturation edges. The path is chosen at run
+//! time, so this one binary compares every path this CPU runs ([`paths`]); the ones it lacks are
 //! skipped (and say so).
-
-#![cfg(target_arch = "x86_64")]
 
 use foresight_core::kernels::*;
 use proptest::prelude::*;
@@ -79,69 +78,47 @@ fn check_dense(l: &Layer, batch: usize, x: &[i8]) -> Result<(), TestCaseError> {
     dense_s8_scalar(&p, x, batch, &mut want);
     let mut want_acc = vec![0i32; batch * l.out_dim];
     dense_s8_acc_scalar(&p, x, batch, &mut want_acc);
-    type Path = unsafe fn(&DenseParams<'_>, &[i8], usize, &mut [i8]);
-    type AccPath = unsafe fn(&DenseParams<'_>, &[i8], usize, &mut [i32]);
-    let paths: [(&str, bool, Path, AccPath); 3] = [
-        ("avx2", std::is_x86_feature_detected!("avx2"), dense_s8_avx2, dense_s8_acc_avx2),
-        (
-            "avxvnni",
-            std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("avxvnni"),
-            dense_s8_avxvnni,
-            dense_s8_acc_avxvnni,
-        ),
-        (
-            "avx512vnni",
-            std::is_x86_feature_detected!("avx512vnni")
-                && std::is_x86_feature_detected!("avx512bw")
-                && std::is_x86_feature_detected!("avx512vl"),
-            dense_s8_avx512vnni,
-            dense_s8_acc_avx512vnni,
-        ),
-    ];
-    for (name, supported, path, acc_path) in paths {
-        if !supported {
-            eprintln!("skipping {name}: not supported here");
-            continue;
-        }
+    for kx in paths() {
         let mut got = vec![0i8; batch * l.out_dim];
-        // SAFETY: the CPU supports the path's features (checked above).
-        unsafe { path(&p, x, batch, &mut got) };
-        prop_assert_eq!(&got, &want, "{}", name);
+        kx.dense_s8(&p, x, batch, &mut got);
+        prop_assert_eq!(&got, &want, "{}", kx.name());
         let mut acc = vec![0i32; batch * l.out_dim];
-        unsafe { acc_path(&p, x, batch, &mut acc) };
-        prop_assert_eq!(&acc, &want_acc, "{} acc", name);
+        kx.dense_s8_acc(&p, x, batch, &mut acc);
+        prop_assert_eq!(&acc, &want_acc, "{} acc", kx.name());
     }
-    if let Some(g) = amx() {
-        let mut got = vec![0i8; batch * l.out_dim];
-        dense_s8_amx(g, &p, x, batch, &mut got);
-        prop_assert_eq!(&got, &want, "amx");
-        let mut acc = vec![0i32; batch * l.out_dim];
-        dense_s8_acc_amx(g, &p, x, batch, &mut acc);
-        prop_assert_eq!(&acc, &want_acc, "amx acc");
-        let mut got = vec![0i8; batch * l.out_dim];
-        Kernels::Amx(g).dense_s8(&p, x, batch, &mut got);
-        prop_assert_eq!(&got, &want, "Kernels::Amx");
-    }
-    let mut got = vec![0i8; batch * l.out_dim];
-    dense_s8(&p, x, batch, &mut got);
-    prop_assert_eq!(&got, &want, "dispatch");
     Ok(())
+}
+
+/// Every path this CPU runs (AMX where the kernel grants tile data), each compared with the
+/// scalar reference. Says once which paths are skipped.
+fn paths() -> Vec<Kernels> {
+    static PATHS: std::sync::OnceLock<Vec<Kernels>> = std::sync::OnceLock::new();
+    PATHS
+        .get_or_init(|| {
+            let mut v: Vec<Kernels> = Kernels::available().collect();
+            v.extend(amx().map(Kernels::Amx));
+            let names: Vec<&str> = v.iter().map(|k| k.name()).collect();
+            let skipped: Vec<&str> = ["scalar", "avx2", "avx-vnni-256", "avx512-vnni", "amx"]
+                .into_iter()
+                .filter(|n| !names.contains(n))
+                .collect();
+            eprintln!("comparing paths {names:?}; skipping {skipped:?} (not supported here)");
+            v
+        })
+        .clone()
 }
 
 /// The AMX grant, if this CPU has AMX-INT8 and the kernel grants tile data (asked once; says so
 /// when the AMX checks are skipped).
 fn amx() -> Option<AmxGrant> {
-    static GRANT: std::sync::OnceLock<Option<AmxGrant>> = std::sync::OnceLock::new();
-    *GRANT.get_or_init(|| {
-        let g = AmxGrant::request();
-        if g.is_none() {
-            eprintln!(
-                "skipping amx: {}",
-                if AmxGrant::cpu_supports() { "the kernel refused tile data" } else { "CPU lacks AMX-INT8" }
-            );
-        }
-        g
-    })
+    let g = AmxGrant::request();
+    if g.is_none() {
+        eprintln!(
+            "skipping amx: {}",
+            if AmxGrant::cpu_supports() { "the kernel refused tile data" } else { "CPU lacks AMX-INT8" }
+        );
+    }
+    g
 }
 
 /// Layers and batches that fill AMX tiles: several 64-input chunks, tails in rows (batch not a
@@ -225,30 +202,11 @@ proptest! {
         let batch = queries.len() / dim;
         let mut want = vec![0u32; batch];
         knn_distance_s8_scalar(&bank, &queries, batch, k, &mut want);
-        type Path = unsafe fn(&KnnBank<'_>, &[i8], usize, usize, &mut [u32]);
-        let paths: [(&str, bool, Path); 3] = [
-            ("avx2", std::is_x86_feature_detected!("avx2"), knn_distance_s8_avx2),
-            ("avxvnni", std::is_x86_feature_detected!("avxvnni"), knn_distance_s8_avxvnni),
-            ("avx512vnni", std::is_x86_feature_detected!("avx512vnni") && std::is_x86_feature_detected!("avx512bw") && std::is_x86_feature_detected!("avx512vl"), knn_distance_s8_avx512vnni),
-        ];
-        for (name, supported, path) in paths {
-            if !supported {
-                eprintln!("skipping {name}: not supported here");
-                continue;
-            }
+        for kx in paths() {
             let mut got = vec![0u32; batch];
-            // SAFETY: the CPU supports the path's features (checked above).
-            unsafe { path(&bank, &queries, batch, k, &mut got) };
-            prop_assert_eq!(&got, &want, "{}", name);
+            kx.knn_distance_s8(&bank, &queries, batch, k, &mut got);
+            prop_assert_eq!(&got, &want, "{}", kx.name());
         }
-        if let Some(g) = amx() {
-            let mut got = vec![0u32; batch];
-            knn_distance_s8_amx(g, &bank, &queries, batch, k, &mut got);
-            prop_assert_eq!(&got, &want, "amx");
-        }
-        let mut got = vec![0u32; batch];
-        knn_distance_s8(&bank, &queries, batch, k, &mut got);
-        prop_assert_eq!(&got, &want, "dispatch");
     }
 }
 
@@ -267,55 +225,28 @@ proptest! {
         let hd = c.len();
         let (mut h_want, mut c_want) = (vec![0i8; hd], c.clone());
         lstm_cells_s8_scalar(&gates, &mut h_want, &mut c_want);
-        if std::is_x86_feature_detected!("avx2") {
+        for kx in paths() {
             let (mut h, mut cc) = (vec![0i8; hd], c.clone());
-            // SAFETY: the CPU supports avx2 (checked above).
-            unsafe { lstm_cells_s8_avx2(&gates, &mut h, &mut cc) };
-            prop_assert_eq!(&h, &h_want);
-            prop_assert_eq!(&cc, &c_want);
-        } else {
-            eprintln!("skipping avx2: not supported here");
+            kx.lstm_cells_s8(&gates, &mut h, &mut cc);
+            prop_assert_eq!(&h, &h_want, "{}", kx.name());
+            prop_assert_eq!(&cc, &c_want, "{}", kx.name());
         }
-        if avx512bw() {
-            let (mut h, mut cc) = (vec![0i8; hd], c.clone());
-            // SAFETY: the CPU supports avx512f and avx512bw (checked above).
-            unsafe { lstm_cells_s8_avx512(&gates, &mut h, &mut cc) };
-            prop_assert_eq!(&h, &h_want);
-            prop_assert_eq!(&cc, &c_want);
-        }
-        let (mut h, mut cc) = (vec![0i8; hd], c.clone());
-        lstm_cells_s8(&gates, &mut h, &mut cc);
-        prop_assert_eq!(&h, &h_want);
-        prop_assert_eq!(&cc, &c_want);
     }
 }
 
-/// Every gate value against every cell-state value of a coarse grid, through the vector cell.
+/// Every gate value against every cell-state value of a coarse grid, through every cell path.
 #[test]
 fn lstm_cell_exhaustive_gates() {
-    if !std::is_x86_feature_detected!("avx2") {
-        eprintln!("skipping avx2: not supported here");
-        return;
-    }
     let hd = 256;
     for c0 in (i16::MIN as i32..=i16::MAX as i32).step_by(4099) {
         let c: Vec<i16> = (0..hd).map(|u| (c0 + u as i32 * 7).clamp(-32768, 32767) as i16).collect();
         let gates: Vec<i8> = (0..4 * hd as i32).map(|v| (v * 37 + c0).rem_euclid(256) as u8 as i8).collect();
         let (mut hw, mut cw) = (vec![0i8; hd], c.clone());
         lstm_cells_s8_scalar(&gates, &mut hw, &mut cw);
-        let (mut h, mut cc) = (vec![0i8; hd], c.clone());
-        // SAFETY: the CPU supports avx2 (checked above).
-        unsafe { lstm_cells_s8_avx2(&gates, &mut h, &mut cc) };
-        assert_eq!((&h, &cc), (&hw, &cw), "avx2, c0 = {c0}");
-        if avx512bw() {
+        for kx in paths() {
             let (mut h, mut cc) = (vec![0i8; hd], c.clone());
-            // SAFETY: the CPU supports avx512f and avx512bw (checked above).
-            unsafe { lstm_cells_s8_avx512(&gates, &mut h, &mut cc) };
-            assert_eq!((h, cc), (hw, cw), "avx512, c0 = {c0}");
+            kx.lstm_cells_s8(&gates, &mut h, &mut cc);
+            assert_eq!((&h, &cc), (&hw, &cw), "{}, c0 = {c0}", kx.name());
         }
     }
-}
-
-fn avx512bw() -> bool {
-    std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx512bw")
 }

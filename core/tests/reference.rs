@@ -9,9 +9,9 @@ mod common;
 use common::{OwnedDense, OwnedLstm, OwnedModel, TestDims, inputs, test_config};
 use foresight_core::bundle::Bundle;
 use foresight_core::kernels::{
-    DenseParams, KnnBank, LayerNormParams, LstmParams, ModeActionParams, POLICY_MODE, PRIOR_EPS, PRIOR_MODE,
-    argmax_s8, dense_s8_scalar, draw, draws, knn_distance_s8_scalar, layer_norm_s16, lstm_scratch_len,
-    lstm_step_s8, mode_action_s8, pick_mode, sample_z_s8, seed_key,
+    DenseParams, Kernels, KnnBank, LayerNormParams, LstmParams, ModeActionParams, POLICY_MODE, PRIOR_EPS,
+    PRIOR_MODE, argmax_s8, dense_s8_scalar, draw, draws, knn_distance_s8_scalar, layer_norm_s16,
+    lstm_scratch_len, mode_action_s8, pick_mode, sample_z_s8, seed_key,
 };
 use foresight_core::monitor::{Monitor, Reason};
 
@@ -50,7 +50,7 @@ fn lstm_run(l: &OwnedLstm, x: &[i8], h: &mut [i8], c: &mut [i16]) {
         gates: params(&l.gates, false),
     };
     let mut scratch = vec![0i8; lstm_scratch_len(1, p.input_dim, p.hidden)];
-    lstm_step_s8(&p, x, 1, h, c, &mut scratch);
+    Kernels::Scalar.lstm_step_s8(&p, x, 1, h, c, &mut scratch);
 }
 
 fn quantize(x: f32, centre: f32, inv: f32) -> i8 {

@@ -1,5 +1,5 @@
-//! The whole tick of one build of the core (its kernels path is fixed at compile time), for the
-//! `summary` bench, which builds this once per path.
+//! The whole tick on one kernel path (named by `FORESIGHT_PROBE_PATH`, see `paths::PATH_ENV`;
+//! unset: the fastest this CPU has), for the `summary` bench, which runs it once per path.
 //!
 //! - `tick-probe time <bundle> <ticks>`: warms the monitor up, runs up to `ticks` full ticks
 //!   (fewer past 10 s of CPU time, at least 5), prints a
@@ -38,7 +38,7 @@ fn main() {
     let mut scratch = vec![0u8; Monitor::scratch_bytes(&bundle)];
     let mut monitor = Monitor::new(&bundle, &mut scratch).expect("scratch is large enough");
     monitor.set_kernels(paths::probe_kernels());
-    let path = paths::running(monitor.kernels()).name;
+    let path = monitor.kernels().name();
     let scratch_bytes = Monitor::scratch_bytes(&bundle);
     let (d, a) = if mode == "time-bundle" {
         (bundle.shape().obs, bundle.shape().action)

@@ -221,104 +221,10 @@ pub fn dense_s8_acc_scalar(p: &DenseParams<'_>, input: &[i8], batch: usize, acc:
     });
 }
 
-/// Dense layer, int8 output: the fastest path compiled in (AVX-512 VNNI, else AVX-VNNI, else
-/// AVX2, else the scalar reference; chosen by `cfg(target_feature)`), bit-identical to
-/// [`dense_s8_scalar`].
-#[inline]
-pub fn dense_s8(p: &DenseParams<'_>, input: &[i8], batch: usize, output: &mut [i8]) {
-    #[cfg(all(
-        target_arch = "x86_64",
-        target_feature = "avx512vnni",
-        target_feature = "avx512bw",
-        target_feature = "avx512vl"
-    ))]
-    // SAFETY: the features were enabled at compile time.
-    unsafe {
-        super::dense_s8_avx512vnni(p, input, batch, output)
-    }
-    #[cfg(all(
-        target_arch = "x86_64",
-        not(all(target_feature = "avx512vnni", target_feature = "avx512bw", target_feature = "avx512vl")),
-        target_feature = "avx2",
-        target_feature = "avxvnni"
-    ))]
-    // SAFETY: the features were enabled at compile time.
-    unsafe {
-        super::dense_s8_avxvnni(p, input, batch, output)
-    }
-    #[cfg(all(
-        target_arch = "x86_64",
-        not(all(target_feature = "avx512vnni", target_feature = "avx512bw", target_feature = "avx512vl")),
-        not(target_feature = "avxvnni"),
-        target_feature = "avx2"
-    ))]
-    // SAFETY: the feature was enabled at compile time.
-    unsafe {
-        super::dense_s8_avx2(p, input, batch, output)
-    }
-    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
-    dense_s8_scalar(p, input, batch, output)
-}
-
-/// Dense layer, raw i32 accumulators (bias included): the fastest path compiled in (as
-/// [`dense_s8`]), bit-identical to [`dense_s8_acc_scalar`].
-#[inline]
-pub fn dense_s8_acc(p: &DenseParams<'_>, input: &[i8], batch: usize, acc: &mut [i32]) {
-    #[cfg(all(
-        target_arch = "x86_64",
-        target_feature = "avx512vnni",
-        target_feature = "avx512bw",
-        target_feature = "avx512vl"
-    ))]
-    // SAFETY: the features were enabled at compile time.
-    unsafe {
-        super::dense_s8_acc_avx512vnni(p, input, batch, acc)
-    }
-    #[cfg(all(
-        target_arch = "x86_64",
-        not(all(target_feature = "avx512vnni", target_feature = "avx512bw", target_feature = "avx512vl")),
-        target_feature = "avx2",
-        target_feature = "avxvnni"
-    ))]
-    // SAFETY: the features were enabled at compile time.
-    unsafe {
-        super::dense_s8_acc_avxvnni(p, input, batch, acc)
-    }
-    #[cfg(all(
-        target_arch = "x86_64",
-        not(all(target_feature = "avx512vnni", target_feature = "avx512bw", target_feature = "avx512vl")),
-        not(target_feature = "avxvnni"),
-        target_feature = "avx2"
-    ))]
-    // SAFETY: the feature was enabled at compile time.
-    unsafe {
-        super::dense_s8_acc_avx2(p, input, batch, acc)
-    }
-    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
-    dense_s8_acc_scalar(p, input, batch, acc)
-}
-
-/// The dense path [`dense_s8`] uses in this build: `"avx512vnni"`, `"avxvnni"`, `"avx2"` or
-/// `"scalar"` (for benchmark tables and logs).
-pub const DENSE_PATH: &str = if cfg!(all(
-    target_arch = "x86_64",
-    target_feature = "avx512vnni",
-    target_feature = "avx512bw",
-    target_feature = "avx512vl"
-)) {
-    "avx512vnni"
-} else if cfg!(all(target_arch = "x86_64", target_feature = "avx2", target_feature = "avxvnni")) {
-    "avxvnni"
-} else if cfg!(all(target_arch = "x86_64", target_feature = "avx2")) {
-    "avx2"
-} else {
-    "scalar"
-};
-
 /// Whether every slice is long enough for `batch` rows of this layer and the clamp is an int8
 /// range: the precondition of the SIMD paths' unchecked loads. They run the scalar reference
 /// otherwise (same results, still never out of bounds).
-#[allow(dead_code)] // used only by the SIMD paths compiled in
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))] // the SIMD paths are x86-64 only
 pub(crate) fn simd_shapes_ok(
     p: &DenseParams<'_>,
     input_len: usize,

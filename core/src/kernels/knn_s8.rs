@@ -10,8 +10,7 @@
 //! query norm is common), and `|e|` enters once per query through an integer square root.
 
 use super::dense_s8::{
-    DenseParams, GROUP_BYTES, K_GROUP, PANEL_ROWS, dense_s8_acc, dense_s8_acc_scalar, weight_sums_match,
-    weights_len,
+    DenseParams, GROUP_BYTES, K_GROUP, PANEL_ROWS, dense_s8_acc_scalar, weight_sums_match, weights_len,
 };
 use super::isqrt::isqrt_u64;
 
@@ -151,6 +150,7 @@ fn push_row_network<const W: usize>(slots: &mut [i32; W], dots: &[i32], inv: &[u
 /// holds slot `j` of every query of the group), so the network is `2 k` lane-wise `vpmaxsd` /
 /// `vpminsd` per bank vector for the whole group, with no lane shuffles. A group's dots are
 /// transposed from its rows of the block in registers. Bit-identical to [`push_row_network`].
+#[cfg(target_arch = "x86_64")]
 macro_rules! dispatch_k {
     ($k:expr, $f:ident, $($arg:expr),*) => {
         match $k {
@@ -167,6 +167,7 @@ macro_rules! dispatch_k {
 }
 
 /// The shared `k`, when every query has the same `k <= 8` (always, from [`knn_with`]).
+#[cfg(target_arch = "x86_64")]
 fn lane_k(tops: &[TopK]) -> Option<usize> {
     let k = tops.first()?.k;
     (k <= NARROW && tops.iter().all(|t| t.k == k)).then_some(k)
@@ -174,6 +175,7 @@ fn lane_k(tops: &[TopK]) -> Option<usize> {
 
 /// Slot `j` (of `K`, ascending) of the queries of `group`, lane by lane (lanes past the group:
 /// `i32::MIN`).
+#[cfg(target_arch = "x86_64")]
 #[inline(always)]
 fn slots_of<const K: usize>(group: &[TopK]) -> [[i32; 8]; K] {
     let mut out = [[i32::MIN; 8]; K];
@@ -188,6 +190,7 @@ fn slots_of<const K: usize>(group: &[TopK]) -> [[i32; 8]; K] {
 }
 
 /// The inverse of [`slots_of`].
+#[cfg(target_arch = "x86_64")]
 #[inline(always)]
 fn store_slots<const K: usize>(group: &mut [TopK], slots: &[[i32; 8]; K]) {
     for (q, t) in group.iter_mut().enumerate().take(8) {
@@ -201,6 +204,7 @@ fn store_slots<const K: usize>(group: &mut [TopK], slots: &[[i32; 8]; K]) {
 
 /// Row offsets of a group's 8 queries in the block (lanes past the group read row 0 and are
 /// discarded).
+#[cfg(target_arch = "x86_64")]
 #[inline(always)]
 fn row_offsets(n: usize, nc: usize) -> [usize; 8] {
     core::array::from_fn(|q| if q < n { q * nc } else { 0 })
@@ -366,12 +370,13 @@ fn knn_with(
     let queries = queries.get(..batch.saturating_mul(dim)).unwrap_or(queries);
     let panel_len = dim.div_ceil(K_GROUP) * GROUP_BYTES;
     let chunk_bytes = panel_len.wrapping_mul(BANK_CHUNK / PANEL_ROWS);
+    let block_len = QUERY_BLOCK.wrapping_mul(dim);
     // Zero only for absurd widths; the guards keep `chunks` provably panic-free.
-    if chunk_bytes == 0 {
+    if chunk_bytes == 0 || block_len == 0 {
         return;
     }
     let mut dots = [0i32; QUERY_BLOCK * BANK_CHUNK];
-    let blocks = queries.chunks(QUERY_BLOCK * dim).zip(out.chunks_mut(QUERY_BLOCK));
+    let blocks = queries.chunks(block_len).zip(out.chunks_mut(QUERY_BLOCK));
     for (qb, ob) in blocks {
         let nq = (qb.len() / dim).min(ob.len());
         let mut tops: [TopK; QUERY_BLOCK] = core::array::from_fn(|_| TopK::new(k.min(bank.count)));
@@ -420,25 +425,6 @@ fn select_scalar(tops: &mut [TopK], dots: &[i32], inv: &[u32], shift: u32) {
     for (t, row) in tops.iter_mut().zip(dots.chunks_exact(inv.len())) {
         t.push_row(row, inv, shift);
     }
-}
-
-/// The fastest top-k update compiled in.
-#[inline(always)]
-fn select_best(tops: &mut [TopK], dots: &[i32], inv: &[u32], shift: u32) {
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-    // SAFETY: the feature was enabled at compile time.
-    unsafe {
-        select_avx2(tops, dots, inv, shift)
-    }
-    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
-    select_scalar(tops, dots, inv, shift)
-}
-
-/// kNN distances on the fastest dense path compiled in (see [`dense_s8`](super::dense_s8)), bit-identical to
-/// [`knn_distance_s8_scalar`].
-#[inline]
-pub fn knn_distance_s8(bank: &KnnBank<'_>, queries: &[i8], batch: usize, k: usize, out: &mut [u32]) {
-    knn_with(bank, queries, batch, k, out, dense_s8_acc, select_best)
 }
 
 /// [`knn_distance_s8_scalar`] on AVX-512 VNNI.

@@ -9,7 +9,7 @@
 //! The exporter folds the scales of `x` and of `h` (1/127) into the gate weights' columns and
 //! `GATE_SCALE` into the gate multipliers (DESIGN.md's one quantization rule).
 
-use super::dense_s8::{DenseParams, dense_s8};
+use super::dense_s8::DenseParams;
 use super::requantize::rounding_shift;
 use super::tables::{sigmoid_q15, tanh_q11_to_q15, tanh_q15};
 
@@ -34,28 +34,21 @@ impl LstmParams<'_> {
     }
 }
 
-/// Scratch bytes [`lstm_step_s8`] needs: `batch * ((in + H) + 4H)`.
+/// Scratch bytes [`Kernels::lstm_step_s8`](super::Kernels::lstm_step_s8) needs: `batch * ((in + H) + 4H)`.
 pub const fn lstm_scratch_len(batch: usize, input_dim: usize, hidden: usize) -> usize {
     batch.saturating_mul(input_dim.saturating_add(hidden).saturating_add(hidden.saturating_mul(4)))
 }
 
 /// One step: reads `x` (`batch x in`), updates `h` (`batch x H`, int8 1/127) and `c`
-/// (`batch x H`, i16 Q11) in place. `scratch` needs [`lstm_scratch_len`] bytes; with less the call
-/// does nothing. Cost: the gate layer (`batch * 4H * (in + H)` MACs) plus a few table loads per
-/// unit. Never allocates or panics.
-pub fn lstm_step_s8(
-    p: &LstmParams<'_>,
-    x: &[i8],
-    batch: usize,
-    h: &mut [i8],
-    c: &mut [i16],
-    scratch: &mut [i8],
-) {
-    lstm_step_with(p, x, batch, h, c, scratch, dense_s8)
-}
-
-/// [`lstm_step_s8`] with the gate layer computed by `gates_dense` (a dense kernel bit-identical
-/// to [`dense_s8`]; the run-time kernel choice of [`Kernels`](super::Kernels)).
+/// (`batch x H`, i16 Q11) in place, with the gate layer computed by `gates_dense` (a dense kernel
+/// bit-identical to [`dense_s8_scalar`](super::dense_s8_scalar)) and the cells by `cells` (one
+/// batch row, bit-identical to [`lstm_cells_s8_scalar`]). [`Kernels::lstm_step_s8`] is this with
+/// one path's kernels. `scratch` needs [`lstm_scratch_len`] bytes; with less the call does
+/// nothing. Cost: the gate layer (`batch * 4H * (in + H)` MACs) plus a few table loads per unit.
+/// Never allocates or panics.
+///
+/// [`Kernels::lstm_step_s8`]: super::Kernels::lstm_step_s8
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub(crate) fn lstm_step_with(
     p: &LstmParams<'_>,
@@ -65,6 +58,7 @@ pub(crate) fn lstm_step_with(
     c: &mut [i16],
     scratch: &mut [i8],
     gates_dense: impl FnOnce(&DenseParams<'_>, &[i8], usize, &mut [i8]),
+    mut cells: impl FnMut(&[i8], &mut [i8], &mut [i16]),
 ) {
     let (n_in, hd) = (p.input_dim, p.hidden);
     let cat_w = n_in + hd;
@@ -86,30 +80,8 @@ pub(crate) fn lstm_step_with(
     }
     gates_dense(&p.gates, cat, batch, gates);
     for ((g, hr), cr) in gates.chunks_exact(gates_w).zip(h.chunks_exact_mut(hd)).zip(c.chunks_exact_mut(hd)) {
-        lstm_cells_s8(g, hr, cr);
+        cells(g, hr, cr);
     }
-}
-
-/// The cell update of one batch row on the fastest path compiled in (AVX2 gathers when
-/// `target_feature = "avx2"`), bit-identical to [`lstm_cells_s8_scalar`].
-#[inline]
-pub fn lstm_cells_s8(gates: &[i8], h: &mut [i8], c: &mut [i16]) {
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f", target_feature = "avx512bw"))]
-    // SAFETY: the features were enabled at compile time.
-    unsafe {
-        super::lstm_cells_s8_avx512(gates, h, c)
-    }
-    #[cfg(all(
-        target_arch = "x86_64",
-        not(all(target_feature = "avx512f", target_feature = "avx512bw")),
-        target_feature = "avx2"
-    ))]
-    // SAFETY: the feature was enabled at compile time.
-    unsafe {
-        super::lstm_cells_s8_avx2(gates, h, c)
-    }
-    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
-    lstm_cells_s8_scalar(gates, h, c)
 }
 
 /// Scalar reference of the cell update of one batch row: `gates` is `4H` int8 (i, f, g, o

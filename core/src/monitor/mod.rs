@@ -240,7 +240,7 @@ pub struct Monitor<'a, 's> {
     /// This tick's sum of OOD distances (Q16) and failure votes so far.
     pub(crate) ood_acc: u64,
     pub(crate) votes: u32,
-    /// The kernels the tick runs (the compiled path unless [`Monitor::set_kernels`] chose AMX).
+    /// The kernels the tick runs ([`Kernels::detect`] unless [`Monitor::set_kernels`] chose another).
     pub(crate) kernels: Kernels,
 }
 
@@ -256,7 +256,8 @@ impl<'a, 's> Monitor<'a, 's> {
     }
 
     /// A monitor over `bundle` in `scratch` (at least [`Monitor::scratch_bytes`] bytes, any
-    /// alignment; the contents are ignored). O(scratch carving); never allocates.
+    /// alignment; the contents are ignored), on the kernels [`Kernels::detect`] picks. O(scratch
+    /// carving) plus a few CPUID reads; never allocates.
     pub fn new(bundle: &Bundle<'a>, scratch: &'s mut [u8]) -> Result<Self, MonitorError> {
         let sh = *bundle.shape();
         let layout = ScratchLayout::new(&sh);
@@ -281,13 +282,13 @@ impl<'a, 's> Monitor<'a, 's> {
             phase: Phase::Idle,
             ood_acc: 0,
             votes: 0,
-            kernels: Kernels::Compiled,
+            kernels: Kernels::detect(),
         })
     }
 
-    /// Runs the tick's dense layers, LSTM gate products and kNN on `kernels` from now on (e.g.
-    /// `Kernels::Amx(grant)`; the default is [`Kernels::Compiled`]). Every choice gives the same
-    /// verdicts bit for bit; only the speed differs. O(1).
+    /// Runs the tick's dense layers, LSTM steps and kNN on `kernels` from now on (e.g.
+    /// `Kernels::Amx(grant)`; the default is [`Kernels::detect`], the fastest path this CPU has
+    /// without AMX). Every choice gives the same verdicts bit for bit; only the speed differs. O(1).
     pub fn set_kernels(&mut self, kernels: Kernels) {
         self.kernels = kernels;
     }

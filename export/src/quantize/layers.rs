@@ -62,11 +62,12 @@ impl QDense {
             .collect()
     }
 
-    /// Runs the core kernel on one float input: the dequantized output.
+    /// Runs the core kernel (the scalar reference: every path gives the same bits) on one float
+    /// input: the dequantized output.
     pub fn run_float(&self, x: &[f32]) -> Vec<f32> {
         let q = self.quantize_input(x);
         let mut y = vec![0i8; self.out_dim];
-        kernels::dense_s8(&self.params(), &q, 1, &mut y);
+        kernels::dense_s8_scalar(&self.params(), &q, 1, &mut y);
         y.iter().zip(&self.out_scales).map(|(v, s)| f32::from(*v) * s).collect()
     }
 

@@ -20,15 +20,24 @@ pub fn exit(code: i32) -> ! {
     unsafe { asm!("syscall", in("rax") 231usize, in("rdi") code as isize, options(noreturn, nostack)) }
 }
 
-/// `write(1, buf)` (best effort: the result is ignored).
+/// `write(1, buf)`, standard output (best effort: the result is ignored).
 pub fn write(buf: &[u8]) {
+    write_fd(1, buf)
+}
+
+/// `write(2, buf)`, standard error (best effort).
+pub fn write_err(buf: &[u8]) {
+    write_fd(2, buf)
+}
+
+fn write_fd(fd: usize, buf: &[u8]) {
     // SAFETY: write(2) reads `len` bytes from `ptr`, which `buf` owns; rcx and r11 are clobbered
     // by `syscall`.
     unsafe {
         asm!(
             "syscall",
             inlateout("rax") 1usize => _,
-            in("rdi") 1usize,
+            in("rdi") fd,
             in("rsi") buf.as_ptr(),
             in("rdx") buf.len(),
             lateout("rcx") _,
