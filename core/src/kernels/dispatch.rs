@@ -5,10 +5,12 @@
 //! binary runs on any x86-64 CPU and uses the fastest path the CPU has. The choice is made once
 //! per layer call (a `match` on a `Copy` enum), never per element; all paths give the same bits.
 
+use super::add_s8_to_s16::add_s8_to_s16;
 use super::amx::AmxGrant;
 use super::cpu::{Avx2Cpu, Avx512VnniCpu, AvxVnniCpu};
 use super::dense_s8::{DenseParams, dense_s8_acc_scalar, dense_s8_scalar};
 use super::knn_s8::{KnnBank, knn_distance_s8_scalar};
+use super::layer_norm_s16::{LayerNormParams, layer_norm_s16};
 use super::lstm_s8::{LstmParams, lstm_cells_s8_scalar, lstm_step_with};
 
 /// Which kernels a monitor runs. Bit-identical results on every variant; only the speed differs.
@@ -53,6 +55,44 @@ macro_rules! by_path {
             _ => $s,
         }
     };
+}
+
+/// The portable kernels of the tick (one source, plain integer code) compiled again with each
+/// path's features, so the compiler vectorises them for it: the same operations, the same bits.
+/// Without this they would be built for baseline x86-64 (SSE2), which has no `pmuldq`.
+#[cfg(target_arch = "x86_64")]
+mod recompiled {
+    use super::{LayerNormParams, add_s8_to_s16, layer_norm_s16};
+
+    macro_rules! with_features {
+        ($features:literal, $ln:ident, $add:ident) => {
+            /// [`layer_norm_s16`] compiled with these features.
+            ///
+            /// # Safety
+            /// The CPU must support them.
+            #[target_feature(enable = $features)]
+            pub(super) unsafe fn $ln(
+                p: &LayerNormParams<'_>,
+                input: &[i16],
+                batch: usize,
+                output: &mut [i8],
+            ) {
+                layer_norm_s16(p, input, batch, output)
+            }
+
+            /// [`add_s8_to_s16`] compiled with these features.
+            ///
+            /// # Safety
+            /// The CPU must support them.
+            #[target_feature(enable = $features)]
+            pub(super) unsafe fn $add(a: &[i8], b: &[i8], out: &mut [i16]) {
+                add_s8_to_s16(a, b, out)
+            }
+        };
+    }
+
+    with_features!("avx2", layer_norm_s16_avx2, add_s8_to_s16_avx2);
+    with_features!("avx512f,avx512bw,avx512vl", layer_norm_s16_avx512, add_s8_to_s16_avx512);
 }
 
 impl Kernels {
@@ -135,6 +175,32 @@ impl Kernels {
             avxvnni => super::knn_distance_s8_avxvnni(bank, queries, batch, k, out),
             avx512 => super::knn_distance_s8_avx512vnni(bank, queries, batch, k, out),
             amx(g) => super::knn_distance_s8_amx(g, bank, queries, batch, k, out),
+        )
+    }
+
+    /// [`layer_norm_s16`] compiled for this path (same bits on every path).
+    #[inline]
+    pub fn layer_norm_s16(self, p: &LayerNormParams<'_>, input: &[i16], batch: usize, output: &mut [i8]) {
+        by_path!(self,
+            scalar => layer_norm_s16(p, input, batch, output),
+            avx2 => recompiled::layer_norm_s16_avx2(p, input, batch, output),
+            avxvnni => recompiled::layer_norm_s16_avx2(p, input, batch, output),
+            avx512 => recompiled::layer_norm_s16_avx512(p, input, batch, output),
+            // SAFETY: the grant proves AVX-512 F, BW and VL.
+            amx(_g) => unsafe { recompiled::layer_norm_s16_avx512(p, input, batch, output) },
+        )
+    }
+
+    /// [`add_s8_to_s16`] compiled for this path.
+    #[inline]
+    pub fn add_s8_to_s16(self, a: &[i8], b: &[i8], out: &mut [i16]) {
+        by_path!(self,
+            scalar => add_s8_to_s16(a, b, out),
+            avx2 => recompiled::add_s8_to_s16_avx2(a, b, out),
+            avxvnni => recompiled::add_s8_to_s16_avx2(a, b, out),
+            avx512 => recompiled::add_s8_to_s16_avx512(a, b, out),
+            // SAFETY: the grant proves AVX-512 F, BW and VL.
+            amx(_g) => unsafe { recompiled::add_s8_to_s16_avx512(a, b, out) },
         )
     }
 

@@ -50,6 +50,9 @@ pub const NORMALIZED_SHIFT: u32 = 24;
 /// `output[b] = LayerNorm(input[b])` for `b < batch` (`batch x dim` both). Inputs are meant to be
 /// residual sums (`|x| <= 256`); larger values saturate to garbage but never panic. Cost per row:
 /// two passes of a few integer ops per element, one 32-step integer square root, one division.
+/// Portable integer code; [`Kernels::layer_norm_s16`](super::Kernels::layer_norm_s16) runs it
+/// compiled for the chosen path's vector width (inlined into a `#[target_feature]` copy).
+#[inline(always)]
 pub fn layer_norm_s16(p: &LayerNormParams<'_>, input: &[i16], batch: usize, output: &mut [i8]) {
     let n = p.dim;
     if n == 0 {

@@ -7,8 +7,7 @@
 use super::{Monitor, copy, rows, rows_mut};
 use crate::bundle::{dense, layer_norm, lstm, mode_table};
 use crate::kernels::{
-    ModeActionParams, POLICY_MODE, PRIOR_EPS, PRIOR_MODE, add_s8_to_s16, draw, draws, layer_norm_s16,
-    mode_action_s8, pick_mode, sample_z_s8,
+    ModeActionParams, POLICY_MODE, PRIOR_EPS, PRIOR_MODE, draw, draws, mode_action_s8, pick_mode, sample_z_s8,
 };
 
 impl Monitor<'_, '_> {
@@ -118,8 +117,8 @@ impl Monitor<'_, '_> {
         for blk in dy.decoder_blocks.iter() {
             kx.dense_s8(&dense(&blk.first, true), s.tmp0, b, s.tmp1);
             kx.dense_s8(&dense(&blk.second, true), s.tmp1, b, s.tmp2);
-            add_s8_to_s16(rows(s.tmp0, 0, b, dh), rows(s.tmp2, 0, b, dh), s.resid);
-            layer_norm_s16(&layer_norm(&blk.norm), s.resid, b, s.tmp0);
+            kx.add_s8_to_s16(rows(s.tmp0, 0, b, dh), rows(s.tmp2, 0, b, dh), s.resid);
+            kx.layer_norm_s16(&layer_norm(&blk.norm), s.resid, b, s.tmp0);
         }
         kx.dense_s8(&dense(&dy.decoder_out, false), s.tmp0, b, s.tmp1);
 
