@@ -40,7 +40,9 @@
 //! [`Kernels::detect`] (CPUID and XGETBV, no std needed) gives the fastest path without AMX;
 //! the monitor starts on it. So one binary runs on any x86-64 CPU, built without
 //! `-C target-cpu`; other architectures build the scalar reference only. The results are the
-//! same bits on every path.
+//! same bits on every path. LayerNorm and the residual sum have one portable source, which
+//! [`Kernels::layer_norm_s16`] and [`Kernels::add_s8_to_s16`] run compiled for the path's
+//! vector width.
 
 mod add_s8_to_s16;
 mod amx;
