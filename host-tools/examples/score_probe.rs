@@ -24,7 +24,8 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use foresight_export::FloatModel;
-use foresight_export::float_monitor::{FloatMonitor, FloatMonitorConfig, NoRecord, Recorder};
+use foresight_export::float_monitor::{FloatMonitor, FloatMonitorConfig, NoRecord, Recorder, argmax};
+use foresight_host::baselines::window::softmax;
 use foresight_host::data::{StepClass, hdf5};
 
 /// Keeps the classifier head's last layer outputs of one tick (one row per future).
@@ -39,16 +40,6 @@ impl Recorder for HeadLogits {
             self.rows.push([output[0], output[1], output[2]]);
         }
     }
-}
-
-fn p1(l: &[f32; 3]) -> f32 {
-    let m = l.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let e = l.map(|v| (v - m).exp());
-    e[1] / (e[0] + e[1] + e[2])
-}
-
-fn argmax_is_1(l: &[f32; 3]) -> bool {
-    l[1] > l[0] && l[1] >= l[2]
 }
 
 /// Average precision and the best pooled IOU over thresholds, of `scores` against `truth`.
@@ -105,16 +96,15 @@ fn main() -> Result<()> {
                     return 0.0;
                 }
                 let steps = pairs[t + 1 - w..=t].to_vec();
-                let l = nets.classify(&steps, 1, &mut NoRecord);
-                p1(&[l[0], l[1], l[2]])
+                softmax(&nets.classify(&steps, 1, &mut NoRecord))[1]
             })
             .collect();
         for (t, (o, act)) in ep.obs.chunks_exact(d).zip(ep.actions.chunks_exact(a)).enumerate() {
             let mut rec = HeadLogits { name: head.clone(), rows: Vec::new() };
             monitor.step_recorded(o, act, &mut rec);
             let n = rec.rows.len().max(1) as f32;
-            scores[0].push(rec.rows.iter().filter(|l| argmax_is_1(l)).count() as f32 / n);
-            scores[1].push(rec.rows.iter().map(p1).sum::<f32>() / n);
+            scores[0].push(rec.rows.iter().filter(|l| argmax(&l[..]) == 1).count() as f32 / n);
+            scores[1].push(rec.rows.iter().map(|l| softmax(l)[1]).sum::<f32>() / n);
             scores[2].push(now[t]);
             scores[3].push(now.get(t + la).copied().unwrap_or(0.0));
             truth.push(ep.classes[t] == StepClass::PreIntervention);

@@ -101,7 +101,8 @@ impl WindowClassifier {
     }
 }
 
-fn softmax(l: &[f32]) -> [f32; 3] {
+/// Class probabilities of one row of three logits.
+pub fn softmax(l: &[f32]) -> [f32; 3] {
     let m = l.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let e = [(l[0] - m).exp(), (l[1] - m).exp(), (l[2] - m).exp()];
     let s = e[0] + e[1] + e[2];
