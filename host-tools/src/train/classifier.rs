@@ -237,7 +237,11 @@ pub fn train_classifier(
     let latents = encode_latents(model, data);
     let train = samples(data, &split.train, w, s.label_shift);
     if train.is_empty() {
-        bail!("no training episode has the {w} steps of one classifier window");
+        bail!(
+            "no training episode has the {} steps of one classifier window (window {w}, label shift {})",
+            w.max(s.label_shift + 1),
+            s.label_shift
+        );
     }
     let val = evenly_spaced(&samples(data, &split.val, w, s.label_shift), s.max_val_windows);
     let mut by_class: [Vec<Sample>; 3] = Default::default();
