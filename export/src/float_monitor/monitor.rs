@@ -114,7 +114,7 @@ impl<'m> FloatMonitor<'m> {
         }
 
         let n = usize::from(self.config.futures);
-        let (last, imagined) = self.imagine(tick, n, act, rec);
+        let (last, imagined) = self.imagine(tick, n, usize::from(self.config.horizon), act, rec);
         let ood_sum: f64 = self.knn_distances(&last, n).iter().map(|&d| f64::from(d)).sum();
         let logits = self.classify_futures(&imagined, n, rec);
         let classes = logits.len() / n.max(1);
@@ -148,13 +148,31 @@ impl<'m> FloatMonitor<'m> {
         }
     }
 
-    /// The `n` imagined futures of a tick, advanced together: their last latents `e_{t+l}`
-    /// (`n x E`) and, per imagination step up to the look-ahead, the `n x E` latents and `n x A`
-    /// actions.
+    /// The classifier windows of `n` imagined futures from the history as it stands after
+    /// [`Self::push_only`], drawn as the tick of that step would draw them: `W` batches (one per
+    /// pair) of `n x (E + A)` rows, the last `W - C` real pairs then the `C` imagined ones. `None`
+    /// while the history is too short for a tick. The trainer fits the classifier to these, the
+    /// windows it will judge in the monitor, not only to real ones.
+    pub fn future_windows(&self, n: usize, rec: &mut dyn Recorder) -> Option<Vec<Vec<f32>>> {
+        let m = self.nets.model;
+        let la = usize::from(self.config.classifier_lookahead);
+        let (h, w) = (m.dynamics.history, m.classifier.window);
+        if n == 0 || self.history.len() < h || self.history.len() < w - la {
+            return None;
+        }
+        let a_t = self.history.back()?.1.clone();
+        let (_, imagined) = self.imagine(self.tick.wrapping_sub(1), n, la, &a_t, rec);
+        Some(self.window_steps(&imagined, n))
+    }
+
+    /// The `n` imagined futures of a tick, advanced together for `l` steps: their last latents
+    /// `e_{t+l}` (`n x E`) and, per imagination step up to the look-ahead, the `n x E` latents
+    /// and `n x A` actions.
     fn imagine(
         &self,
         tick: u64,
         n: usize,
+        l: usize,
         a_t: &[f32],
         rec: &mut dyn Recorder,
     ) -> (Vec<f32>, Vec<(Vec<f32>, Vec<f32>)>) {
@@ -162,8 +180,7 @@ impl<'m> FloatMonitor<'m> {
         let (e, hist) = (m.latent_dim, m.dynamics.history);
         let (z_dim, modes) = (m.dynamics.z_dim, m.dynamics.prior_modes);
         let (a_dim, p_modes) = (m.action_dim, m.policy.modes);
-        let l = usize::from(self.config.horizon);
-        let la = usize::from(self.config.classifier_lookahead);
+        let la = usize::from(self.config.classifier_lookahead).min(l);
         let seed = self.config.seed;
         let real: Vec<f32> = self
             .history
@@ -250,6 +267,11 @@ impl<'m> FloatMonitor<'m> {
         n: usize,
         rec: &mut dyn Recorder,
     ) -> Vec<f32> {
+        self.nets.classify(&self.window_steps(imagined, n), n, rec)
+    }
+
+    /// The classifier's input pairs of every future, one `n x (E + A)` batch per pair.
+    fn window_steps(&self, imagined: &[(Vec<f32>, Vec<f32>)], n: usize) -> Vec<Vec<f32>> {
         let w = self.nets.model.classifier.window;
         let real = w - imagined.len();
         let mut steps: Vec<Vec<f32>> = Vec::with_capacity(w);
@@ -260,7 +282,7 @@ impl<'m> FloatMonitor<'m> {
         for (e, a) in imagined {
             steps.push(concat_rows(e, a, n));
         }
-        self.nets.classify(&steps, n, rec)
+        steps
     }
 }
 
@@ -305,6 +327,30 @@ mod tests {
         let scored = v.last().unwrap();
         assert!(scored.ood_raw >= 0.0 && scored.ood_raw <= 4.0);
         assert!((0.0..=1.0).contains(&scored.failure_score));
+    }
+
+    #[test]
+    fn future_windows_are_the_windows_a_tick_classifies() {
+        let model = FloatModel::random(&ModelDims::TINY, 6);
+        let config = small_config(&model);
+        let n = usize::from(config.monitor.futures);
+        let mut ticked = FloatMonitor::new(&model, config.clone());
+        let mut pushed = FloatMonitor::new(&model, config);
+        let mut compared = 0;
+        for t in 0..14 {
+            let (o, a) = walk(&model, t);
+            let verdict = ticked.step(&o, &a);
+            assert!(pushed.push_only(&o, &a, &mut NoRecord));
+            let Some(windows) = pushed.future_windows(n, &mut NoRecord) else {
+                assert_eq!(verdict.status, FloatStatus::WarmingUp, "tick {t}");
+                continue;
+            };
+            let logits = pushed.nets().classify(&windows, n, &mut NoRecord);
+            let failures = logits.chunks_exact(3).filter(|l| argmax(l) == 1).count();
+            assert_eq!(verdict.failure_score, failures as f32 / n as f32, "tick {t}");
+            compared += 1;
+        }
+        assert!(compared > 0);
     }
 
     #[test]

@@ -20,6 +20,7 @@
 //! training accuracy rises). Regularisers: Adam weight decay and Gaussian noise on the training
 //! windows' latents.
 
+use std::ops::Range;
 use std::time::Instant;
 
 use anyhow::{Result, bail};
@@ -35,6 +36,7 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use super::config::{ClassifierSelect, TrainConfig};
+use super::imagined::{ImaginedWindows, imagined_windows};
 use super::losses::cross_entropy;
 use super::nets::ClassifierNet;
 use super::samples::{Split, evenly_spaced};
@@ -149,6 +151,28 @@ fn batch(
     )
 }
 
+/// The `[n, w, e + a]` windows and one-hot labels of imagined windows `picked`.
+fn imagined_batch(
+    windows: &ImaginedWindows,
+    picked: &[usize],
+    w: usize,
+    e: usize,
+    a: usize,
+    device: &Device,
+) -> (Tensor<3>, Tensor<2>) {
+    let mut x = Vec::with_capacity(picked.len() * windows.width);
+    let mut y = vec![0.0f32; picked.len() * 3];
+    for (i, &p) in picked.iter().enumerate() {
+        x.extend_from_slice(windows.window(p));
+        y[i * 3 + usize::from(windows.classes[p])] = 1.0;
+    }
+    let n = picked.len();
+    (
+        Tensor::from_data(TensorData::new(x, [n, w, e + a]), device),
+        Tensor::from_data(TensorData::new(y, [n, 3]), device),
+    )
+}
+
 /// Gaussian noise on the latent part of `[n, w, e + a]` windows (the actions stay as recorded).
 fn latent_noise(
     rng: &mut impl Rng,
@@ -174,16 +198,52 @@ fn argmax3(logits: &[f32]) -> Vec<usize> {
     logits.chunks_exact(3).map(|r| (0..3).fold(0, |best, c| if r[c] > r[best] { c } else { best })).collect()
 }
 
+/// The validation windows: real ones, or imagined ones when the classifier trains on those.
+enum ValWindows<'a> {
+    Real { data: &'a Dataset, latents: &'a [Vec<f32>], samples: Vec<Sample> },
+    Imagined { windows: ImaginedWindows, picked: Vec<usize> },
+}
+
+impl ValWindows<'_> {
+    fn len(&self) -> usize {
+        match self {
+            Self::Real { samples, .. } => samples.len(),
+            Self::Imagined { picked, .. } => picked.len(),
+        }
+    }
+
+    /// Windows, one-hot labels and classes of the validation windows `range`.
+    fn batch(
+        &self,
+        range: Range<usize>,
+        w: usize,
+        e: usize,
+        device: &Device,
+    ) -> (Tensor<3>, Tensor<2>, Vec<usize>) {
+        match self {
+            Self::Real { data, latents, samples } => {
+                let chunk = &samples[range];
+                let (x, y) = batch(data, latents, chunk, w, e, device);
+                (x, y, chunk.iter().map(|s| s.class).collect())
+            }
+            Self::Imagined { windows, picked } => {
+                let chunk = &picked[range];
+                let a = windows.width / w - e;
+                let (x, y) = imagined_batch(windows, chunk, w, e, a, device);
+                (x, y, chunk.iter().map(|&p| usize::from(windows.classes[p])).collect())
+            }
+        }
+    }
+}
+
 fn validate(
     net: &ClassifierNet,
-    data: &Dataset,
-    latents: &[Vec<f32>],
-    val: &[Sample],
+    val: &ValWindows<'_>,
     w: usize,
     e: usize,
     bs: usize,
 ) -> Option<ClassifierVal> {
-    if val.is_empty() {
+    if val.len() == 0 {
         return None;
     }
     let net = net.valid();
@@ -192,18 +252,18 @@ fn validate(
     let mut hits = [0usize; 3];
     let mut counts = [0usize; 3];
     let (mut both1, mut either1) = (0usize, 0usize);
-    for chunk in val.chunks(bs) {
-        let (x, y) = batch(data, latents, chunk, w, e, &device);
+    for start in (0..val.len()).step_by(bs) {
+        let (x, y, classes) = val.batch(start..(start + bs).min(val.len()), w, e, &device);
         let logits = net.forward(x);
         let per: Vec<f32> =
             (log_softmax(logits.clone(), 1) * y).sum_dim(1).neg().to_data().try_to_vec::<f32>().expect("f32");
         let pred = argmax3(&logits.to_data().try_to_vec::<f32>().expect("f32"));
-        for ((s, ce), p) in chunk.iter().zip(per).zip(pred) {
-            ce_sum[s.class] += f64::from(ce);
-            counts[s.class] += 1;
-            hits[s.class] += usize::from(p == s.class);
-            both1 += usize::from(p == 1 && s.class == 1);
-            either1 += usize::from(p == 1 || s.class == 1);
+        for ((class, ce), p) in classes.into_iter().zip(per).zip(pred) {
+            ce_sum[class] += f64::from(ce);
+            counts[class] += 1;
+            hits[class] += usize::from(p == class);
+            both1 += usize::from(p == 1 && class == 1);
+            either1 += usize::from(p == 1 || class == 1);
         }
     }
     let present: Vec<usize> = (0..3).filter(|&c| counts[c] > 0).collect();
@@ -243,13 +303,43 @@ pub fn train_classifier(
             s.label_shift
         );
     }
-    let val = evenly_spaced(&samples(data, &split.val, w, s.label_shift), s.max_val_windows);
     let mut by_class: [Vec<Sample>; 3] = Default::default();
     for smp in &train {
         by_class[smp.class].push(*smp);
     }
     let train_counts = [0, 1, 2].map(|c| by_class[c].len());
     let present: Vec<usize> = (0..3).filter(|&c| train_counts[c] > 0).collect();
+
+    // Imagined windows (the monitor's view), when the schedule mixes them in.
+    let p_imagined = s.imagined_fraction;
+    let (imagined, val) = if p_imagined > 0.0 {
+        let started = Instant::now();
+        let seed = cfg.seed ^ 0x1A6E_D000;
+        let train_w = imagined_windows(data, &split.train, model, s.label_shift, s.imagined_futures, seed);
+        let val_w = imagined_windows(data, &split.val, model, s.label_shift, 1, seed ^ 1);
+        if hooks.progress {
+            eprintln!(
+                "classifier: {} imagined training windows ({} futures per step), {} validation, {:.1} s",
+                train_w.len(),
+                s.imagined_futures,
+                val_w.len(),
+                started.elapsed().as_secs_f64()
+            );
+        }
+        let picked = evenly_spaced(&(0..val_w.len()).collect::<Vec<_>>(), s.max_val_windows);
+        (train_w, ValWindows::Imagined { windows: val_w, picked })
+    } else {
+        let samples = evenly_spaced(&samples(data, &split.val, w, s.label_shift), s.max_val_windows);
+        (ImaginedWindows::default(), ValWindows::Real { data, latents: &latents, samples })
+    };
+    let mut imagined_by_class: [Vec<usize>; 3] = Default::default();
+    for (i, &c) in imagined.classes.iter().enumerate() {
+        imagined_by_class[usize::from(c)].push(i);
+    }
+    let imagined_present: Vec<usize> = (0..3).filter(|&c| !imagined_by_class[c].is_empty()).collect();
+    if p_imagined > 0.0 && imagined_present.is_empty() {
+        bail!("no training episode is long enough for one imagined classifier window");
+    }
 
     let device = Device::flex().autodiff();
     let mut net = ClassifierNet::from_float(&device, &model.classifier);
@@ -288,17 +378,38 @@ pub fn train_classifier(
         let bar = Progress::bar(hooks.progress, per_epoch, format!("classifier {}/{}", epoch + 1, s.epochs));
         let (mut ce, mut acc) = (0.0, 0.0);
         for i in 0..per_epoch {
-            let picked: Vec<Sample> = (0..s.batch_size)
-                .map(|_| {
+            // Class-balanced draws; with imagined windows mixed in, each draw first picks its pool.
+            let mut picked: Vec<Sample> = Vec::with_capacity(s.batch_size);
+            let mut picked_imagined: Vec<usize> = Vec::new();
+            for _ in 0..s.batch_size {
+                if p_imagined > 0.0 && rng.random::<f64>() < p_imagined {
+                    let class =
+                        &imagined_by_class[imagined_present[rng.random_range(0..imagined_present.len())]];
+                    picked_imagined.push(class[rng.random_range(0..class.len())]);
+                } else {
                     let class = &by_class[present[rng.random_range(0..present.len())]];
-                    class[rng.random_range(0..class.len())]
-                })
+                    picked.push(class[rng.random_range(0..class.len())]);
+                }
+            }
+            let classes: Vec<usize> = picked
+                .iter()
+                .map(|smp| smp.class)
+                .chain(picked_imagined.iter().map(|&i| usize::from(imagined.classes[i])))
                 .collect();
-            let (mut x, y) = batch(data, &latents, &picked, w, e, &device);
+            let (mut x, y) = match (picked.is_empty(), picked_imagined.is_empty()) {
+                (_, true) => batch(data, &latents, &picked, w, e, &device),
+                (true, false) => imagined_batch(&imagined, &picked_imagined, w, e, data.action_dim, &device),
+                (false, false) => {
+                    let (xr, yr) = batch(data, &latents, &picked, w, e, &device);
+                    let (xi, yi) =
+                        imagined_batch(&imagined, &picked_imagined, w, e, data.action_dim, &device);
+                    (Tensor::cat(vec![xr, xi], 0), Tensor::cat(vec![yr, yi], 0))
+                }
+            };
             if s.latent_noise_std > 0.0 {
                 x = x + latent_noise(
                     &mut rng,
-                    picked.len(),
+                    classes.len(),
                     w,
                     e,
                     data.action_dim,
@@ -308,8 +419,7 @@ pub fn train_classifier(
             }
             let logits = net.forward(x);
             let pred = argmax3(&logits.to_data().try_to_vec::<f32>().expect("f32"));
-            acc += pred.iter().zip(&picked).filter(|(p, smp)| **p == smp.class).count() as f64
-                / picked.len() as f64;
+            acc += pred.iter().zip(&classes).filter(|(p, c)| *p == *c).count() as f64 / classes.len() as f64;
             let loss = cross_entropy(logits, y);
             let grads = GradientsParams::from_grads(loss.backward(), &net);
             net = optim.step(s.learning_rate, net, grads);
@@ -319,7 +429,7 @@ pub fn train_classifier(
         }
         let train_l =
             ClassifierLosses { cross_entropy: ce / per_epoch as f64, accuracy: acc / per_epoch as f64 };
-        let v = validate(&net, data, &latents, &val, w, e, s.batch_size.max(256));
+        let v = validate(&net, &val, w, e, s.batch_size.max(256));
         let row = ClassifierEpoch {
             epoch,
             batches: per_epoch,

@@ -222,6 +222,21 @@ pub struct ClassifierSchedule {
     /// intervention: their state `C` steps ahead is already under human control (class 2).
     #[serde(default)]
     pub label_shift: usize,
+    /// Fraction of each batch drawn from imagined windows (0: real windows only). An imagined
+    /// window is what the monitor classifies at that step: the last `W - C` real pairs, then `C`
+    /// pairs imagined by the trained world model and policy from the step's history, with the
+    /// class of the step `label_shift - C` after the step (the step itself when the shift equals
+    /// the look-ahead). With the fraction above 0 the validation windows are imagined too, so the
+    /// selection judges the classifier on what it will see.
+    #[serde(default)]
+    pub imagined_fraction: f64,
+    /// Imagined futures drawn per step for those windows (each one a training window).
+    #[serde(default = "default_imagined_futures")]
+    pub imagined_futures: usize,
+}
+
+fn default_imagined_futures() -> usize {
+    2
 }
 
 /// Per-step weights of the policy's behaviour-cloning loss by who acted and how the step is
@@ -328,6 +343,8 @@ impl TrainConfig {
                 weight_decay: 0.0,
                 latent_noise_std: 0.0,
                 label_shift: 0,
+                imagined_fraction: 0.0,
+                imagined_futures: default_imagined_futures(),
             },
             policy: super::policy_stage::PolicySchedule::default(),
             sample_weights: SampleWeights::default(),
@@ -462,6 +479,12 @@ impl TrainConfig {
         let nonneg = [w.kl_weight, w.latent_anchor_weight, w.policy_weight, w.weight_decay, w.obs_noise_std];
         if !nonneg.iter().chain(&[c.weight_decay, c.latent_noise_std]).all(|v| v.is_finite() && *v >= 0.0) {
             bail!("loss weights, weight decays and noise levels must be finite and >= 0");
+        }
+        if !(0.0..=1.0).contains(&c.imagined_fraction) {
+            bail!("classifier.imagined_fraction must be in [0, 1]");
+        }
+        if c.imagined_fraction > 0.0 && c.imagined_futures == 0 {
+            bail!("classifier.imagined_futures must be at least 1 when imagined_fraction > 0");
         }
         if w.patience == Some(0) || c.patience == Some(0) {
             bail!("patience must be at least 1 epoch (or absent)");

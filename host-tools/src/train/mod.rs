@@ -34,6 +34,7 @@ pub mod checkpoint;
 pub mod classifier;
 pub mod config;
 pub mod float_forward;
+mod imagined;
 mod init;
 pub(crate) mod losses;
 pub mod nets;
