@@ -15,6 +15,7 @@ use foresight_benches::fixture::{self, Lcg};
 use foresight_benches::paths;
 use foresight_benches::workload::{KernelCall, Op};
 use foresight_core::kernels::{self, DenseParams, Kernels};
+use foresight_export::prepare;
 
 #[path = "support/cpu_time.rs"]
 mod cpu_time;
@@ -36,11 +37,11 @@ impl DenseLayer {
     fn random(in_dim: usize, out_dim: usize, relu: bool, rng: &mut Lcg) -> Self {
         let row_major: Vec<i8> = (0..in_dim * out_dim).map(|_| rng.weight()).collect();
         let mut weights = vec![0i8; kernels::weights_len(out_dim, in_dim)];
-        kernels::pack_weights(&row_major, out_dim, in_dim, &mut weights);
+        prepare::pack_weights(&row_major, out_dim, in_dim, &mut weights);
         let mut sums = vec![0i32; out_dim];
-        kernels::fold_weight_sums(&weights, out_dim, in_dim, &mut sums);
+        prepare::fold_weight_sums(&weights, out_dim, in_dim, &mut sums);
         // A requantization scale that keeps typical outputs inside int8 (not all saturated).
-        let (m, s) = kernels::quantize_multiplier(1.0 / (in_dim as f64 * 64.0)).expect("representable scale");
+        let (m, s) = prepare::quantize_multiplier(1.0 / (in_dim as f64 * 64.0)).expect("representable scale");
         Self {
             in_dim,
             out_dim,
@@ -123,7 +124,7 @@ fn bench_call(c: &mut Criterion<ThreadCpu>, call: &KernelCall, quick: bool, rng:
             let gamma = vec![1.0f32; dim];
             let beta = vec![0.0f32; dim];
             let (mut m, mut s, mut bias) = (vec![0i32; dim], vec![0i8; dim], vec![0i32; dim]);
-            let eps_term = kernels::layer_norm_fold(
+            let eps_term = prepare::layer_norm_fold(
                 &gamma,
                 &beta,
                 1e-5,

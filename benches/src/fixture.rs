@@ -3,7 +3,7 @@
 
 use foresight_core::config::MonitorConfig;
 use foresight_core::kernels::{self, KnnBank};
-use foresight_export::ModelDims;
+use foresight_export::{ModelDims, prepare};
 
 use crate::workload::{self, KernelCall};
 
@@ -107,12 +107,12 @@ pub fn random_bank(count: usize, dim: usize, rng: &mut Lcg) -> StoredBank {
     let mut inv_norm = vec![0u32; count];
     for (row, inv) in rows.chunks_exact_mut(dim).zip(inv_norm.iter_mut()) {
         let v: Vec<f32> = (0..dim).map(|_| rng.unit()).collect();
-        *inv = kernels::bank_vector(&v, row);
+        *inv = prepare::bank_vector(&v, row);
     }
     let mut vectors = vec![0i8; kernels::weights_len(count, dim)];
-    kernels::pack_weights(&rows, count, dim, &mut vectors);
+    prepare::pack_weights(&rows, count, dim, &mut vectors);
     let mut sums = vec![0i32; count];
-    kernels::fold_weight_sums(&vectors, count, dim, &mut sums);
+    prepare::fold_weight_sums(&vectors, count, dim, &mut sums);
     StoredBank { count, dim, vectors, sums, inv_norm }
 }
 

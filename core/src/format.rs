@@ -23,9 +23,10 @@
 //!
 //! ## Quantized conventions the exporter must follow (the tick relies on them)
 //! - Every [`Dense`] layer: `y_o = clamp(requantize(b_o + sum_i W_oi x_i, m_o, shift_o))` with the
-//!   weights in the kernels' stored form (`kernels` `weights_len`/`pack_weights`), the output
-//!   clamped to `[0, 127]` after a ReLU and `[-128, 127]` otherwise. Which layers have a ReLU is
-//!   fixed by the structure (documented on each field), not stored.
+//!   weights in the kernels' stored form (`kernels::weights_len` bytes, written by the
+//!   exporter's `prepare::pack_weights`; `prepare::` below is `foresight_export::prepare`), the
+//!   output clamped to `[0, 127]` after a ReLU and `[-128, 127]` otherwise. Which layers have a
+//!   ReLU is fixed by the structure (documented on each field), not stored.
 //! - Observation feature `i`: trusted iff finite and `lo_i <= x <= hi_i`; quantized as
 //!   `q = clamp(floor((x - centre_i) * inv_scale_i + 0.5), -127, 127)` (each f32 operation rounded
 //!   to nearest, no fused multiply-add): the encoder's first layer has the per-feature scales and
@@ -47,7 +48,7 @@ pub const FORMAT_VERSION: u16 = 1;
 pub const PAYLOAD_ALIGN: usize = 16;
 /// Upper bound on the encoded header length (the real header is well under 100 bytes).
 pub const MAX_HEADER_LEN: usize = 256;
-/// Entries of a mode-weight table (`kernels::mode_weight_table`).
+/// Entries of a mode-weight table (`prepare::mode_weight_table`).
 pub const MODE_TABLE_LEN: usize = 256;
 /// Classes of the failure classifier: normal, failure (pre-intervention), intervention.
 pub const CLASSES: usize = 3;
@@ -186,13 +187,13 @@ pub struct Dense<'a> {
     pub in_dim: u32,
     pub out_dim: u32,
     /// The weights in the kernels' packed form, `kernels::weights_len(out_dim, in_dim)` bytes
-    /// (`kernels::pack_weights`), values in `[-127, 127]`.
+    /// (`prepare::pack_weights`), values in `[-127, 127]`.
     #[rkyv(with = InlineAsBox)]
     pub weights: &'a [i8],
     /// `[out_dim]`, accumulator units (`round(b / t_o)`, observation centres folded in).
     #[rkyv(with = InlineAsBox)]
     pub bias: &'a [i32],
-    /// `[out_dim]` row sums of the weights (`kernels::fold_weight_sums`), used by the VNNI paths.
+    /// `[out_dim]` row sums of the weights (`prepare::fold_weight_sums`), used by the VNNI paths.
     #[rkyv(with = InlineAsBox)]
     pub weight_sums: &'a [i32],
     /// `[out_dim]` Q31 multipliers in `[2^30, 2^31)`.
@@ -204,11 +205,11 @@ pub struct Dense<'a> {
 }
 
 /// An integer LayerNorm over `dim` channels: per-channel gamma/beta folded into a multiplier,
-/// shift and output bias by `kernels::layer_norm_fold` (see `kernels::layer_norm_s16`).
+/// shift and output bias by `prepare::layer_norm_fold` (see `kernels::layer_norm_s16`).
 #[derive(Archive, RkyvSerialize, Clone, Copy, Debug)]
 pub struct LayerNorm<'a> {
     pub dim: u32,
-    /// `round(n^3 eps / s_in^2)` (from `kernels::layer_norm_fold`).
+    /// `round(n^3 eps / s_in^2)` (from `prepare::layer_norm_fold`).
     pub eps_term: u64,
     #[rkyv(with = InlineAsBox)]
     pub multiplier: &'a [i32],
@@ -278,7 +279,7 @@ pub struct Dynamics<'a> {
     /// Logit rows requantize to the scale `prior_mode_table` was made for, mean rows to the
     /// latent scale, std_raw rows to `kernels::STD_RAW_SCALE`.
     pub prior_head: Dense<'a>,
-    /// `[256]`, `kernels::mode_weight_table(prior logit scale)`.
+    /// `[256]`, `prepare::mode_weight_table(prior logit scale)`.
     #[rkyv(with = InlineAsBox)]
     pub prior_mode_table: &'a [u32],
     /// `(multiplier, shift)` of `kernels::STD_EPS_SCALE / latent_scale` (`kernels::sample_z_s8`).
@@ -301,7 +302,7 @@ pub struct Policy<'a> {
     /// head's `scales_raw` rows are dropped at export). Mean rows requantize to the kernels' tanh
     /// input scale, logit rows to the scale `mode_table` was made for. No activation.
     pub head: Dense<'a>,
-    /// `[256]`, `kernels::mode_weight_table(policy logit scale)`.
+    /// `[256]`, `prepare::mode_weight_table(policy logit scale)`.
     #[rkyv(with = InlineAsBox)]
     pub mode_table: &'a [u32],
     /// `(multiplier, shift)` of `mean_scale * 2^11` (head means to the Q11 tanh input,
@@ -329,7 +330,7 @@ pub struct Classifier<'a> {
 }
 
 /// The demo latent bank in the kNN kernel's stored form (`kernels::KnnBank`,
-/// `kernels::bank_vector`): each vector scaled to the full int8 range and packed like dense
+/// `prepare::bank_vector`): each vector scaled to the full int8 range and packed like dense
 /// weights (`out_dim = count`, `in_dim = dim`), with row sums and inverse norms.
 #[derive(Archive, RkyvSerialize, Clone, Copy, Debug)]
 pub struct Bank<'a> {
@@ -338,7 +339,7 @@ pub struct Bank<'a> {
     /// `kernels::weights_len(count, dim)` bytes.
     #[rkyv(with = InlineAsBox)]
     pub vectors: &'a [i8],
-    /// `[count]` row sums (`kernels::fold_weight_sums`).
+    /// `[count]` row sums (`prepare::fold_weight_sums`).
     #[rkyv(with = InlineAsBox)]
     pub sums: &'a [i32],
     /// `[count]` `round(2^31 / |stored row|)`.

@@ -7,7 +7,7 @@
 
 mod common;
 
-use common::{OwnedModel, TestDims, test_config};
+use common::{TestDims, bundle, random_model, test_config};
 use foresight_core::bundle::Bundle;
 use foresight_core::monitor::Monitor;
 
@@ -29,8 +29,8 @@ fn dir() -> std::path::PathBuf {
 
 #[test]
 fn firmware_bundle_and_verdicts_are_current() {
-    let model = OwnedModel::random(&TestDims::TINY, test_config(0xF1A5), 0xF1A5);
-    let bytes = model.bundle();
+    let model = random_model(&TestDims::TINY, test_config(0xF1A5), 0xF1A5);
+    let bytes = bundle(&model);
     let bundle = Bundle::load(&bytes).unwrap();
     let mut mem = vec![0u8; Monitor::scratch_bytes(&bundle)];
     assert!(mem.len() <= 1 << 16, "the firmware's scratch is 64 KiB");

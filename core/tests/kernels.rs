@@ -1,6 +1,9 @@
 //! Every kernel against an f64 reference, with the tolerance each one is allowed and why.
 
 use foresight_core::kernels::*;
+use foresight_export::prepare::{
+    bank_vector, fold_weight_sums, layer_norm_fold, mode_weight_table, pack_weights, quantize_multiplier,
+};
 use nalgebra::{DMatrix, DVector};
 use proptest::prelude::*;
 

@@ -4,6 +4,7 @@
 //! skipped (and say so).
 
 use foresight_core::kernels::*;
+use foresight_export::prepare::{bank_vector, fold_weight_sums, pack_weights};
 use proptest::prelude::*;
 use proptest::strategy::ValueTree;
 

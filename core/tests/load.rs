@@ -3,20 +3,21 @@
 
 mod common;
 
-use common::{OwnedModel, TestDims, aligned, test_config, tiny};
+use common::{TestDims, aligned, bundle, random_model, refold, test_config, tiny};
 use foresight_core::bundle::{Bundle, Limits, LoadError, Part, Problem, Tensor};
 use foresight_core::format::{FORMAT_VERSION, MAGIC, MAX_HEADER_LEN, crc32, encode_header, payload_offset};
 use foresight_core::monitor::Monitor;
+use foresight_export::quantize::QuantModel;
 
 #[test]
 fn valid_bundles_load_and_report_their_header() {
     for (dims, seed) in [(TestDims::TINY, 1), (TestDims::DEEP, 2)] {
-        let m = OwnedModel::random(&dims, test_config(seed), seed);
-        let bytes = m.bundle();
+        let m = random_model(&dims, test_config(seed), seed);
+        let bytes = bundle(&m);
         let b = Bundle::load(&bytes).unwrap();
-        assert_eq!(b.header().dims, m.dims);
-        assert_eq!(b.config(), &m.config);
-        assert_eq!(b.header().payload_len as usize, m.payload().len());
+        assert_eq!(b.header().dims, m.header.dims);
+        assert_eq!(b.config(), &m.header.config);
+        assert_eq!(b.header().payload_len as usize, m.payload().unwrap().len());
         let keys: Vec<_> = b.obs_keys().collect();
         assert_eq!(keys, vec![("robot0_eef_pos", 3), ("object", dims.obs as u32 - 3)]);
         assert!(Monitor::scratch_bytes(&b) > 0);
@@ -25,7 +26,7 @@ fn valid_bundles_load_and_report_their_header() {
 
 #[test]
 fn every_truncation_is_rejected() {
-    let bytes = tiny(3).bundle();
+    let bytes = bundle(&tiny(3));
     for len in 0..bytes.len() {
         // Copy so the prefix is 16-aligned: the failure must come from the length, not alignment.
         let prefix = aligned(&bytes[..len]);
@@ -36,7 +37,7 @@ fn every_truncation_is_rejected() {
 
 #[test]
 fn every_single_byte_corruption_is_rejected() {
-    let bytes = tiny(4).bundle();
+    let bytes = bundle(&tiny(4));
     let mut copy = aligned(&bytes);
     for i in 0..bytes.len() {
         // Alternate a low and a high bit so both kinds of flips occur everywhere.
@@ -51,7 +52,7 @@ fn every_single_byte_corruption_is_rejected() {
 #[test]
 fn wrong_magic_version_and_crcs() {
     let m = tiny(5);
-    let bytes = m.bundle();
+    let bytes = bundle(&m);
 
     let mut bad = aligned(&bytes);
     bad[0] = b'X';
@@ -59,9 +60,9 @@ fn wrong_magic_version_and_crcs() {
 
     // Another version with a correct header CRC: a precise version error.
     let mut v2 = m.clone();
-    v2.format_version = FORMAT_VERSION + 1;
+    v2.header.format_version = FORMAT_VERSION + 1;
     assert_eq!(
-        Bundle::load(&v2.bundle()).unwrap_err(),
+        Bundle::load(&bundle(&v2)).unwrap_err(),
         LoadError::Version { found: FORMAT_VERSION + 1, expected: FORMAT_VERSION }
     );
 
@@ -110,12 +111,12 @@ fn a_header_that_is_not_a_header_is_a_decode_error() {
     assert_eq!(Bundle::load(&bytes).unwrap_err(), LoadError::HeaderDecode);
     // And the encoder refuses nothing valid.
     let mut out = [0u8; MAX_HEADER_LEN];
-    assert!(encode_header(&tiny(1).header(), &mut out).unwrap() < 100);
+    assert!(encode_header(&tiny(1).header, &mut out).unwrap() < 100);
 }
 
 #[test]
 fn misaligned_bytes_are_an_error_not_ub() {
-    let bytes = tiny(6).bundle();
+    let bytes = bundle(&tiny(6));
     for off in [1usize, 4, 8, 15] {
         let mut shifted = aligned(&vec![0u8; off]);
         shifted.extend_from_slice(&bytes);
@@ -127,7 +128,7 @@ fn misaligned_bytes_are_an_error_not_ub() {
 #[test]
 fn a_random_payload_with_a_correct_crc_fails_rkyv_validation() {
     let m = tiny(7);
-    let bytes = m.bundle();
+    let bytes = bundle(&m);
     let hlen = u32::from_le_bytes(bytes[4..8].try_into().unwrap()) as usize;
     let start = payload_offset(hlen);
     let mut payload = bytes[start..].to_vec();
@@ -136,7 +137,7 @@ fn a_random_payload_with_a_correct_crc_fails_rkyv_validation() {
     for b in &mut payload[n - 32..] {
         *b = 0xA5;
     }
-    let mut header = m.header();
+    let mut header = m.header;
     header.payload_len = payload.len() as u32;
     let mut out = vec![0u8; bytes.len()];
     foresight_core::format::write_bundle(&header, &payload, &mut out).unwrap();
@@ -144,10 +145,10 @@ fn a_random_payload_with_a_correct_crc_fails_rkyv_validation() {
 }
 
 /// Loads a mutated tiny model and returns the error.
-fn load_err(edit: impl FnOnce(&mut OwnedModel)) -> LoadError {
+fn load_err(edit: impl FnOnce(&mut QuantModel)) -> LoadError {
     let mut m = tiny(11);
     edit(&mut m);
-    let bytes = m.bundle();
+    let bytes = bundle(&m);
     Bundle::load(&bytes).expect_err("inconsistent bundle accepted")
 }
 
@@ -163,7 +164,7 @@ fn semantic_errors_name_the_part_and_the_problem() {
     // Encoder output != latent width.
     let e = load_err(|m| {
         let l = &mut m.encoder[1];
-        *l = common::OwnedDense::random(&mut common::Rng(1), 16, 9);
+        *l = common::random_dense(&mut common::Rng(1), 16, 9);
     });
     assert_eq!(e, inv(Part::Encoder, 1, Problem::OutDim { expected: 8, found: 9 }));
     // Weight slice shorter than the packed layout.
@@ -182,21 +183,21 @@ fn semantic_errors_name_the_part_and_the_problem() {
     let e = load_err(|m| m.policy_head.multiplier[2] = 0);
     assert_eq!(e, inv(Part::PolicyHead, 0, Problem::Multiplier { channel: 2 }));
     // Shift out of range.
-    let e = load_err(|m| m.cls_head[1].shift[0] = 40);
+    let e = load_err(|m| m.classifier_head[1].shift[0] = 40);
     assert_eq!(e, inv(Part::ClassifierHead, 1, Problem::Shift { channel: 0 }));
     // A -128 weight, and row sums that do not match the weights.
     let e = load_err(|m| {
         m.action_embed.weights[0] = i8::MIN;
-        m.action_embed.refold();
+        refold(&mut m.action_embed);
     });
     assert_eq!(e, inv(Part::ActionEmbed, 0, Problem::WeightValue { index: 0 }));
     let e = load_err(|m| m.decoder_in.weight_sums[3] += 1);
     assert_eq!(e, inv(Part::DecoderIn, 0, Problem::WeightSums));
     // Non-zero padding in the packed weights (row 3 of a 3-output head is padding).
     let e = load_err(|m| {
-        let w = &mut m.cls_head[1].weights;
+        let w = &mut m.classifier_head[1].weights;
         w[3 * 4] = 1; // panel 0, group 0, row 3 (>= out_dim 3)
-        m.cls_head[1].refold();
+        refold(&mut m.classifier_head[1]);
     });
     assert_eq!(e, inv(Part::ClassifierHead, 1, Problem::Padding));
     // LSTM gate layer of the wrong height.
@@ -216,11 +217,11 @@ fn semantic_errors_name_the_part_and_the_problem() {
     );
     // Forward / backward classifier widths differ.
     let e = load_err(|m| {
-        m.cls_backward.pop();
+        m.classifier_backward.pop();
     });
     assert_eq!(e, inv(Part::ClassifierBackward, 0, Problem::Mismatch));
     // LayerNorm of the wrong width.
-    let e = load_err(|m| m.blocks[0].norm.dim = 15);
+    let e = load_err(|m| m.decoder_blocks[0].norm.dim = 15);
     assert_eq!(e, inv(Part::DecoderBlockNorm, 0, Problem::InDim { expected: 16, found: 15 }));
     // Mode table of the wrong length.
     let e = load_err(|m| {
@@ -257,19 +258,19 @@ fn semantic_errors_name_the_part_and_the_problem() {
 fn config_and_bank_errors() {
     // k larger than the bank.
     let e = load_err(|m| {
-        m.config.knn_k = 30;
+        m.header.config.knn_k = 30;
     });
     assert_eq!(e, inv(Part::KnnK, 0, Problem::TooLarge { value: 30, max: 16 }));
     let e = load_err(|m| {
         m.bank_count = 2;
-        m.header_bank_size = 2;
+        m.header.bank_size = 2;
         m.bank_vectors.truncate(foresight_core::kernels::weights_len(2, 8));
         m.bank_sums.truncate(2);
         m.bank_inv_norm.truncate(2);
     });
     assert_eq!(e, inv(Part::KnnK, 0, Problem::TooLarge { value: 3, max: 2 }));
     // Header bank size != payload bank.
-    let e = load_err(|m| m.header_bank_size = 23);
+    let e = load_err(|m| m.header.bank_size = 23);
     assert_eq!(e, inv(Part::Bank, 0, Problem::Len { tensor: Tensor::Entries, expected: 23, found: 24 }));
     let e = load_err(|m| m.bank_inv_norm.push(1));
     assert_eq!(e, inv(Part::Bank, 0, Problem::Len { tensor: Tensor::InvNorm, expected: 24, found: 25 }));
@@ -277,31 +278,31 @@ fn config_and_bank_errors() {
     let e = load_err(|m| m.bank_inv_norm[3] = 1 << 31);
     assert_eq!(e, inv(Part::Bank, 0, Problem::TooLarge { value: 1 << 31, max: i32::MAX as u32 }));
     // Gate: K > P, P beyond capacity.
-    let e = load_err(|m| m.config.gate_count = 4);
+    let e = load_err(|m| m.header.config.gate_count = 4);
     assert_eq!(e, inv(Part::Gate, 0, Problem::TooLarge { value: 4, max: 3 }));
-    let e = load_err(|m| m.config.gate_window = 65);
+    let e = load_err(|m| m.header.config.gate_window = 65);
     assert_eq!(e, inv(Part::Gate, 0, Problem::TooLarge { value: 65, max: 64 }));
-    let e = load_err(|m| m.config.gate_count = 0);
+    let e = load_err(|m| m.header.config.gate_count = 0);
     assert_eq!(e, inv(Part::Gate, 0, Problem::TooSmall { value: 0, min: 1 }));
     // Look-ahead beyond the horizon or the window, zero futures, zero horizon.
-    let e = load_err(|m| m.config.classifier_lookahead = 5);
+    let e = load_err(|m| m.header.config.classifier_lookahead = 5);
     assert_eq!(e, inv(Part::Lookahead, 0, Problem::TooLarge { value: 5, max: 4 }));
-    let e = load_err(|m| m.config.futures = 0);
+    let e = load_err(|m| m.header.config.futures = 0);
     assert_eq!(e, inv(Part::Futures, 0, Problem::TooSmall { value: 0, min: 1 }));
-    let e = load_err(|m| m.config.horizon = 0);
+    let e = load_err(|m| m.header.config.horizon = 0);
     assert_eq!(e, inv(Part::Horizon, 0, Problem::TooSmall { value: 0, min: 1 }));
-    let e = load_err(|m| m.config.ood_smoothing = 17);
+    let e = load_err(|m| m.header.config.ood_smoothing = 17);
     assert_eq!(e, inv(Part::Smoothing, 0, Problem::TooLarge { value: 17, max: 16 }));
-    let e = load_err(|m| m.config.failure_threshold = f32::NAN);
+    let e = load_err(|m| m.header.config.failure_threshold = f32::NAN);
     assert_eq!(e, inv(Part::Thresholds, 0, Problem::NotFinite { index: 0 }));
     // Header dims that disagree with the payload.
-    let e = load_err(|m| m.dims.latent = 9);
+    let e = load_err(|m| m.header.dims.latent = 9);
     assert!(matches!(e, LoadError::Invalid { part: Part::Encoder, .. }), "{e:?}");
 }
 
 #[test]
 fn caller_limits_are_enforced() {
-    let bytes = tiny(12).bundle();
+    let bytes = bundle(&tiny(12));
     let few = Limits { max_futures: 4, ..Limits::HOST };
     assert_eq!(
         Bundle::load_with_limits(&bytes, &few).unwrap_err(),
@@ -328,12 +329,12 @@ fn caller_limits_are_enforced() {
 fn corrupted_payloads_with_valid_crcs_never_panic() {
     use foresight_core::format::write_bundle;
     let m = tiny(13);
-    let bytes = m.bundle();
+    let bytes = bundle(&m);
     let hlen = u32::from_le_bytes(bytes[4..8].try_into().unwrap()) as usize;
     let start = payload_offset(hlen);
     let payload = bytes[start..].to_vec();
-    let header = m.header();
-    let d = m.dims;
+    let header = m.header;
+    let d = m.header.dims;
     let mut rng = common::Rng(99);
     let (mut accepted, mut rejected) = (0, 0);
     for iter in 0..600 {

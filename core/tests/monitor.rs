@@ -3,15 +3,16 @@
 
 mod common;
 
-use common::{OwnedModel, TestDims, inputs, test_config, tiny};
+use common::{TestDims, bundle, inputs, random_model, test_config, tiny};
 use foresight_core::bundle::Bundle;
 use foresight_core::format::Dims;
 use foresight_core::monitor::{Monitor, MonitorError, Reason, Untrusted, Verdict};
+use foresight_export::quantize::QuantModel;
 
 /// Ticks before the first scored one: `max(H, W - C) - 1`.
-fn warmup(m: &OwnedModel) -> usize {
-    let d = &m.dims;
-    (d.history as usize).max(d.classifier_window as usize - m.config.classifier_lookahead as usize) - 1
+fn warmup(m: &QuantModel) -> usize {
+    let d = &m.header.dims;
+    (d.history as usize).max(d.classifier_window as usize - m.header.config.classifier_lookahead as usize) - 1
 }
 
 fn run_steps(bytes: &[u8], ticks: usize, phase: f32) -> Vec<Verdict> {
@@ -30,8 +31,8 @@ fn run_steps(bytes: &[u8], ticks: usize, phase: f32) -> Vec<Verdict> {
 #[test]
 fn warms_up_then_scores() {
     for (dims, seed) in [(TestDims::TINY, 21), (TestDims::DEEP, 22)] {
-        let m = OwnedModel::random(&dims, test_config(seed), seed);
-        let vs = run_steps(&m.bundle(), 10, 0.0);
+        let m = random_model(&dims, test_config(seed), seed);
+        let vs = run_steps(&bundle(&m), 10, 0.0);
         let w = warmup(&m);
         for (t, v) in vs.iter().enumerate() {
             assert_eq!(v.tick, t as u64);
@@ -61,7 +62,7 @@ fn warms_up_then_scores() {
 #[test]
 fn ood_threshold_and_smoothing_decide_exactly() {
     let m = tiny(23);
-    let vs = run_steps(&m.bundle(), 12, 0.3);
+    let vs = run_steps(&bundle(&m), 12, 0.3);
     for v in vs.iter().filter(|v| v.reason != Reason::WarmingUp) {
         // The displayed score is the exact sum over the exact count, rounded once to f32.
         let exact = v.ood_sum as f64 / (v.ood_terms as f64 * 65536.0);
@@ -81,9 +82,9 @@ fn extreme_thresholds_drive_both_tests() {
     // alpha < 0: every scored tick is OOD. beta = 0: every scored tick is a failure tick, so the
     // gate (K = 2 of P = 3) fires from the second scored tick on.
     let mut m = tiny(24);
-    m.config.ood_threshold = -1.0;
-    m.config.failure_threshold = 0.0;
-    let vs = run_steps(&m.bundle(), 8, 0.0);
+    m.header.config.ood_threshold = -1.0;
+    m.header.config.failure_threshold = 0.0;
+    let vs = run_steps(&bundle(&m), 8, 0.0);
     let w = warmup(&m);
     for (t, v) in vs.iter().enumerate().skip(w) {
         assert!(v.ood && v.failure_tick && v.ask_for_help);
@@ -93,9 +94,9 @@ fn extreme_thresholds_drive_both_tests() {
     }
     // alpha huge, beta > 1: nothing ever fires.
     let mut m = tiny(24);
-    m.config.ood_threshold = 10.0;
-    m.config.failure_threshold = 1.5;
-    for v in run_steps(&m.bundle(), 8, 0.0).iter().skip(warmup(&m)) {
+    m.header.config.ood_threshold = 10.0;
+    m.header.config.failure_threshold = 1.5;
+    for v in run_steps(&bundle(&m), 8, 0.0).iter().skip(warmup(&m)) {
         assert_eq!(v.reason, Reason::None);
         assert!(!v.ask_for_help && !v.ood && !v.failure_tick);
     }
@@ -104,9 +105,9 @@ fn extreme_thresholds_drive_both_tests() {
 #[test]
 fn failure_gate_alone_gives_reason_failure() {
     let mut m = tiny(25);
-    m.config.ood_threshold = 10.0;
-    m.config.failure_threshold = 0.0;
-    let vs = run_steps(&m.bundle(), 8, 0.0);
+    m.header.config.ood_threshold = 10.0;
+    m.header.config.failure_threshold = 0.0;
+    let vs = run_steps(&bundle(&m), 8, 0.0);
     let w = warmup(&m);
     assert_eq!(vs[w].reason, Reason::None, "1 failure tick of the last 3 < K = 2");
     assert!(vs[w].failure_tick);
@@ -119,7 +120,7 @@ fn failure_gate_alone_gives_reason_failure() {
 #[test]
 fn untrusted_inputs_ask_for_help_and_change_nothing() {
     let m = tiny(26);
-    let bytes = m.bundle();
+    let bytes = bundle(&m);
     let b = Bundle::load(&bytes).unwrap();
     let d: Dims = b.header().dims;
     let mut mem_a = vec![0u8; Monitor::scratch_bytes(&b)];
@@ -172,8 +173,8 @@ fn untrusted_inputs_ask_for_help_and_change_nothing() {
 #[test]
 fn step_equals_begin_plus_advance_for_every_budget() {
     for (dims, seed) in [(TestDims::TINY, 27), (TestDims::DEEP, 28)] {
-        let m = OwnedModel::random(&dims, test_config(seed), seed);
-        let bytes = m.bundle();
+        let m = random_model(&dims, test_config(seed), seed);
+        let bytes = bundle(&m);
         let reference = run_steps(&bytes, 9, 0.7);
         let b = Bundle::load(&bytes).unwrap();
         let d = b.header().dims;
@@ -207,7 +208,7 @@ fn step_equals_begin_plus_advance_for_every_budget() {
 #[test]
 fn zero_budget_does_no_work() {
     let m = tiny(29);
-    let bytes = m.bundle();
+    let bytes = bundle(&m);
     let reference = run_steps(&bytes, 6, 0.0);
     let b = Bundle::load(&bytes).unwrap();
     let mut mem = vec![0u8; Monitor::scratch_bytes(&b)];
@@ -229,7 +230,7 @@ fn zero_budget_does_no_work() {
 #[test]
 fn same_inputs_give_identical_verdict_bytes() {
     let m = tiny(30);
-    let bytes = m.bundle();
+    let bytes = bundle(&m);
     let a = run_steps(&bytes, 12, 0.2);
     let b = run_steps(&bytes, 12, 0.2);
     let ab: Vec<_> = a.iter().map(Verdict::to_bytes).collect();
@@ -238,9 +239,9 @@ fn same_inputs_give_identical_verdict_bytes() {
     // A different seed changes the imagined futures (and so, with overwhelming likelihood, a
     // score somewhere in 12 ticks): the PRNG is really keyed by the bundle seed.
     let mut m2 = m.clone();
-    m2.config.seed ^= 1;
+    m2.header.config.seed ^= 1;
     let c: Vec<_> =
-        run_steps(&m2.bundle(), 12, 0.2).iter().map(|v| (v.ood_tick_sum, v.failure_votes)).collect();
+        run_steps(&bundle(&m2), 12, 0.2).iter().map(|v| (v.ood_tick_sum, v.failure_votes)).collect();
     let a2: Vec<_> = a.iter().map(|v| (v.ood_tick_sum, v.failure_votes)).collect();
     assert_ne!(a2, c);
 }
@@ -248,7 +249,7 @@ fn same_inputs_give_identical_verdict_bytes() {
 #[test]
 fn reset_starts_a_new_episode() {
     let m = tiny(31);
-    let bytes = m.bundle();
+    let bytes = bundle(&m);
     let reference = run_steps(&bytes, 7, 0.0);
     let b = Bundle::load(&bytes).unwrap();
     let mut mem = vec![0u8; Monitor::scratch_bytes(&b)];
@@ -268,7 +269,7 @@ fn reset_starts_a_new_episode() {
 #[test]
 fn scratch_may_be_misaligned_but_not_short() {
     let m = tiny(32);
-    let bytes = m.bundle();
+    let bytes = bundle(&m);
     let reference = run_steps(&bytes, 6, 0.0);
     let b = Bundle::load(&bytes).unwrap();
     let need = Monitor::scratch_bytes(&b);
@@ -291,7 +292,7 @@ fn scratch_may_be_misaligned_but_not_short() {
 #[test]
 fn abandoned_tick_keeps_its_sample_but_scores_nothing() {
     let m = tiny(33);
-    let b_bytes = m.bundle();
+    let b_bytes = bundle(&m);
     let b = Bundle::load(&b_bytes).unwrap();
     let d = b.header().dims;
     let mut mem = vec![0u8; Monitor::scratch_bytes(&b)];
@@ -338,8 +339,8 @@ fn controller_scale_tick() {
     };
     let mut cfg = foresight_core::config::MonitorConfig::PAPER;
     cfg.seed = 1;
-    let m = OwnedModel::random(&dims, cfg, 1);
-    let bytes = m.bundle();
+    let m = random_model(&dims, cfg, 1);
+    let bytes = bundle(&m);
     let b = Bundle::load(&bytes).unwrap();
     let mut mem = vec![0u8; Monitor::scratch_bytes(&b)];
     let mut mon = Monitor::new(&b, &mut mem).unwrap();

@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{OwnedModel, TestDims, inputs, test_config};
+use common::{TestDims, bundle, inputs, random_model, test_config};
 use foresight_core::bundle::Bundle;
 use foresight_core::kernels::{AmxGrant, Kernels};
 use foresight_core::monitor::{Monitor, Reason};
@@ -24,8 +24,8 @@ fn every_path_ticks_like_the_scalar_path() {
     for (dims, seed) in [(TestDims::TINY, 41), (TestDims::DEEP, 42)] {
         let mut cfg = test_config(seed);
         cfg.futures = 40;
-        let m = OwnedModel::random(&dims, cfg, seed);
-        let bytes = m.bundle();
+        let m = random_model(&dims, cfg, seed);
+        let bytes = bundle(&m);
         let b = Bundle::load(&bytes).unwrap();
         let d = b.header().dims;
         let mut m0 = vec![0u8; Monitor::scratch_bytes(&b)];

@@ -6,7 +6,7 @@
 
 mod common;
 
-use common::{OwnedDense, OwnedLstm, OwnedModel, TestDims, inputs, test_config};
+use common::{TestDims, bundle, inputs, random_model, test_config};
 use foresight_core::bundle::Bundle;
 use foresight_core::kernels::{
     DenseParams, Kernels, KnnBank, LayerNormParams, LstmParams, ModeActionParams, POLICY_MODE, PRIOR_EPS,
@@ -14,8 +14,9 @@ use foresight_core::kernels::{
     lstm_scratch_len, mode_action_s8, pick_mode, sample_z_s8, seed_key,
 };
 use foresight_core::monitor::{Monitor, Reason};
+use foresight_export::quantize::{QDense, QLstm, QuantModel};
 
-fn params(d: &OwnedDense, relu: bool) -> DenseParams<'_> {
+fn params(d: &QDense, relu: bool) -> DenseParams<'_> {
     DenseParams {
         in_dim: d.in_dim as usize,
         out_dim: d.out_dim as usize,
@@ -29,13 +30,13 @@ fn params(d: &OwnedDense, relu: bool) -> DenseParams<'_> {
     }
 }
 
-fn lin(d: &OwnedDense, relu: bool, x: &[i8]) -> Vec<i8> {
+fn lin(d: &QDense, relu: bool, x: &[i8]) -> Vec<i8> {
     let mut y = vec![0i8; d.out_dim as usize];
     dense_s8_scalar(&params(d, relu), x, 1, &mut y);
     y
 }
 
-fn mlp(layers: &[OwnedDense], x: &[i8], relu_last: bool) -> Vec<i8> {
+fn mlp(layers: &[QDense], x: &[i8], relu_last: bool) -> Vec<i8> {
     let mut x = x.to_vec();
     for (i, l) in layers.iter().enumerate() {
         x = lin(l, relu_last || i + 1 < layers.len(), &x);
@@ -43,7 +44,7 @@ fn mlp(layers: &[OwnedDense], x: &[i8], relu_last: bool) -> Vec<i8> {
     x
 }
 
-fn lstm_run(l: &OwnedLstm, x: &[i8], h: &mut [i8], c: &mut [i16]) {
+fn lstm_run(l: &QLstm, x: &[i8], h: &mut [i8], c: &mut [i16]) {
     let p = LstmParams {
         input_dim: l.in_dim as usize,
         hidden: l.hidden as usize,
@@ -70,7 +71,7 @@ struct Tick {
 }
 
 struct Reference<'m> {
-    m: &'m OwnedModel,
+    m: &'m QuantModel,
     history: Vec<(Vec<i8>, Vec<i8>)>,
     scored: Vec<u64>,
     gate: Vec<bool>,
@@ -80,12 +81,15 @@ struct Reference<'m> {
 impl<'m> Reference<'m> {
     fn step(&mut self, obs: &[f32], act: &[f32]) -> Tick {
         let m = self.m;
-        let cfg = &m.config;
-        let (h, w, c) =
-            (m.dims.history as usize, m.dims.classifier_window as usize, cfg.classifier_lookahead as usize);
+        let cfg = &m.header.config;
+        let (h, w, c) = (
+            m.header.dims.history as usize,
+            m.header.dims.classifier_window as usize,
+            cfg.classifier_lookahead as usize,
+        );
         let (n, l) = (cfg.futures as usize, cfg.horizon as usize);
-        let (a, z) = (m.dims.action as usize, m.dims.z as usize);
-        let (modes, pmodes) = (m.dims.prior_modes as usize, m.dims.policy_modes as usize);
+        let (a, z) = (m.header.dims.action as usize, m.header.dims.z as usize);
+        let (modes, pmodes) = (m.header.dims.prior_modes as usize, m.header.dims.policy_modes as usize);
         let oq: Vec<i8> =
             obs.iter().zip(&m.observation).map(|(&x, q)| quantize(x, q.centre, q.inv_scale)).collect();
         let aq: Vec<i8> =
@@ -110,8 +114,8 @@ impl<'m> Reference<'m> {
         let mode_tab = |t: &Vec<u32>| -> [u32; 256] { t.as_slice().try_into().unwrap() };
         let (prior_tab, policy_tab) = (mode_tab(&m.prior_mode_table), mode_tab(&m.policy_mode_table));
         let bank = KnnBank {
-            count: m.bank_count as usize,
-            dim: m.bank_dim as usize,
+            count: m.bank_count,
+            dim: m.bank_dim,
             vectors: &m.bank_vectors,
             sums: &m.bank_sums,
             inv_norm: &m.bank_inv_norm,
@@ -142,7 +146,7 @@ impl<'m> Reference<'m> {
                 let mut dec_in = cond.clone();
                 dec_in.extend_from_slice(&zv);
                 let mut x = lin(&m.decoder_in, false, &dec_in);
-                for b in &m.blocks {
+                for b in &m.decoder_blocks {
                     let r = lin(&b.second, true, &lin(&b.first, true, &x));
                     let sum: Vec<i16> = x.iter().zip(&r).map(|(&p, &q)| p as i16 + q as i16).collect();
                     let np = LayerNormParams {
@@ -194,7 +198,7 @@ impl<'m> Reference<'m> {
                 real.iter().chain(imagined.iter()).map(|(e, a)| [e.clone(), a.clone()].concat()).collect();
             assert_eq!(seq.len(), w);
             let mut feature = Vec::new();
-            for (li, (fl, bl)) in m.cls_forward.iter().zip(&m.cls_backward).enumerate() {
+            for (li, (fl, bl)) in m.classifier_forward.iter().zip(&m.classifier_backward).enumerate() {
                 let hd = fl.hidden as usize;
                 let mut outs = vec![vec![0i8; 2 * hd]; w];
                 let (mut hf, mut cf) = (vec![0i8; hd], vec![0i16; hd]);
@@ -207,12 +211,12 @@ impl<'m> Reference<'m> {
                     lstm_run(bl, &seq[j], &mut hb, &mut cb);
                     outs[j][hd..].copy_from_slice(&hb);
                 }
-                if li + 1 == m.cls_forward.len() {
+                if li + 1 == m.classifier_forward.len() {
                     feature = [outs[w - 1][..hd].to_vec(), outs[0][hd..].to_vec()].concat();
                 }
                 seq = outs;
             }
-            let logits = mlp(&m.cls_head, &feature, false);
+            let logits = mlp(&m.classifier_head, &feature, false);
             if argmax_s8(&logits) == 1 {
                 votes += 1;
             }
@@ -245,15 +249,15 @@ impl<'m> Reference<'m> {
     }
 }
 
-fn compare(m: &OwnedModel, ticks: usize, phase: f32) {
-    let bytes = m.bundle();
+fn compare(m: &QuantModel, ticks: usize, phase: f32) {
+    let bytes = bundle(&m);
     let b = Bundle::load(&bytes).unwrap();
     let mut mem = vec![0u8; Monitor::scratch_bytes(&b)];
     let mut mon = Monitor::new(&b, &mut mem).unwrap();
     let mut r = Reference { m, history: Vec::new(), scored: Vec::new(), gate: Vec::new(), tick: 0 };
     let mut saw = [false; 2];
     for t in 0..ticks {
-        let (o, a) = inputs(&m.dims, t, phase);
+        let (o, a) = inputs(&m.header.dims, t, phase);
         let v = mon.step(&o, &a);
         let want = r.step(&o, &a);
         let got = Tick {
@@ -268,7 +272,7 @@ fn compare(m: &OwnedModel, ticks: usize, phase: f32) {
         };
         assert_eq!(got, want, "tick {t}");
         saw[0] |= want.votes > 0;
-        saw[1] |= want.warm && (want.votes as usize) < m.config.futures as usize;
+        saw[1] |= want.warm && (want.votes as usize) < m.header.config.futures as usize;
     }
     // The comparison is only strong if the classifier's decisions vary.
     assert!(saw[0] && saw[1], "votes never vary: pick another seed for this test");
@@ -279,7 +283,7 @@ fn tiny_monitor_matches_the_naive_reference() {
     for seed in [41, 42, 43] {
         let mut cfg = test_config(seed);
         cfg.failure_threshold = 0.4;
-        compare(&OwnedModel::random(&TestDims::TINY, cfg, seed), 10, 0.4);
+        compare(&random_model(&TestDims::TINY, cfg, seed), 10, 0.4);
     }
 }
 
@@ -291,6 +295,6 @@ fn deep_monitor_matches_the_naive_reference() {
         cfg.horizon = 3;
         cfg.classifier_lookahead = 3;
         cfg.futures = 7;
-        compare(&OwnedModel::random(&TestDims::DEEP, cfg, seed), 9, 1.1);
+        compare(&random_model(&TestDims::DEEP, cfg, seed), 9, 1.1);
     }
 }

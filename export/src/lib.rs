@@ -2,6 +2,8 @@
 //!
 //! - [`float_monitor`]: the whole tick in f32 over a [`FloatModel`], with the core's exact draws.
 //! - [`calibrate`]: activation ranges (float model incl. imagined rollouts) and trusted inputs.
+//! - [`prepare`]: the kernels' constants from float values (multipliers, packed weights and row
+//!   sums, LayerNorm folds, bank vectors, mode-weight tables).
 //! - [`quantize`]: the one quantization rule of `docs/DESIGN.md` into the core's format types.
 //! - [`bank`]: the demo bank by k-center greedy on L2-normalised latents.
 //! - [`write`]: atomic file writes. [`parity`]: float vs int8 report. [`inspect`]: bundle summary.
@@ -17,6 +19,7 @@ pub mod float_model;
 pub mod float_monitor;
 pub mod inspect;
 pub mod parity;
+pub mod prepare;
 pub mod quantize;
 pub mod write;
 

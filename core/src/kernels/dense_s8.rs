@@ -9,8 +9,9 @@
 //! row-major inside the group), column groups in order; panels follow each other. Rows past
 //! `out_dim` and columns past `in_dim` are zero. This is the operand order of `vpdpbusd` (one
 //! 32-bit lane = 4 inputs of one output channel), so one 64-byte load feeds 16 channels on
-//! AVX-512 and two 32-byte loads do on AVX2/AVX-VNNI. Only [`pack_weights`], [`weights_len`] and
-//! [`fold_weight_sums`] need to know it.
+//! AVX-512 and two 32-byte loads do on AVX2/AVX-VNNI. Only [`weights_len`], the kernels, the
+//! loader's row-sum check and the exporter's `prepare::pack_weights` and
+//! `prepare::fold_weight_sums` need to know it.
 
 use super::requantize::requantize;
 
@@ -32,7 +33,7 @@ pub struct DenseParams<'a> {
     pub weights: &'a [i8],
     /// Bias in accumulator units, `out_dim`.
     pub bias: &'a [i32],
-    /// `sum_i w[o][i]` per channel ([`fold_weight_sums`]), `out_dim`. Checked at load; no
+    /// `sum_i w[o][i]` per channel (written by the exporter), `out_dim`. Checked at load; no
     /// current path reads it (the VNNI paths make the weights unsigned and subtract
     /// `128 * sum x` per row instead, the AVX2 path needs no correction).
     pub weight_sums: &'a [i32],
@@ -85,43 +86,6 @@ pub const fn weights_len(out_dim: usize, in_dim: usize) -> usize {
         .div_ceil(PANEL_ROWS)
         .saturating_mul(PANEL_ROWS)
         .saturating_mul(in_dim.div_ceil(K_GROUP).saturating_mul(K_GROUP))
-}
-
-/// Host side: packs row-major `[out_dim x in_dim]` int8 weights into the kernel layout.
-/// `packed` must hold [`weights_len`] bytes (padding is written as zero). `-128` is stored as
-/// `-127` (symmetric quantization never produces it; the AVX2 path needs `|w| <= 127`). Writes
-/// nothing if the slices are too short.
-pub fn pack_weights(row_major: &[i8], out_dim: usize, in_dim: usize, packed: &mut [i8]) {
-    let len = weights_len(out_dim, in_dim);
-    if in_dim == 0 || row_major.len() < out_dim.saturating_mul(in_dim) || packed.len() < len {
-        return;
-    }
-    let groups = in_dim.div_ceil(K_GROUP);
-    for (p, panel) in packed.chunks_exact_mut(groups * GROUP_BYTES).enumerate() {
-        for (g, group) in panel.chunks_exact_mut(GROUP_BYTES).enumerate() {
-            for (r, lane) in group.chunks_exact_mut(K_GROUP).enumerate() {
-                let row = p * PANEL_ROWS + r;
-                for (j, w) in lane.iter_mut().enumerate() {
-                    let col = g * K_GROUP + j;
-                    *w = if row < out_dim && col < in_dim {
-                        row_major.get(row * in_dim + col).copied().unwrap_or(0).max(-127)
-                    } else {
-                        0
-                    };
-                }
-            }
-        }
-    }
-}
-
-/// Host side (and loader validation): `sums[o] = sum_i w[o][i]` of packed weights, the folded
-/// correction of the unsigned-activation (VNNI) paths. Writes `min(out_dim, sums.len())` values.
-pub fn fold_weight_sums(packed: &[i8], out_dim: usize, in_dim: usize, sums: &mut [i32]) {
-    for_each_row_sum(packed, out_dim, in_dim, |o, s| {
-        if let Some(d) = sums.get_mut(o) {
-            *d = s;
-        }
-    });
 }
 
 fn for_each_row_sum(packed: &[i8], out_dim: usize, in_dim: usize, mut f: impl FnMut(usize, i32)) {

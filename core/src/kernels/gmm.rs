@@ -2,7 +2,8 @@
 //! policy's mode action `tanh(mean)`.
 //!
 //! Mode pick: `w_j = table[max_l - l_j]` with `table[d] = round(2^24 exp(-d s_logit))`
-//! ([`mode_weight_table`], computed at export for the head's logit scale and stored); with
+//! (computed at export for the head's logit scale and stored: the exporter's
+//! `prepare::mode_weight_table`); with
 //! `u = draw >> 8` (24 bits, [`uniform_f32`](super::uniform_f32) is the same number as a float)
 //! the mode is the first `j` with `cum_j > floor(u * total / 2^24)`.
 
@@ -15,19 +16,6 @@ pub const STD_EPS_SCALE: f64 = 1.0 / 16_777_216.0;
 /// Scale of the value [`mode_action_s8`] feeds to `tanh`: Q11 (`2^-11`). The exporter's
 /// `q11` multiplier is `mean_scale * 2^11`.
 pub const TANH_INPUT_SCALE: f64 = 1.0 / 2048.0;
-
-/// Host side (export or load, once): the mode-weight table of a logit scale.
-/// `table[d] = round(2^24 exp(-d * logit_scale))`, so `table[0] = 2^24`. Uses the pure-Rust libm
-/// (the same table on every target). A non-finite or non-positive scale gives the all-equal table.
-pub fn mode_weight_table(logit_scale: f64) -> [u32; 256] {
-    let mut t = [1u32 << 24; 256];
-    if logit_scale.is_finite() && logit_scale > 0.0 {
-        for (d, v) in t.iter_mut().enumerate() {
-            *v = libm::round(16_777_216.0 * libm::exp(-(d as f64) * logit_scale)) as u32;
-        }
-    }
-    t
-}
 
 /// Picks a mixture mode from int8 logits with a 32-bit draw (ties of the cumulative sum go to
 /// the lower index; an empty `logits` gives 0). Cost: two full passes over `logits` whatever the

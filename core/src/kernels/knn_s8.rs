@@ -3,11 +3,12 @@
 //!
 //! ## Bank stored form
 //! Each bank vector `v` is stored as `round(127 v / max_i |v_i|)` (full int8 range, direction
-//! kept) in the dense packed layout ([`pack_weights`](super::pack_weights) with `out_dim =
-//! count`, `in_dim = dim`), with its row sum ([`fold_weight_sums`](super::fold_weight_sums)) and
-//! `inv_norm = round(2^31 / |stored row|)` ([`bank_vector`]). The query is not rounded: with
-//! `cos_j = (e . b_j) * inv_norm_j / (2^31 |e|)`, the ranking uses `(e . b_j) * inv_norm_j` (the
-//! query norm is common), and `|e|` enters once per query through an integer square root.
+//! kept) in the dense packed layout (as dense weights with `out_dim = count`, `in_dim = dim`),
+//! with its row sum and `inv_norm = round(2^31 / |stored row|)`; the exporter writes it
+//! (`prepare::bank_vector`, `prepare::pack_weights`, `prepare::fold_weight_sums`). The query is
+//! not rounded: with `cos_j = (e . b_j) * inv_norm_j / (2^31 |e|)`, the ranking uses
+//! `(e . b_j) * inv_norm_j` (the query norm is common), and `|e|` enters once per query through an
+//! integer square root.
 
 use super::dense_s8::{
     DenseParams, GROUP_BYTES, K_GROUP, PANEL_ROWS, dense_s8_acc_scalar, weight_sums_match, weights_len,
@@ -49,26 +50,6 @@ impl KnnBank<'_> {
     }
 }
 
-/// Host side: the stored form of one float bank vector. Writes `row` (`v.len()` bytes) and
-/// returns `inv_norm`. A zero (or non-finite) vector is stored as zeros with `inv_norm = 0`
-/// (cosine 0 to everything).
-pub fn bank_vector(v: &[f32], row: &mut [i8]) -> u32 {
-    let max = v.iter().fold(0.0f64, |m, &x| m.max((x as f64).abs()));
-    if !(max.is_finite() && max > 0.0) {
-        row.iter_mut().for_each(|r| *r = 0);
-        return 0;
-    }
-    let mut ss = 0u64;
-    for (r, &x) in row.iter_mut().zip(v) {
-        let q = libm::round(x as f64 * 127.0 / max).clamp(-127.0, 127.0) as i8;
-        *r = q;
-        ss += (q as i64 * q as i64) as u64;
-    }
-    if ss == 0 {
-        return 0;
-    }
-    libm::round(2147483648.0 / libm::sqrt(ss as f64)) as u32
-}
 
 /// Right shift from a score `dot * inv_norm` to its stored i32 form. `|dot * inv_norm|` is at
 /// most about `|e| 2^31` with `|e| <= 128 sqrt(dim)`, so shifting by `9 + ceil(ceil(log2 dim) /

@@ -6,10 +6,9 @@
 //! `eps_term = n^3 eps / s_in^2`, the per-channel `gamma_c sqrt(n) / (2^24 s_out)` is one
 //! requantization multiplier and `beta_c / s_out` an output bias:
 //! `y = clamp(requantize(z'_q24, m_c, shift_c) + bias_c, lo, hi)`.
-//! [`layer_norm_fold`] computes these from float parameters.
+//! The exporter computes these from float parameters (its `prepare::layer_norm_fold`).
 
 use super::isqrt::isqrt_u64;
-use super::requantize::quantize_multiplier;
 
 /// One LayerNorm.
 #[derive(Clone, Copy, Debug)]
@@ -89,44 +88,4 @@ pub fn layer_norm_s16(p: &LayerNormParams<'_>, input: &[i16], batch: usize, outp
             *yo = v as i8;
         }
     }
-}
-
-/// Host side: folds float LayerNorm parameters into integer ones. Writes `multiplier`, `shift`,
-/// `bias` (each `gamma.len()`) and returns `eps_term`; `None` if a slice length differs, a scale
-/// is not positive and finite, or `eps` is negative. A `|gamma|` too small to represent becomes
-/// multiplier 0 (its contribution would be below `2^-8` output units).
-// Host-side and called once per LayerNorm: plain slices keep it usable without owned types.
-#[allow(clippy::too_many_arguments)]
-pub fn layer_norm_fold(
-    gamma: &[f32],
-    beta: &[f32],
-    eps: f32,
-    in_scale: f32,
-    out_scale: f32,
-    multiplier: &mut [i32],
-    shift: &mut [i8],
-    bias: &mut [i32],
-) -> Option<u64> {
-    let n = gamma.len();
-    let ok_scale = |s: f32| s.is_finite() && s > 0.0;
-    if beta.len() != n || multiplier.len() != n || shift.len() != n || bias.len() != n || n == 0 {
-        return None;
-    }
-    if !(ok_scale(in_scale) && ok_scale(out_scale) && eps.is_finite() && eps >= 0.0) {
-        return None;
-    }
-    let nf = n as f64;
-    let unit = libm::sqrt(nf) / (out_scale as f64 * (1u64 << NORMALIZED_SHIFT) as f64);
-    for ((((g, b), m), s), o) in
-        gamma.iter().zip(beta).zip(multiplier.iter_mut()).zip(shift.iter_mut()).zip(bias.iter_mut())
-    {
-        let real = *g as f64 * unit;
-        let (mm, ss) = quantize_multiplier(real.abs()).unwrap_or((0, 0));
-        *m = if real < 0.0 { -mm } else { mm };
-        *s = ss;
-        *o = libm::round(*b as f64 / out_scale as f64).clamp(i32::MIN as f64, i32::MAX as f64) as i32;
-    }
-    let is = in_scale as f64;
-    let e = libm::round(nf * nf * nf * eps as f64 / (is * is));
-    Some(if e >= u64::MAX as f64 { u64::MAX } else { e as u64 })
 }

@@ -8,7 +8,7 @@
 pub const SHIFT_MIN: i8 = -30;
 /// Largest accepted `shift` (`r = 62`).
 pub const SHIFT_MAX: i8 = 31;
-/// Smallest multiplier [`quantize_multiplier`] produces (`2^30`).
+/// Smallest multiplier the exporter produces (`2^30`; its `prepare::quantize_multiplier`).
 pub const MULTIPLIER_MIN: i32 = 1 << 30;
 
 /// Rescales an i32 accumulator: `clamp((acc * multiplier + 2^(r-1)) >> r, lo, hi)`, `r = 31 +
@@ -39,47 +39,6 @@ pub fn rounding_shift(x: i64, n: u32) -> i64 {
     x.wrapping_add(1i64 << (n - 1)) >> n
 }
 
-/// Host side (exporter, test builders): the `(multiplier, shift)` with
-/// `multiplier * 2^-(31 + shift) ~= real`, `multiplier` in `[2^30, 2^31)`, `shift` in `[-30, 31]`.
-///
-/// Representable: `real` finite and in about `[2^-32, 2^30)`. Returns `None` otherwise (zero,
-/// negative, NaN, too small or too large): the caller decides what such a channel means. The
-/// relative error of the representation is at most `2^-31`. Pure (only exact f64 scaling and
-/// one rounding), so it gives the same answer on every target.
-pub fn quantize_multiplier(real: f64) -> Option<(i32, i8)> {
-    if !(real.is_finite() && real > 0.0) {
-        return None;
-    }
-    // real = frac * 2^e with frac in [0.5, 1); every step is an exact power-of-two scaling.
-    let mut frac = real;
-    let mut e: i32 = 0;
-    while frac >= 1.0 {
-        frac *= 0.5;
-        e += 1;
-        if e > 64 {
-            return None;
-        }
-    }
-    while frac < 0.5 {
-        frac *= 2.0;
-        e -= 1;
-        if e < -64 {
-            return None;
-        }
-    }
-    // frac * 2^31 is in [2^30, 2^31); round half up (positive, so truncation of +0.5 is floor).
-    let mut m = (frac * 2147483648.0 + 0.5) as i64;
-    if m == 1i64 << 31 {
-        m = 1i64 << 30;
-        e += 1;
-    }
-    let shift = -e;
-    if !(SHIFT_MIN as i32..=SHIFT_MAX as i32).contains(&shift) {
-        return None;
-    }
-    Some((m as i32, shift as i8))
-}
-
 /// The real value a `(multiplier, shift)` pair stands for: `multiplier * 2^-(31 + shift)`.
 pub fn multiplier_value(multiplier: i32, shift: i8) -> f64 {
     let r = 31 + shift.clamp(SHIFT_MIN, SHIFT_MAX) as i32;
@@ -108,21 +67,5 @@ mod tests {
         assert_eq!(requantize(i32::MIN, i32::MAX, SHIFT_MAX, i32::MIN, i32::MAX), -1);
         // lo > hi does not panic.
         let _ = requantize(5, m, 0, 10, -10);
-    }
-
-    #[test]
-    fn quantize_multiplier_roundtrips() {
-        for &real in &[1.0, 0.5, 0.75, 1e-3, 3.3e-9, 123.456, 0.999999999, 2.5e8] {
-            let (m, s) = quantize_multiplier(real).unwrap();
-            assert!((MULTIPLIER_MIN..=i32::MAX).contains(&m));
-            let back = multiplier_value(m, s);
-            assert!(((back - real) / real).abs() <= 1.0 / 2147483648.0, "{real} {back}");
-        }
-        assert_eq!(quantize_multiplier(0.0), None);
-        assert_eq!(quantize_multiplier(-1.0), None);
-        assert_eq!(quantize_multiplier(f64::NAN), None);
-        assert_eq!(quantize_multiplier(f64::INFINITY), None);
-        assert_eq!(quantize_multiplier(1e-12), None);
-        assert_eq!(quantize_multiplier(2.0e9), None);
     }
 }

@@ -9,7 +9,7 @@ use foresight_core::kernels;
 pub struct QDense {
     pub in_dim: usize,
     pub out_dim: usize,
-    /// Packed (`kernels::pack_weights`).
+    /// Packed (`prepare::pack_weights`).
     pub weights: Vec<i8>,
     pub bias: Vec<i32>,
     pub weight_sums: Vec<i32>,

@@ -5,7 +5,7 @@
 //! offset) is folded into the float weights (`W'_oi = W_oi s_in_i`, `b'_o = b_o + sum_i W_oi
 //! c_i`), then per output row `t_o = max_i |W'_oi| / 127`, `q = round(W' / t_o)`, bias
 //! `round(b' / t_o)` in accumulator units and the requantization `(m_o, shift_o)` of `t_o / s_out_o`
-//! via the core's `quantize_multiplier`. The owned result ([`QDense`]) keeps the scales it was
+//! via [`prepare::quantize_multiplier`](crate::prepare::quantize_multiplier). The owned result ([`QDense`]) keeps the scales it was
 //! made for, so the parity report can dequantize any layer's output.
 //!
 //! Scales (`s` = activation scale, range / 127 from calibration unless fixed):
@@ -18,7 +18,7 @@
 //!   the stream scale of its input, its LayerNorm at the next one;
 //! - LSTM gates at `kernels::GATE_SCALE`, `h` at `kernels::HIDDEN_SCALE` (fixed);
 //! - prior `std_raw` at `kernels::STD_RAW_SCALE` (fixed), prior and policy logits at their
-//!   calibrated scales with the matching `kernels::mode_weight_table`;
+//!   calibrated scales with the matching `prepare::mode_weight_table`;
 //! - policy means at their calibrated scale (capped at 8: `tanh(8) = 1 - 2e-7`).
 //!
 //! - [`rule`]: the rule itself, one dense layer (or LSTM gate layer) at a time.

@@ -2,13 +2,12 @@
 //! [module docs](super) for which scale goes where), the demo bank and the header.
 
 use foresight_core::format::{self, Dims, FORMAT_VERSION, Header};
-use foresight_core::kernels::{
-    self, HIDDEN_SCALE, STD_EPS_SCALE, STD_RAW_SCALE, fold_weight_sums, pack_weights, weights_len,
-};
+use foresight_core::kernels::{self, HIDDEN_SCALE, STD_EPS_SCALE, STD_RAW_SCALE, weights_len};
 
 use crate::bank::DemoBank;
 use crate::calibrate::{Calibration, group};
 use crate::float_model::FloatModel;
+use crate::prepare::{bank_vector, fold_weight_sums, layer_norm_fold, mode_weight_table, pack_weights};
 
 use super::QuantizeError;
 use super::layers::{QBlock, QDense, QLayerNorm, QLstm};
@@ -137,7 +136,7 @@ pub fn quantize(model: &FloatModel, cal: &Calibration, bank: &DemoBank) -> Resul
     let ph = &dy.prior_head;
     let prior_head =
         quantize_dense(&ph.weight, &ph.bias, ph.in_dim, ph.out_dim, &in_scales, None, &head_scales, false);
-    let prior_mode_table = kernels::mode_weight_table(f64::from(prior_logit_scale)).to_vec();
+    let prior_mode_table = mode_weight_table(f64::from(prior_logit_scale)).to_vec();
     let (z_multiplier, z_shift) = requant_params(STD_EPS_SCALE / f64::from(latent_scale));
 
     let nb = dy.decoder_blocks.len();
@@ -150,7 +149,7 @@ pub fn quantize(model: &FloatModel, cal: &Calibration, bank: &DemoBank) -> Resul
         let second = quantize_linear(&b.second, &vec![mid; b.second.in_dim], stream[i], true);
         let n = b.norm.dim;
         let (mut m, mut sh, mut bias) = (vec![0i32; n], vec![0i8; n], vec![0i32; n]);
-        let eps_term = kernels::layer_norm_fold(
+        let eps_term = layer_norm_fold(
             &b.norm.gamma,
             &b.norm.beta,
             b.norm.eps,
@@ -195,7 +194,7 @@ pub fn quantize(model: &FloatModel, cal: &Calibration, bank: &DemoBank) -> Resul
     let mut out_scales = vec![policy_mean_scale; pm * a];
     out_scales.extend(std::iter::repeat_n(policy_logit_scale, pm));
     let policy_head = quantize_dense(&w, &b, hd.in_dim, rows.len(), &x_scales, None, &out_scales, false);
-    let policy_mode_table = kernels::mode_weight_table(f64::from(policy_logit_scale)).to_vec();
+    let policy_mode_table = mode_weight_table(f64::from(policy_logit_scale)).to_vec();
     let (q11_multiplier, q11_shift) = requant_params(f64::from(policy_mean_scale) * 2048.0);
     let (mut action_multiplier, mut action_shift) = (Vec::with_capacity(a), Vec::with_capacity(a));
     for sc in &act_scales {
@@ -227,7 +226,7 @@ pub fn quantize(model: &FloatModel, cal: &Calibration, bank: &DemoBank) -> Resul
     let mut rows = vec![0i8; count * e];
     let mut bank_inv_norm = Vec::with_capacity(count);
     for (v, r) in bank.vectors.chunks_exact(e).zip(rows.chunks_exact_mut(e)) {
-        bank_inv_norm.push(kernels::bank_vector(v, r));
+        bank_inv_norm.push(bank_vector(v, r));
     }
     let mut bank_vectors = vec![0i8; weights_len(count, e)];
     pack_weights(&rows, count, e, &mut bank_vectors);

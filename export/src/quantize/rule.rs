@@ -1,11 +1,10 @@
 //! The one quantization rule: per-row symmetric int8 weights with the input scales and offsets
 //! folded in, accumulator-unit biases and a requantization per output row.
 
-use foresight_core::kernels::{
-    self, GATE_SCALE, HIDDEN_SCALE, fold_weight_sums, pack_weights, quantize_multiplier, weights_len,
-};
+use foresight_core::kernels::{self, GATE_SCALE, HIDDEN_SCALE, weights_len};
 
 use crate::float_model::{Linear, LstmLayer};
+use crate::prepare::{fold_weight_sums, pack_weights, quantize_multiplier};
 
 use super::layers::{QDense, QLstm};
 
