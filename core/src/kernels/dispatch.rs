@@ -11,7 +11,7 @@ use super::cpu::{Avx2Cpu, Avx512VnniCpu, AvxVnniCpu};
 use super::dense_s8::{DenseParams, dense_s8_acc_scalar, dense_s8_scalar};
 use super::knn_s8::{KnnBank, knn_distance_s8_scalar};
 use super::layer_norm_s16::{LayerNormParams, layer_norm_s16};
-use super::lstm_s8::{LstmParams, lstm_cells_s8_scalar, lstm_step_with};
+use super::lstm_s8::{LstmParams, LstmStep, lstm_cells_s8_scalar, lstm_step_with};
 
 /// Which kernels a monitor runs. Bit-identical results on every variant; only the speed differs.
 /// `Copy`; the methods are the kernels with the choice applied.
@@ -231,19 +231,20 @@ impl Kernels {
         scratch: &mut [i8],
     ) {
         let gates = |g: &DenseParams<'_>, cat: &[i8], b: usize, out: &mut [i8]| self.dense_s8(g, cat, b, out);
+        let io = LstmStep { x, batch, h, c, scratch };
         by_path!(self,
-            scalar => lstm_step_with(p, x, batch, h, c, scratch, gates, lstm_cells_s8_scalar),
-            avx2 => lstm_step_with(p, x, batch, h, c, scratch, gates, |g, h, c| {
+            scalar => lstm_step_with(p, io, gates, lstm_cells_s8_scalar),
+            avx2 => lstm_step_with(p, io, gates, |g, h, c| {
                 super::lstm_cells_s8_avx2(g, h, c)
             }),
-            avxvnni => lstm_step_with(p, x, batch, h, c, scratch, gates, |g, h, c| {
+            avxvnni => lstm_step_with(p, io, gates, |g, h, c| {
                 super::lstm_cells_s8_avx2(g, h, c)
             }),
-            avx512 => lstm_step_with(p, x, batch, h, c, scratch, gates, |g, h, c| {
+            avx512 => lstm_step_with(p, io, gates, |g, h, c| {
                 super::lstm_cells_s8_avx512(g, h, c)
             }),
             // SAFETY: the grant proves AVX-512 F and BW.
-            amx(_g) => lstm_step_with(p, x, batch, h, c, scratch, gates, |g, h, c| unsafe {
+            amx(_g) => lstm_step_with(p, io, gates, |g, h, c| unsafe {
                 super::lstm_cells_s8_avx512(g, h, c)
             }),
         )

@@ -39,27 +39,32 @@ pub const fn lstm_scratch_len(batch: usize, input_dim: usize, hidden: usize) -> 
     batch.saturating_mul(input_dim.saturating_add(hidden).saturating_add(hidden.saturating_mul(4)))
 }
 
-/// One step: reads `x` (`batch x in`), updates `h` (`batch x H`, int8 1/127) and `c`
-/// (`batch x H`, i16 Q11) in place, with the gate layer computed by `gates_dense` (a dense kernel
+/// The operands of one LSTM step: `x` (`batch x in`) read, `h` (`batch x H`, int8 1/127) and
+/// `c` (`batch x H`, i16 Q11) updated in place, `scratch` of [`lstm_scratch_len`] bytes.
+pub(crate) struct LstmStep<'x> {
+    pub x: &'x [i8],
+    pub batch: usize,
+    pub h: &'x mut [i8],
+    pub c: &'x mut [i16],
+    pub scratch: &'x mut [i8],
+}
+
+/// One step over `io`, with the gate layer computed by `gates_dense` (a dense kernel
 /// bit-identical to [`dense_s8_scalar`](super::dense_s8_scalar)) and the cells by `cells` (one
 /// batch row, bit-identical to [`lstm_cells_s8_scalar`]). [`Kernels::lstm_step_s8`] is this with
-/// one path's kernels. `scratch` needs [`lstm_scratch_len`] bytes; with less the call does
-/// nothing. Cost: the gate layer (`batch * 4H * (in + H)` MACs) plus a few table loads per unit.
-/// Never allocates or panics.
+/// one path's kernels. With less scratch than [`lstm_scratch_len`] the call does nothing. Cost:
+/// the gate layer (`batch * 4H * (in + H)` MACs) plus a few table loads per unit. Never
+/// allocates or panics.
 ///
 /// [`Kernels::lstm_step_s8`]: super::Kernels::lstm_step_s8
-#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub(crate) fn lstm_step_with(
     p: &LstmParams<'_>,
-    x: &[i8],
-    batch: usize,
-    h: &mut [i8],
-    c: &mut [i16],
-    scratch: &mut [i8],
+    io: LstmStep<'_>,
     gates_dense: impl FnOnce(&DenseParams<'_>, &[i8], usize, &mut [i8]),
     mut cells: impl FnMut(&[i8], &mut [i8], &mut [i16]),
 ) {
+    let LstmStep { x, batch, h, c, scratch } = io;
     let (n_in, hd) = (p.input_dim, p.hidden);
     let cat_w = n_in + hd;
     let gates_w = hd.wrapping_mul(4);
