@@ -3,11 +3,14 @@
 // finished and advances it by a fixed budget of work units, so the monitor's cost per callback
 // stays bounded and its verdict rate is what that budget allows.
 //
-//   controller BUNDLE [--seconds S] [--budget UNITS] [--period-us P] [--no-sleep] [--check]
+//   controller BUNDLE [--seconds S] [--budget UNITS] [--period-us P] [--kernels PATH] [--no-sleep] [--check]
 //
-// Prints the per-call cost of the monitor (median, p99, worst), the verdict rate and how often it
-// asked for help. --check also runs a second monitor with fs_monitor_step on the same inputs
-// (outside the timed part) and exits non-zero unless every verdict is identical. The inputs are
+// Prints the kernel path, the per-call cost of the monitor (median, p99, worst), the verdict rate
+// and how often it asked for help. --kernels runs the monitor on PATH (a name of fs_kernels_name:
+// scalar, avx2, avx-vnni-256, avx512-vnni, amx; default detect, the fastest without AMX) and exits
+// with status 3 if this CPU cannot run it. --check also runs a second monitor, on the detected
+// path, with fs_monitor_step on the same inputs (outside the timed part) and exits non-zero unless
+// every verdict is identical. The inputs are
 // smooth signals inside the bundle's trusted ranges (read through fs_monitor_input_range).
 //
 // Build: g++ -std=c++17 -O2 -I core/ffi/include controller.cpp libforesight_ffi.a -lpthread -ldl -lm
@@ -75,7 +78,9 @@ struct Signal {
 
 int main(int argc, char **argv) {
   if (argc < 2) {
-    std::fprintf(stderr, "usage: %s BUNDLE [--seconds S] [--budget UNITS] [--period-us P] [--no-sleep] [--check]\n",
+    std::fprintf(stderr,
+                 "usage: %s BUNDLE [--seconds S] [--budget UNITS] [--period-us P] [--kernels PATH] [--no-sleep] "
+                 "[--check]\n",
                  argv[0]);
     return 2;
   }
@@ -83,6 +88,7 @@ int main(int argc, char **argv) {
   long budget = 32;
   long period_us = 1000;
   bool sleep = true, check_step = false;
+  std::string kernels_name = "detect";
   for (int i = 2; i < argc; ++i) {
     std::string a = argv[i];
     if (a == "--seconds" && i + 1 < argc) {
@@ -91,6 +97,8 @@ int main(int argc, char **argv) {
       budget = std::atol(argv[++i]);
     } else if (a == "--period-us" && i + 1 < argc) {
       period_us = std::atol(argv[++i]);
+    } else if (a == "--kernels" && i + 1 < argc) {
+      kernels_name = argv[++i];
     } else if (a == "--no-sleep") {
       sleep = false;
     } else if (a == "--check") {
@@ -132,6 +140,22 @@ int main(int argc, char **argv) {
   if (!check(fs_monitor_init(bundle.get(), bundle_len, mem.get(), mem_len, &monitor), "fs_monitor_init")) return 1;
   if (check_step &&
       !check(fs_monitor_init(bundle.get(), bundle_len, mem_ref.get(), mem_len, &reference), "fs_monitor_init")) {
+    return 1;
+  }
+  // The kernel path by name: the FS_KERNELS_* value whose fs_kernels_name it is.
+  uint32_t kernels = FS_KERNELS_DETECT;
+  while (kernels <= FS_KERNELS_AMX && kernels_name != fs_kernels_name(kernels)) ++kernels;
+  if (kernels > FS_KERNELS_AMX) {
+    std::fprintf(stderr, "error: unknown kernel path %s\n", kernels_name.c_str());
+    return 2;
+  }
+  FsStatus set = fs_monitor_set_kernels(monitor, kernels);
+  if (set == FS_STATUS_KERNELS_UNAVAILABLE) {
+    std::fprintf(stderr, "error: fs_monitor_set_kernels(%s): %s\n", kernels_name.c_str(),
+                 fs_status_name(static_cast<int32_t>(set)));
+    return 3;
+  }
+  if (!check(set, "fs_monitor_set_kernels") || !check(fs_monitor_kernels(monitor, &kernels), "fs_monitor_kernels")) {
     return 1;
   }
   FsDims dims;
@@ -225,6 +249,7 @@ int main(int argc, char **argv) {
   const double loop_seconds = static_cast<double>(calls) * static_cast<double>(period_us) * 1e-6;
   std::printf("bundle: %s, %u futures x %u steps, %u work units per tick, memory %zu bytes\n", argv[1], dims.futures,
               dims.horizon, dims.tick_units, dims.memory_bytes);
+  std::printf("kernels: %s\n", fs_kernels_name(kernels));
   std::printf("loop: %ld callbacks at %ld us (%.3f s of loop time, %.3f s wall), budget %ld units per call\n", calls,
               period_us, loop_seconds, elapsed, budget);
   std::printf("per-call cost (us): median %.2f  p99 %.2f  worst %.2f  worst after the first %ld calls %.2f\n",

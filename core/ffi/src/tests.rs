@@ -2,7 +2,10 @@
 //! functions can detect is an error code (and a verdict that asks for help), never a crash.
 
 use super::*;
-use foresight_core::bundle::AlignedBundle;
+use crate::verdict::{refused, verdict};
+use foresight_core::bundle::{AlignedBundle, Bundle};
+use foresight_core::kernels::Kernels;
+use foresight_core::monitor::Monitor;
 
 /// The firmware proof's tiny random bundle (kept current by `core/tests/firmware_bundle.rs`).
 static TINY: &AlignedBundle<{ include_bytes!("../../../tests/firmware/tiny.fsgt").len() }> =
@@ -320,6 +323,7 @@ fn every_status_has_its_own_name() {
         FsStatus::OutOfRange,
         FsStatus::InvalidLength,
         FsStatus::Panic,
+        FsStatus::KernelsUnavailable,
         FsStatus::BundleTruncated,
         FsStatus::BundleBadMagic,
         FsStatus::BundleHeaderTooLong,
@@ -339,7 +343,75 @@ fn every_status_has_its_own_name() {
         assert!(n.starts_with("FS_STATUS_") && n != "FS_STATUS_UNKNOWN", "{s:?}");
         assert!(names.insert(n), "{n} twice");
     }
-    assert_eq!(name(-11), "FS_STATUS_UNKNOWN");
+    assert_eq!(name(-12), "FS_STATUS_UNKNOWN");
     assert_eq!(name(i32::MIN), "FS_STATUS_UNKNOWN");
     assert_eq!(fs_abi_version(), FS_ABI_VERSION);
+}
+
+fn kernels_name(k: u32) -> &'static str {
+    unsafe { core::ffi::CStr::from_ptr(fs_kernels_name(k)) }.to_str().unwrap()
+}
+
+fn kernels_of(m: *mut FsMonitor) -> u32 {
+    let mut k = u32::MAX;
+    assert_eq!(unsafe { fs_monitor_kernels(m, &mut k) }, FsStatus::Ok);
+    k
+}
+
+#[test]
+fn kernel_paths_are_chosen_or_refused_with_a_status() {
+    let n = memory_bytes_of(TINY.bytes());
+    let (mut mem_a, mut mem_b) = (Buf::zeroed(n), Buf::zeroed(n));
+    let (a, b) = (init(&mut mem_a), init(&mut mem_b));
+    // A new monitor runs the detected path; the names are the core's.
+    assert_eq!(kernels_name(kernels_of(a)), Kernels::detect().name());
+    let available: std::vec::Vec<&str> = Kernels::available().map(Kernels::name).collect();
+    let d = dims(a);
+    let (mut obs, mut act) =
+        (std::vec![0f32; d.observation_width as usize], std::vec![0f32; d.action_width as usize]);
+    for path in FS_KERNELS_SCALAR..=FS_KERNELS_AMX {
+        let before = kernels_of(b);
+        let status = unsafe { fs_monitor_set_kernels(b, path) };
+        let runs = if path == FS_KERNELS_AMX {
+            foresight_core::kernels::AmxGrant::cpu_supports() && status == FsStatus::Ok
+        } else {
+            available.contains(&kernels_name(path))
+        };
+        if !runs {
+            assert_eq!(status, FsStatus::KernelsUnavailable, "{}", kernels_name(path));
+            assert_eq!(kernels_of(b), before, "a refused path changes nothing");
+            continue;
+        }
+        assert_eq!(status, FsStatus::Ok, "{}", kernels_name(path));
+        assert_eq!(kernels_of(b), path);
+        // The same verdicts as the detected path, bit for bit.
+        assert_eq!(
+            (unsafe { fs_monitor_reset(a) }, unsafe { fs_monitor_reset(b) }),
+            (FsStatus::Ok, FsStatus::Ok)
+        );
+        for t in 0..12 {
+            fill_inputs(t, &mut obs, &mut act);
+            assert_eq!(step(b, &obs, &act), step(a, &obs, &act), "{}, tick {t}", kernels_name(path));
+        }
+    }
+    assert_eq!(unsafe { fs_monitor_set_kernels(b, FS_KERNELS_DETECT) }, FsStatus::Ok);
+    assert_eq!(kernels_of(b), kernels_of(a));
+    // Values that are no path, and bad pointers.
+    assert_eq!(unsafe { fs_monitor_set_kernels(b, FS_KERNELS_SCALAR) }, FsStatus::Ok);
+    for bad in [FS_KERNELS_AMX + 1, u32::MAX] {
+        assert_eq!(unsafe { fs_monitor_set_kernels(b, bad) }, FsStatus::OutOfRange);
+        assert_eq!(kernels_of(b), FS_KERNELS_SCALAR);
+        assert_eq!(kernels_name(bad), "unknown");
+    }
+    assert_eq!(
+        unsafe { fs_monitor_set_kernels(core::ptr::null_mut(), FS_KERNELS_SCALAR) },
+        FsStatus::NullPointer
+    );
+    assert_eq!(unsafe { fs_monitor_kernels(b, core::ptr::null_mut()) }, FsStatus::NullPointer);
+    let mut cleared = Buf::zeroed(n);
+    let fake = cleared.ptr_mut().cast::<FsMonitor>();
+    assert_eq!(unsafe { fs_monitor_set_kernels(fake, FS_KERNELS_SCALAR) }, FsStatus::NotInitialized);
+    let names: std::collections::BTreeSet<&str> =
+        (FS_KERNELS_DETECT..=FS_KERNELS_AMX).map(kernels_name).collect();
+    assert_eq!(names.len(), 6, "{names:?}");
 }

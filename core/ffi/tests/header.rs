@@ -1,4 +1,4 @@
-//! `include/foresight.h` is the header cbindgen generates from `src/lib.rs` (`build.rs` writes it
+//! `include/foresight.h` is the header cbindgen generates from `src/` (`build.rs` writes it
 //! to `$OUT_DIR`). After changing the ABI: `FORESIGHT_BLESS=1 cargo test -p foresight-ffi --test
 //! header` rewrites the checked-in copy.
 
