@@ -151,6 +151,11 @@ pub struct WorldModelSchedule {
     /// weight 1 the policy drives the shared encoder and the dynamics are an afterthought.
     #[serde(default = "one")]
     pub policy_weight: f64,
+    /// Weight of the imagination loss (our addition; 0: off): the MSE of a second rollout of
+    /// every training window whose z come from the prior, as in the monitor, so that the prior
+    /// and the decoder learn to imagine, not only to decode a posterior that has seen the target.
+    #[serde(default)]
+    pub imagination_weight: f64,
 }
 
 fn one() -> f64 {
@@ -330,6 +335,7 @@ impl TrainConfig {
                 weight_decay: 0.0,
                 obs_noise_std: 0.0,
                 policy_weight: 1.0,
+                imagination_weight: 0.0,
             },
             classifier: ClassifierSchedule {
                 epochs: 6,
@@ -476,7 +482,14 @@ impl TrainConfig {
             bail!("val_fraction must be in [0, 1)");
         }
         let c = &self.classifier;
-        let nonneg = [w.kl_weight, w.latent_anchor_weight, w.policy_weight, w.weight_decay, w.obs_noise_std];
+        let nonneg = [
+            w.kl_weight,
+            w.latent_anchor_weight,
+            w.policy_weight,
+            w.weight_decay,
+            w.obs_noise_std,
+            w.imagination_weight,
+        ];
         if !nonneg.iter().chain(&[c.weight_decay, c.latent_noise_std]).all(|v| v.is_finite() && *v >= 0.0) {
             bail!("loss weights, weight decays and noise levels must be finite and >= 0");
         }

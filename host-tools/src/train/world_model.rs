@@ -22,7 +22,18 @@
 //!   which the exporter's single latent quantization scale needs; a tanh would bound them but not
 //!   stop collapse.
 //!
-//! Total loss = MSE + kl_weight * KL + policy_weight * NLL + latent_anchor_weight * anchor.
+//! - **imagination** (our addition, off unless `imagination_weight > 0`): with SPEC's KL weight
+//!   of 1e-5 the posterior may carry the whole target in z, so the dynamics MSE is low while the
+//!   prior, which is all the monitor samples from, stays untrained (on the Nut Assembly
+//!   development data: training MSE 0.017, validation prior-rollout MSE 0.58-0.90). This term
+//!   rolls every training window out a second time with z from the prior, as in imagination (the
+//!   mode drawn from the prior's logits, then `mean + std * eps`), and adds the MSE of those
+//!   predictions. Gradients reach the chosen mode's mean and spread, the decoder, the action
+//!   embedding and the encoder; the mode draw itself is not differentiated (the logits learn
+//!   from the KL term).
+//!
+//! Total loss = MSE + kl_weight * KL + policy_weight * NLL + latent_anchor_weight * anchor
+//! + imagination_weight * imagination MSE.
 //!
 //! Model selection: after every epoch the validation windows are rolled out with z from the
 //! prior, as in imagination (`prior_rollout_mse`), and the stage keeps the epoch with the lowest
@@ -67,6 +78,9 @@ pub struct WorldLosses {
     /// Validation only: MSE of a rollout whose z are drawn from the prior (mode from the logits,
     /// then `mean + std * eps`), as in imagination; 0 in training rows.
     pub prior_rollout_mse: f64,
+    /// The imagination term (before its weight; 0 when `imagination_weight` is 0).
+    #[serde(default)]
+    pub imagination_mse: f64,
 }
 
 /// One epoch of stage 1.
@@ -135,6 +149,9 @@ struct Batch {
     /// Policy-loss weight per step `[B * T]`, and their sum.
     weights: Tensor<1>,
     weight_sum: f64,
+    /// Uniform draws in [0, 1) that pick the prior's mode, one per row and prediction, for the
+    /// imagination term (empty when it is off).
+    mode_draws: Vec<f64>,
 }
 
 struct Terms {
@@ -143,6 +160,7 @@ struct Terms {
     kl: Tensor<1>,
     nll: Tensor<1>,
     anchor: Tensor<1>,
+    imagination: Option<Tensor<1>>,
 }
 
 fn make_batch(
@@ -169,12 +187,18 @@ fn make_batch(
     let eps = (dims.history..s.window)
         .map(|_| Tensor::<2>::from_data(TensorData::new(normals(rng, b * dims.z), [b, dims.z]), device))
         .collect();
+    let mode_draws = if s.imagination_weight > 0.0 {
+        (0..(s.window - dims.history) * b).map(|_| rng.random::<f64>()).collect()
+    } else {
+        Vec::new()
+    };
     Batch {
         obs: Tensor::from_data(TensorData::new(obs, [b, s.window, data.obs_dim()]), device),
         actions: Tensor::from_data(TensorData::new(act, [b, s.window, data.action_dim]), device),
         eps,
         weights: Tensor::from_data(TensorData::new(weights, [b * s.window]), device),
         weight_sum,
+        mode_draws,
     }
 }
 
@@ -224,27 +248,47 @@ fn losses(model: &WorldModel, batch: &Batch, s: &WorldModelSchedule, d: &Dims) -
 
     // Policy over chunks from a zero state.
     let chunks = b * t / s.policy_chunk;
-    let raw = model.policy_raw(latents.reshape([chunks, s.policy_chunk, d.latent]));
+    let raw = model.policy_raw(latents.clone().reshape([chunks, s.policy_chunk, d.latent]));
     let width = raw.dims()[2];
     let (logits, means, stds) = split_policy(raw.reshape([b * t, width]), d.policy_modes, d.action);
     // Weighted mean over the steps (Sirius-style sample weights).
     let log_p = gmm_log_prob(batch.actions.clone().reshape([b * t, d.action]), logits, means, stds);
     let nll = (log_p * batch.weights.clone()).sum().div_scalar(batch.weight_sum.max(1e-6)).neg();
 
-    let total = mse.clone()
+    let imagination = (s.imagination_weight > 0.0).then(|| {
+        let mut draws = batch.mode_draws.iter();
+        prior_rollout(model, &latents, batch, d, |l| mode_at(l, draws.next().copied().unwrap_or(0.0)))
+    });
+    let mut total = mse.clone()
         + kl.clone().mul_scalar(s.kl_weight)
         + nll.clone().mul_scalar(s.policy_weight)
         + anchor.clone().mul_scalar(s.latent_anchor_weight);
-    Terms { total, mse, kl, nll, anchor }
+    if let Some(i) = &imagination {
+        total = total + i.clone().mul_scalar(s.imagination_weight);
+    }
+    Terms { total, mse, kl, nll, anchor, imagination }
 }
 
 /// MSE of an autoregressive rollout with z drawn from the prior (as in imagination).
 fn prior_rollout_mse(model: &WorldModel, batch: &Batch, d: &Dims, rng: &mut impl Rng) -> f64 {
-    let [b, t, _] = batch.obs.dims();
     let latents = model.encode(batch.obs.clone());
+    scalar(prior_rollout(model, &latents, batch, d, |l| sample_logits(l, rng)))
+}
+
+/// The mean squared error `[1]` of an autoregressive rollout of the batch's windows whose z come
+/// from the prior, as in imagination: per row and prediction `pick(logits)` chooses the mode,
+/// then `z = mean + std * eps`. The mode choice is not differentiated.
+fn prior_rollout(
+    model: &WorldModel,
+    latents: &Tensor<3>,
+    batch: &Batch,
+    d: &Dims,
+    mut pick: impl FnMut(&[f32]) -> usize,
+) -> Tensor<1> {
+    let [b, t, _] = latents.dims();
     let device = latents.device();
-    let mut window: Vec<Tensor<2>> = (0..d.history).map(|i| step_of(&latents, i)).collect();
-    let mut total = 0.0;
+    let mut window: Vec<Tensor<2>> = (0..d.history).map(|i| step_of(latents, i)).collect();
+    let mut mse = Vec::new();
     for (k, j) in (d.history..t).enumerate() {
         let cond = Tensor::cat(
             vec![Tensor::cat(window.clone(), 1), model.action_embed.forward(step_of(&batch.actions, j - 1))],
@@ -254,7 +298,7 @@ fn prior_rollout_mse(model: &WorldModel, batch: &Batch, d: &Dims, rng: &mut impl
         let logits: Vec<f32> = logits.to_data().try_to_vec::<f32>().expect("f32");
         let mut mask = vec![0.0f32; b * d.prior_modes];
         for row in 0..b {
-            let mode = sample_logits(&logits[row * d.prior_modes..(row + 1) * d.prior_modes], rng);
+            let mode = pick(&logits[row * d.prior_modes..(row + 1) * d.prior_modes]);
             mask[row * d.prior_modes + mode] = 1.0;
         }
         let mask = Tensor::<3>::from_data(TensorData::new(mask, [b, d.prior_modes, 1]), &device);
@@ -262,19 +306,25 @@ fn prior_rollout_mse(model: &WorldModel, batch: &Batch, d: &Dims, rng: &mut impl
         let std = (stds * mask).sum_dim(1).reshape([b, d.z]);
         let z = mean + std * batch.eps[k].clone();
         let predicted = model.decode(cond, z);
-        let target = step_of(&latents, j);
-        total += f64::from((predicted.clone() - target).square().mean().into_scalar::<f32>());
+        let target = step_of(latents, j);
+        mse.push((predicted.clone() - target).square().mean());
         window.remove(0);
         window.push(predicted);
     }
-    total / (t - d.history) as f64
+    let n = mse.len() as f64;
+    Tensor::cat(mse, 0).sum().div_scalar(n)
 }
 
 /// A mode index drawn with probabilities `softmax(logits)`.
 pub(crate) fn sample_logits(logits: &[f32], rng: &mut impl Rng) -> usize {
+    mode_at(logits, rng.random::<f64>())
+}
+
+/// The mode at quantile `u` in [0, 1) of `softmax(logits)` (inverse CDF).
+fn mode_at(logits: &[f32], u: f64) -> usize {
     let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let w: Vec<f64> = logits.iter().map(|&l| f64::from(l - max).exp()).collect();
-    let mut u = rng.random::<f64>() * w.iter().sum::<f64>();
+    let mut u = u * w.iter().sum::<f64>();
     for (i, wi) in w.iter().enumerate() {
         if u < *wi {
             return i;
@@ -317,6 +367,7 @@ fn validate(
         sums.kl += w * scalar(t.kl);
         sums.policy_nll += w * scalar(t.nll);
         sums.latent_anchor += w * scalar(t.anchor);
+        sums.imagination_mse += w * t.imagination.map_or(0.0, scalar);
         sums.prior_rollout_mse += w * prior_rollout_mse(&model, &batch, dims, &mut rng);
         batches += w;
     }
@@ -331,6 +382,7 @@ fn scale(l: WorldLosses, f: f64) -> WorldLosses {
         policy_nll: l.policy_nll * f,
         latent_anchor: l.latent_anchor * f,
         prior_rollout_mse: l.prior_rollout_mse * f,
+        imagination_mse: l.imagination_mse * f,
     }
 }
 
@@ -400,6 +452,7 @@ pub fn train_world_model(
             sums.kl += scalar(t.kl);
             sums.policy_nll += scalar(t.nll);
             sums.latent_anchor += scalar(t.anchor);
+            sums.imagination_mse += t.imagination.map_or(0.0, scalar);
             let n = (i + 1) as f64;
             bar.tick(format!(
                 "loss {:.4} mse {:.4} nll {:.3} kl {:.2}",
@@ -426,11 +479,12 @@ pub fn train_world_model(
         let best = selection.offer(epoch, score, || float.clone());
         if hooks.progress {
             eprintln!(
-                "world model epoch {}/{}: train loss {:.4} (mse {:.4}, nll {:.3}), val {}{}, {:.1} s",
+                "world model epoch {}/{}: train loss {:.4} (mse {:.4}, imagination mse {:.4}, nll {:.3}), val {}{}, {:.1} s",
                 epoch + 1,
                 s.epochs,
                 row.train.total,
                 row.train.dynamics_mse,
+                row.train.imagination_mse,
                 row.train.policy_nll,
                 row.val.map_or("-".into(), |v| format!(
                     "loss {:.4} mse {:.4} prior-rollout mse {:.4} nll {:.3}",

@@ -1,0 +1,110 @@
+//! The comparison as text: the terminal table (`table3.txt`) and the Markdown file
+//! (`table3.md`).
+
+use std::fmt::Write as _;
+
+use super::{Comparison, MethodResult};
+
+fn opt(v: Option<f64>, p: usize) -> String {
+    v.map_or("-".into(), |x| format!("{x:.p$}"))
+}
+
+fn pct(v: Option<f64>) -> String {
+    v.map_or("-".into(), |x| format!("{:.1}%", 100.0 * x))
+}
+
+const HEADER: [&str; 8] = ["method", "IOU(p)", "IOU", "DCI", "DCI(p)", "val nom.", "alarms", "thresholds"];
+
+fn cells(r: &MethodResult) -> [String; 8] {
+    [
+        r.method.clone(),
+        opt(r.iou_pooled, 3),
+        opt(r.iou, 3),
+        opt(r.dci, 1),
+        opt(r.dci_pooled, 1),
+        pct(r.val_nominal_rate),
+        pct(Some(r.test_alarm_rate)),
+        r.thresholds.clone(),
+    ]
+}
+
+fn table(rows: &[MethodResult]) -> String {
+    let line = |c: &[String]| {
+        let mut s = format!("{:<36}", c[0]);
+        for v in &c[1..7] {
+            let _ = write!(s, " {v:>8}");
+        }
+        format!("{s}  {}\n", c[7])
+    };
+    let mut s = line(&HEADER.map(String::from));
+    for r in rows {
+        s.push_str(&line(&cells(r)));
+    }
+    s
+}
+
+pub(super) fn render_text(c: &Comparison) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "episodes: {} train, {} validation (of the training file), {} test; rule: at most {:.1} % alarms on nominal validation steps",
+        c.train_episodes,
+        c.val_episodes,
+        c.test_episodes,
+        100.0 * c.rate
+    );
+    let _ = writeln!(s, "gate candidates on validation (beta at the rate; pooled IOU):");
+    for g in &c.gate_candidates {
+        let _ = writeln!(
+            s,
+            "  K {} of P {:>2}: beta {:.3}, nominal alarms {:.1} %, val IOU {}",
+            g.k,
+            g.p,
+            g.beta,
+            100.0 * g.nominal_rate,
+            opt(g.val_iou, 3)
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nTable III analogue, thresholds by the rule (IOU(p) pooled over steps, IOU and DCI mean per episode):"
+    );
+    s.push_str(&table(&c.by_rule));
+    let _ = writeln!(s, "\nat the int8 monitor's test alarm rate ({:.1} %):", 100.0 * c.equal_rate_target);
+    s.push_str(&table(&c.equal_rate));
+    if !c.float_rows.is_empty() {
+        let _ = writeln!(s, "\nint8 and float monitor on the first {} test episodes:", c.float_episodes);
+        s.push_str(&table(&c.float_rows));
+    }
+    let _ = writeln!(s, "({:.0} s)", c.seconds);
+    s
+}
+
+fn md_table(rows: &[MethodResult]) -> String {
+    let line = |c: &[String]| format!("| {} |\n", c.join(" | "));
+    let mut s = line(&HEADER.map(String::from));
+    s.push_str(&line(&vec!["---".to_string(); HEADER.len()]));
+    for r in rows {
+        s.push_str(&line(&cells(r)));
+    }
+    s
+}
+
+pub(super) fn render_markdown(c: &Comparison) -> String {
+    let mut s = format!(
+        "# Shadowing comparison\n\n{} training, {} validation, {} test episodes. Rule: every threshold is set so that at most {:.1} % of the nominal validation steps alarm (two-test methods: half each); the monitor's K of P is the candidate with the best validation IOU at that rate.\n\n## Thresholds by the rule\n\n",
+        c.train_episodes,
+        c.val_episodes,
+        c.test_episodes,
+        100.0 * c.rate
+    );
+    s.push_str(&md_table(&c.by_rule));
+    let _ =
+        write!(s, "\n## At the int8 monitor's test alarm rate ({:.1} %)\n\n", 100.0 * c.equal_rate_target);
+    s.push_str(&md_table(&c.equal_rate));
+    if !c.float_rows.is_empty() {
+        let _ = write!(s, "\n## int8 and float on the first {} test episodes\n\n", c.float_episodes);
+        s.push_str(&md_table(&c.float_rows));
+    }
+    s
+}
