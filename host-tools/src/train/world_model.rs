@@ -161,6 +161,8 @@ struct Terms {
     nll: Tensor<1>,
     anchor: Tensor<1>,
     imagination: Option<Tensor<1>>,
+    /// The batch's real latents `[B, T, E]`, for validation's prior rollout.
+    latents: Tensor<3>,
 }
 
 fn make_batch(
@@ -266,13 +268,7 @@ fn losses(model: &WorldModel, batch: &Batch, s: &WorldModelSchedule, d: &Dims) -
     if let Some(i) = &imagination {
         total = total + i.clone().mul_scalar(s.imagination_weight);
     }
-    Terms { total, mse, kl, nll, anchor, imagination }
-}
-
-/// MSE of an autoregressive rollout with z drawn from the prior (as in imagination).
-fn prior_rollout_mse(model: &WorldModel, batch: &Batch, d: &Dims, rng: &mut impl Rng) -> f64 {
-    let latents = model.encode(batch.obs.clone());
-    scalar(prior_rollout(model, &latents, batch, d, |l| sample_logits(l, rng)))
+    Terms { total, mse, kl, nll, anchor, imagination, latents }
 }
 
 /// The mean squared error `[1]` of an autoregressive rollout of the batch's windows whose z come
@@ -368,7 +364,8 @@ fn validate(
         sums.policy_nll += w * scalar(t.nll);
         sums.latent_anchor += w * scalar(t.anchor);
         sums.imagination_mse += w * t.imagination.map_or(0.0, scalar);
-        sums.prior_rollout_mse += w * prior_rollout_mse(&model, &batch, dims, &mut rng);
+        sums.prior_rollout_mse +=
+            w * scalar(prior_rollout(&model, &t.latents, &batch, dims, |l| sample_logits(l, &mut rng)));
         batches += w;
     }
     Some(scale(sums, 1.0 / batches))
