@@ -267,46 +267,41 @@ pub fn plot_training(dir: &Path, report: &crate::train::TrainReport) -> Result<V
         w.iter().filter_map(|e| e.val.as_ref().map(|v| (e.epoch + 1, f(v) as f32))).collect()
     };
     let mut out = Vec::new();
+    let mut plot = |file: &str, title: &str, y: &str, lines: &[RoundSeries]| -> Result<()> {
+        let path = dir.join(file);
+        plot_lines(&path, title, "epoch", y, lines)?;
+        out.push(path);
+        Ok(())
+    };
     if !w.is_empty() {
-        let path = dir.join("world_model_errors.png");
-        plot_lines(
-            &path,
+        let train = |f: fn(&crate::train::WorldLosses) -> f64| -> Vec<(usize, f32)> {
+            w.iter().map(|e| (e.epoch + 1, f(&e.train) as f32)).collect()
+        };
+        plot(
+            "world_model_errors.png",
             "world model: latent prediction errors",
-            "epoch",
             "mean squared error",
             &[
-                series(
-                    "train mse (posterior z)",
-                    w.iter().map(|e| (e.epoch + 1, e.train.dynamics_mse as f32)).collect(),
-                ),
+                series("train mse (posterior z)", train(|t| t.dynamics_mse)),
                 series("val mse (posterior z)", val(|v| v.dynamics_mse)),
                 series("val prior-rollout mse (imagination)", val(|v| v.prior_rollout_mse)),
             ],
         )?;
-        out.push(path);
-        let path = dir.join("world_model_policy_nll.png");
-        plot_lines(
-            &path,
+        plot(
+            "world_model_policy_nll.png",
             "world model: policy NLL",
-            "epoch",
             "negative log-likelihood",
-            &[
-                series("train", w.iter().map(|e| (e.epoch + 1, e.train.policy_nll as f32)).collect()),
-                series("val", val(|v| v.policy_nll)),
-            ],
+            &[series("train", train(|t| t.policy_nll)), series("val", val(|v| v.policy_nll))],
         )?;
-        out.push(path);
     }
     let c = &report.classifier;
     if !c.is_empty() {
         let cval = |f: fn(&crate::train::ClassifierVal) -> f64| -> Vec<(usize, f32)> {
             c.iter().filter_map(|e| e.val.as_ref().map(|v| (e.epoch + 1, f(v) as f32))).collect()
         };
-        let path = dir.join("classifier_accuracy.png");
-        plot_lines(
-            &path,
+        plot(
+            "classifier_accuracy.png",
             "failure classifier",
-            "epoch",
             "fraction",
             &[
                 series(
@@ -318,7 +313,6 @@ pub fn plot_training(dir: &Path, report: &crate::train::TrainReport) -> Result<V
                 series("val class-1 IOU", cval(|v| v.pre_intervention_iou)),
             ],
         )?;
-        out.push(path);
     }
     Ok(out)
 }

@@ -89,12 +89,7 @@ fn an_interrupted_run_resumes_to_the_same_result() {
 
     let dir = std::env::temp_dir().join(format!("foresight-train-resume-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let opts = |budget| TrainOptions {
-        progress: false,
-        checkpoint_dir: Some(dir.clone()),
-        resume: true,
-        epoch_budget: budget,
-    };
+    let opts = |budget| TrainOptions::resumable(&dir, budget);
     // Stop once mid world model, once mid classifier, then finish.
     let err = train_with(&data, &cfg, &opts(Some(2))).unwrap_err();
     assert!(err.downcast_ref::<Interrupted>().is_some(), "{err}");

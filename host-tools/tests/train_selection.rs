@@ -69,12 +69,7 @@ fn a_resumed_run_keeps_the_same_best_epochs() {
     let straight = train(&data, &cfg).unwrap();
     let dir = std::env::temp_dir().join(format!("foresight-train-select-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let opts = |budget| TrainOptions {
-        progress: false,
-        checkpoint_dir: Some(dir.clone()),
-        resume: true,
-        epoch_budget: budget,
-    };
+    let opts = |budget| TrainOptions::resumable(&dir, budget);
     loop {
         match train_with(&data, &cfg, &opts(Some(1))) {
             Ok(out) => {

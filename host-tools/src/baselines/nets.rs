@@ -7,9 +7,7 @@
 use std::time::Instant;
 
 use burn::module::Module;
-use burn::optim::decay::WeightDecayConfig;
-use burn::optim::grad_clipping::GradientClippingConfig;
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor, TensorData};
 use foresight_export::float_model::Linear;
 use rand::Rng;
@@ -88,10 +86,7 @@ pub fn fit(
 ) -> (Nets, Vec<FitEpoch>) {
     let device = Device::flex().autodiff();
     let mut nets = Nets::new(widths, &mut stage_rng(seed, 15, 0), &device);
-    let mut optim = AdamConfig::new()
-        .with_grad_clipping(Some(GradientClippingConfig::Norm(10.0)))
-        .with_weight_decay((fit.weight_decay > 0.0).then(|| WeightDecayConfig::new(fit.weight_decay as f32)))
-        .init();
+    let mut optim = crate::train::adam(Some(10.0), fit.weight_decay);
     let mut rows = Vec::new();
     let mut best: Option<(f64, usize, Nets)> = None;
     for epoch in 0..fit.epochs {

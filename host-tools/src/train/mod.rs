@@ -36,22 +36,19 @@ pub mod config;
 pub mod float_forward;
 mod imagined;
 mod init;
+mod latents;
 pub(crate) mod losses;
 pub mod nets;
 pub mod policy_stage;
 pub mod samples;
+mod stage;
 pub mod synthetic;
 pub mod world_model;
 
-use std::f64::consts::TAU;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use burn::tensor::{Device, Tensor, TensorData};
 use foresight_export::FloatModel;
-use indicatif::{ProgressBar, ProgressStyle};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 pub use checkpoint::{Checkpoint, CheckpointState, Stage};
@@ -61,8 +58,11 @@ pub use config::{
     WorldModelSchedule, WorldSelect,
 };
 pub use init::random_model;
+pub use latents::{LatentStats, encode_demo_frames, encode_frames, encode_latents};
 pub use nets::ResidualMlpWeights;
 pub use samples::{Split, obs_normalization, split_episodes};
+pub use stage::{BestEpoch, EpochState, Progress, StageHooks};
+pub(crate) use stage::{Selection, adam, best_of_rows, normals, optimizer_bytes, stage_rng, with_state};
 pub use world_model::{WorldEpoch, WorldLosses, WorldModelOutput, train_world_model};
 
 use crate::data::Dataset;
@@ -80,6 +80,14 @@ pub struct TrainOptions {
     /// Stop after this many epochs (of either stage) in this call, as an interruption would:
     /// `train_with` then returns an [`Interrupted`] error and the checkpoint holds the progress.
     pub epoch_budget: Option<usize>,
+}
+
+impl TrainOptions {
+    /// A run that checkpoints into `dir` after every epoch, resumes from it and stops after
+    /// `epoch_budget` epochs in this call, without progress output.
+    pub fn resumable(dir: &std::path::Path, epoch_budget: Option<usize>) -> Self {
+        Self { progress: false, checkpoint_dir: Some(dir.to_path_buf()), resume: true, epoch_budget }
+    }
 }
 
 /// `train_with` stopped because `TrainOptions::epoch_budget` ran out; resume from the checkpoint.
@@ -109,132 +117,11 @@ pub struct TrainReport {
     pub latents: Option<LatentStats>,
 }
 
-/// Spread of the latents: what the latent anchor controls and what the exporter quantizes.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct LatentStats {
-    /// Smallest and largest per-dimension standard deviation.
-    pub min_std: f64,
-    pub max_std: f64,
-    /// Largest per-dimension |mean|.
-    pub max_abs_mean: f64,
-    /// Largest |value| of any latent component.
-    pub max_abs: f64,
-}
-
 /// The trained model and how training went.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TrainOutput {
     pub model: FloatModel,
     pub report: TrainReport,
-}
-
-/// What a stage reports after each epoch (for checkpoints).
-pub enum EpochState<'a> {
-    World {
-        row: WorldEpoch,
-        model: &'a FloatModel,
-        posterior: &'a ResidualMlpWeights,
-        optimizer: Vec<u8>,
-        /// This epoch is the stage's best so far by its selection score.
-        best: bool,
-    },
-    Classifier {
-        row: ClassifierEpoch,
-        classifier: &'a foresight_export::float_model::Classifier,
-        optimizer: Vec<u8>,
-        best: bool,
-    },
-}
-
-/// The best epoch of a stage so far: its index, its selection score (lower is better) and its
-/// weights (a whole model for the world model, the classifier for stage 2).
-#[derive(Clone, Debug)]
-pub struct BestEpoch<T> {
-    pub epoch: usize,
-    pub score: f64,
-    pub weights: T,
-}
-
-/// Model selection and early stopping of one stage: keeps the epoch with the lowest score and
-/// says when `patience` epochs have passed without a better one. An epoch without a score (no
-/// validation data, or selection of the last epoch) always replaces the best, so the stage then
-/// keeps its last epoch.
-pub(crate) struct Selection<T> {
-    pub best: Option<BestEpoch<T>>,
-    patience: Option<usize>,
-}
-
-impl<T> Selection<T> {
-    pub fn new(best: Option<BestEpoch<T>>, patience: Option<usize>) -> Self {
-        Self { best, patience }
-    }
-
-    /// Offers epoch `epoch` with `score`; returns whether it became the best (then `weights`
-    /// was called).
-    pub fn offer(&mut self, epoch: usize, score: Option<f64>, weights: impl FnOnce() -> T) -> bool {
-        let better = match (score, &self.best) {
-            (None, _) | (_, None) => true,
-            // A NaN best (an epoch without a score) is replaced by any scored epoch.
-            (Some(s), Some(b)) => !(b.score <= s),
-        };
-        if better {
-            self.best = Some(BestEpoch { epoch, score: score.unwrap_or(f64::NAN), weights: weights() });
-        }
-        better
-    }
-
-    /// Whether the stage stops before running epoch `next`.
-    pub fn stop_before(&self, next: usize) -> bool {
-        match (self.patience, &self.best) {
-            (Some(p), Some(b)) if b.score.is_finite() => next >= b.epoch + 1 + p,
-            _ => false,
-        }
-    }
-}
-
-/// The best of earlier epochs' scores (their rows, read back from a checkpoint) with the weights
-/// the checkpoint kept for it.
-pub(crate) fn best_of_rows<T>(scores: &[Option<f64>], weights: Option<T>) -> Option<BestEpoch<T>> {
-    let weights = weights?;
-    let mut best: Option<(usize, f64)> = None;
-    for (epoch, s) in scores.iter().enumerate() {
-        match (s, best) {
-            (None, _) => best = Some((epoch, f64::NAN)),
-            (Some(s), None) => best = Some((epoch, *s)),
-            (Some(s), Some((_, b))) if !(b <= *s) => best = Some((epoch, *s)),
-            _ => {}
-        }
-    }
-    best.map(|(epoch, score)| BestEpoch { epoch, score, weights })
-}
-
-/// How a stage starts and what it calls after each epoch.
-pub struct StageHooks<'a> {
-    pub progress: bool,
-    /// First epoch to run (epochs before it are done).
-    pub first_epoch: usize,
-    /// burnpack bytes of the optimizer state to continue from.
-    pub optimizer_state: Option<Vec<u8>>,
-    pub on_epoch: Option<Box<dyn FnMut(EpochState<'_>) -> Result<()> + 'a>>,
-    /// Epochs this call may still run (None: no limit); decremented by the stage.
-    pub epoch_budget: Option<usize>,
-    /// The best of the epochs before `first_epoch` (when resuming), with its weights as a whole
-    /// model (the classifier stage reads only its classifier).
-    pub best: Option<BestEpoch<FloatModel>>,
-}
-
-impl StageHooks<'_> {
-    /// From epoch 0 with a fresh optimizer and no checkpoints.
-    pub fn fresh(progress: bool) -> Self {
-        Self {
-            progress,
-            first_epoch: 0,
-            optimizer_state: None,
-            on_epoch: None,
-            epoch_budget: None,
-            best: None,
-        }
-    }
 }
 
 /// Trains both stages with fresh weights, without progress output or checkpoints.
@@ -412,116 +299,9 @@ pub fn train_with(data: &Dataset, cfg: &TrainConfig, opts: &TrainOptions) -> Res
     if let Some(dir) = &dir {
         checkpoint::clear_best(dir);
     }
-    state.report.latents = Some(latent_stats(&model, data, &split.train));
+    state.report.latents = Some(latents::latent_stats(&model, data, &split.train));
     if let Some(dir) = &dir {
         checkpoint::save(dir, &state, &model, &posterior, None)?;
     }
     Ok(TrainOutput { model, report: state.report })
-}
-
-/// Latents of every frame of every episode, one `[steps x E]` row-major vector per episode (the
-/// layout of `Episode::obs`). Uses the model's normalisation and encoder on the flex backend in
-/// batches of 4096 frames; numerically it is [`float_forward::encode`] up to summation order.
-pub fn encode_latents(model: &FloatModel, data: &Dataset) -> Vec<Vec<f32>> {
-    data.episodes.iter().map(|ep| encode_frames(model, &ep.obs)).collect()
-}
-
-/// Latents of raw observations `[n x D]` (row-major), `[n x E]` out.
-pub fn encode_frames(model: &FloatModel, obs: &[f32]) -> Vec<f32> {
-    let device = Device::flex();
-    let encoder = nets::Mlp::from_float(&mut nets::ParamFactory::new(&device, 1), &model.encoder.layers);
-    let d = model.obs_dim();
-    let norm = &model.obs_norm;
-    let mut out = Vec::with_capacity(obs.len() / d.max(1) * model.latent_dim);
-    for chunk in obs.chunks(4096 * d) {
-        let n = chunk.len() / d;
-        let x: Vec<f32> = chunk
-            .chunks_exact(d)
-            .flat_map(|f| f.iter().zip(norm.mean.iter().zip(&norm.std)).map(|(v, (m, s))| (v - m) / s))
-            .collect();
-        let e = encoder.forward(Tensor::<2>::from_data(TensorData::new(x, [n, d]), &device));
-        out.extend(e.to_data().try_to_vec::<f32>().expect("f32"));
-    }
-    out
-}
-
-/// The latent of every frame of the demonstration episodes (every step a demo step), one vector
-/// per frame: the raw material of the exporter's OOD bank.
-pub fn encode_demo_frames(model: &FloatModel, data: &Dataset) -> Vec<Vec<f32>> {
-    let e = model.latent_dim;
-    data.episodes
-        .iter()
-        .filter(|ep| samples::is_demo(ep))
-        .flat_map(|ep| encode_frames(model, &ep.obs).chunks_exact(e).map(<[f32]>::to_vec).collect::<Vec<_>>())
-        .collect()
-}
-
-fn latent_stats(model: &FloatModel, data: &Dataset, episodes: &[usize]) -> LatentStats {
-    let e = model.latent_dim;
-    let (mut sum, mut sq, mut n, mut max_abs) = (vec![0.0f64; e], vec![0.0f64; e], 0usize, 0.0f64);
-    for &i in episodes {
-        for frame in encode_frames(model, &data.episodes[i].obs).chunks_exact(e) {
-            for (k, &v) in frame.iter().enumerate() {
-                sum[k] += f64::from(v);
-                sq[k] += f64::from(v) * f64::from(v);
-                max_abs = max_abs.max(f64::from(v).abs());
-            }
-            n += 1;
-        }
-    }
-    let n = n.max(1) as f64;
-    let stds: Vec<f64> = (0..e).map(|k| (sq[k] / n - (sum[k] / n).powi(2)).max(0.0).sqrt()).collect();
-    LatentStats {
-        min_std: stds.iter().copied().fold(f64::INFINITY, f64::min),
-        max_std: stds.iter().copied().fold(0.0, f64::max),
-        max_abs_mean: sum.iter().map(|s| (s / n).abs()).fold(0.0, f64::max),
-        max_abs,
-    }
-}
-
-/// The ChaCha8 stream of one (stage, epoch): 0 setup, 1 world-model epochs, 2 world-model
-/// validation, 3 classifier epochs.
-pub(crate) fn stage_rng(seed: u64, stage: u64, epoch: usize) -> ChaCha8Rng {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    rng.set_stream(stage << 32 | epoch as u64);
-    rng
-}
-
-/// `n` standard-normal draws (Box-Muller).
-pub(crate) fn normals(rng: &mut impl Rng, n: usize) -> Vec<f32> {
-    (0..n)
-        .map(|_| {
-            let u1 = 1.0 - rng.random::<f64>();
-            let u2 = rng.random::<f64>();
-            ((-2.0 * u1.ln()).sqrt() * (TAU * u2).cos()) as f32
-        })
-        .collect()
-}
-
-/// A per-epoch progress bar (hidden when progress is off).
-pub struct Progress(ProgressBar);
-
-impl Progress {
-    pub fn bar(show: bool, len: usize, prefix: String) -> Self {
-        if !show {
-            return Self(ProgressBar::hidden());
-        }
-        let bar = ProgressBar::new(len as u64);
-        bar.set_style(
-            ProgressStyle::with_template("{prefix:>18} [{bar:30}] {pos}/{len} {elapsed} {msg}")
-                .expect("valid template")
-                .progress_chars("=> "),
-        );
-        bar.set_prefix(prefix);
-        Self(bar)
-    }
-
-    pub fn tick(&self, msg: String) {
-        self.0.inc(1);
-        self.0.set_message(msg);
-    }
-
-    pub fn finish(&self, msg: String) {
-        self.0.finish_with_message(msg);
-    }
 }

@@ -17,8 +17,7 @@ use std::time::Instant;
 
 use anyhow::Result;
 use burn::module::Module;
-use burn::optim::grad_clipping::GradientClippingConfig;
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor, TensorData};
 use foresight_export::FloatModel;
 use rand::seq::SliceRandom;
@@ -136,8 +135,7 @@ pub fn train_policy(
         lstm: model.policy.lstm.iter().map(|l| f.lstm(l)).collect(),
         head: f.linear(&model.policy.head),
     };
-    let mut optim =
-        AdamConfig::new().with_grad_clipping(s.grad_clip_norm.map(GradientClippingConfig::Norm)).init();
+    let mut optim = super::adam(s.grad_clip_norm, 0.0);
     let per_epoch = {
         let all = train.len().div_ceil(s.batch_size);
         s.max_batches_per_epoch.map_or(all, |m| all.min(m))

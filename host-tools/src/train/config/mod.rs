@@ -4,280 +4,17 @@
 //! default `controller`) and overrides any field of it; unknown keys are an error so that a typo
 //! does not silently train the default.
 
+mod schedules;
+mod sizes;
+mod weights;
+
 use anyhow::{Context, Result, bail};
 use foresight_export::ModelDims;
 use serde::{Deserialize, Serialize};
 
-/// Widths and depths of the four networks (and of the training-only posterior).
-///
-/// The observation and action widths are not here: they come from the data.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct NetworkSizes {
-    /// Latent width E.
-    pub latent_dim: usize,
-    /// Hidden widths of the encoder MLP (each followed by ReLU); the last layer maps to E.
-    pub encoder_hidden: Vec<usize>,
-    /// Latent history H of the dynamics condition.
-    pub history: usize,
-    /// z width.
-    pub z_dim: usize,
-    /// Modes M of the GMM prior.
-    pub prior_modes: usize,
-    /// Hidden widths of the prior MLP (each followed by ReLU) before the prior head.
-    pub prior_hidden: Vec<usize>,
-    /// Decoder residual MLP width and block count B.
-    pub decoder_hidden: usize,
-    pub decoder_blocks: usize,
-    /// Posterior q(z | e_next, c) residual MLP width and block count (training only).
-    pub posterior_hidden: usize,
-    pub posterior_blocks: usize,
-    /// Policy LSTM width Hp and depth.
-    pub policy_hidden: usize,
-    pub policy_layers: usize,
-    /// Policy GMM modes Mp.
-    pub policy_modes: usize,
-    /// Classifier bi-LSTM width Hc (per direction) and depth.
-    pub classifier_hidden: usize,
-    pub classifier_layers: usize,
-    /// Hidden widths of the classifier head MLP; the last layer maps to 3 classes.
-    pub classifier_head_hidden: Vec<usize>,
-    /// Classifier window W.
-    pub classifier_window: usize,
-}
-
-impl NetworkSizes {
-    /// The sizes of a [`ModelDims`] (its observation and action widths are ignored). The posterior
-    /// mirrors the decoder.
-    pub fn from_dims(d: &ModelDims) -> Self {
-        Self {
-            latent_dim: d.latent_dim,
-            encoder_hidden: vec![d.encoder_hidden; d.encoder_layers.saturating_sub(1)],
-            history: d.history,
-            z_dim: d.z_dim,
-            prior_modes: d.prior_modes,
-            prior_hidden: vec![d.prior_hidden],
-            decoder_hidden: d.decoder_hidden,
-            decoder_blocks: d.decoder_blocks,
-            posterior_hidden: d.decoder_hidden,
-            posterior_blocks: d.decoder_blocks,
-            policy_hidden: d.policy_hidden,
-            policy_layers: d.policy_layers,
-            policy_modes: d.policy_modes,
-            classifier_hidden: d.classifier_hidden,
-            classifier_layers: d.classifier_layers,
-            classifier_head_hidden: vec![d.classifier_head_hidden],
-            classifier_window: d.classifier_window,
-        }
-    }
-
-    fn validate(&self) -> Result<()> {
-        let positive = [
-            ("latent_dim", self.latent_dim),
-            ("history", self.history),
-            ("z_dim", self.z_dim),
-            ("prior_modes", self.prior_modes),
-            ("decoder_hidden", self.decoder_hidden),
-            ("posterior_hidden", self.posterior_hidden),
-            ("policy_hidden", self.policy_hidden),
-            ("policy_layers", self.policy_layers),
-            ("policy_modes", self.policy_modes),
-            ("classifier_hidden", self.classifier_hidden),
-            ("classifier_layers", self.classifier_layers),
-            ("classifier_window", self.classifier_window),
-        ];
-        for (name, v) in positive {
-            if v == 0 {
-                bail!("sizes.{name} must be > 0");
-            }
-        }
-        if [&self.encoder_hidden, &self.prior_hidden, &self.classifier_head_hidden]
-            .iter()
-            .any(|v| v.contains(&0))
-        {
-            bail!("hidden widths must be > 0");
-        }
-        if self.prior_hidden.is_empty() {
-            bail!("sizes.prior_hidden needs at least one layer (the format's prior MLP is not empty)");
-        }
-        Ok(())
-    }
-}
-
-/// Schedule of the joint encoder + dynamics + policy stage.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct WorldModelSchedule {
-    pub epochs: usize,
-    /// Windows per batch.
-    pub batch_size: usize,
-    pub learning_rate: f64,
-    /// Steps per training window (SPEC: 20). The first `history` latents are the dynamics'
-    /// initial condition; each later step is predicted autoregressively.
-    pub window: usize,
-    /// The policy sees the window in chunks of this many steps, each from a zero LSTM state, as in
-    /// imagination (must divide `window`).
-    pub policy_chunk: usize,
-    /// Predictions whose history is refilled with the real latent instead of the prediction
-    /// (0 = fully autoregressive after the real initial history).
-    pub teacher_forcing_steps: usize,
-    /// Weight of the sample-based KL term (SPEC: 1e-5).
-    pub kl_weight: f64,
-    /// Weight of the latent moment anchor (see `world_model.rs`: keeps every latent dimension at
-    /// zero mean and unit standard deviation over a batch, against latent collapse).
-    pub latent_anchor_weight: f64,
-    /// Per-parameter gradient-norm clip (None: no clipping).
-    pub grad_clip_norm: Option<f32>,
-    /// Cap on batches per epoch (None: every training window once per epoch).
-    pub max_batches_per_epoch: Option<usize>,
-    /// Validation windows evaluated per epoch (at most; evenly spaced over the validation set).
-    pub max_val_windows: usize,
-    /// Which epoch the stage keeps (see [`WorldSelect`]).
-    #[serde(default)]
-    pub select: WorldSelect,
-    /// Stop after this many epochs without a better selection score (None: run every epoch).
-    #[serde(default)]
-    pub patience: Option<usize>,
-    /// Adam's L2 weight decay (0: none).
-    #[serde(default)]
-    pub weight_decay: f64,
-    /// Standard deviation of Gaussian noise added to the normalised observations of training
-    /// batches (0: none): a regulariser that also makes the dynamics see slightly perturbed
-    /// latents, as they do in imagination.
-    #[serde(default)]
-    pub obs_noise_std: f64,
-    /// Weight of the policy NLL in the total loss (the dynamics MSE has weight 1): the NLL of a
-    /// 7-D GMM is a few units and falls for many epochs, while the MSE is a few hundredths, so at
-    /// weight 1 the policy drives the shared encoder and the dynamics are an afterthought.
-    #[serde(default = "one")]
-    pub policy_weight: f64,
-    /// Weight of the imagination loss (our addition; 0: off): the MSE of a second rollout of
-    /// every training window whose z come from the prior, as in the monitor, so that the prior
-    /// and the decoder learn to imagine, not only to decode a posterior that has seen the target.
-    #[serde(default)]
-    pub imagination_weight: f64,
-}
-
-fn one() -> f64 {
-    1.0
-}
-
-/// Which world-model epoch to keep.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum WorldSelect {
-    /// The last epoch run (the presets' choice: on the Nut Assembly development data the
-    /// validation imagination error rose from the first epoch on, so `PriorRolloutMse` kept
-    /// epoch 1, and the held-out IOU was no better than with the last epoch).
-    #[default]
-    Last,
-    /// The lowest validation `prior_rollout_mse`: the imagination error of rollouts whose z come
-    /// from the prior, as in the monitor.
-    PriorRolloutMse,
-    /// The lowest validation total loss.
-    Total,
-}
-
-/// Which classifier epoch to keep.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ClassifierSelect {
-    /// The last epoch run (the presets' choice, with which the README's figures were measured).
-    #[default]
-    Last,
-    /// The highest validation balanced accuracy (mean per-class recall).
-    BalancedAccuracy,
-    /// The highest validation recall of class 1 (pre-intervention).
-    PreInterventionRecall,
-    /// The highest validation IOU of the class-1 predictions with the class-1 windows.
-    PreInterventionIou,
-}
-
-/// Schedule of the classifier stage.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ClassifierSchedule {
-    pub epochs: usize,
-    pub batch_size: usize,
-    pub learning_rate: f64,
-    /// Windows drawn (with replacement, class-balanced) per epoch; None: as many as there are
-    /// training windows.
-    pub samples_per_epoch: Option<usize>,
-    pub grad_clip_norm: Option<f32>,
-    pub max_val_windows: usize,
-    /// Which epoch the stage keeps (see [`ClassifierSelect`]).
-    #[serde(default)]
-    pub select: ClassifierSelect,
-    /// Stop after this many epochs without a better selection score (None: run every epoch).
-    #[serde(default)]
-    pub patience: Option<usize>,
-    /// Adam's L2 weight decay (0: none).
-    #[serde(default)]
-    pub weight_decay: f64,
-    /// Standard deviation of Gaussian noise added to the training windows' latents (0: none).
-    /// In the monitor the classifier reads imagined latents, which stray from real ones: noise
-    /// keeps it from keying on details of the real latents that imagination does not reproduce.
-    #[serde(default)]
-    pub latent_noise_std: f64,
-    /// Steps between a window's end and the step whose class labels it (0: the window's own
-    /// last step). In the monitor the window ends at imagined step `classifier_lookahead`
-    /// (SPEC.md step 4), so with a shift of that many steps the classifier answers "is the
-    /// present a pre-intervention state, judging by where it is heading?" instead of "will the
-    /// state `C` steps ahead be one?". The second misses the last `C` steps before an
-    /// intervention: their state `C` steps ahead is already under human control (class 2).
-    #[serde(default)]
-    pub label_shift: usize,
-    /// Fraction of each batch drawn from imagined windows (0: real windows only). An imagined
-    /// window is what the monitor classifies at that step: the last `W - C` real pairs, then `C`
-    /// pairs imagined by the trained world model and policy from the step's history, with the
-    /// class of the step `label_shift - C` after the step (the step itself when the shift equals
-    /// the look-ahead). With the fraction above 0 the validation windows are imagined too, so the
-    /// selection judges the classifier on what it will see.
-    #[serde(default)]
-    pub imagined_fraction: f64,
-    /// Imagined futures drawn per step for those windows (each one a training window).
-    #[serde(default = "default_imagined_futures")]
-    pub imagined_futures: usize,
-}
-
-fn default_imagined_futures() -> usize {
-    2
-}
-
-/// Per-step weights of the policy's behaviour-cloning loss by who acted and how the step is
-/// labelled, in the spirit of Sirius (Liu et al., "Robot Learning on the Job", RSS 2023): human
-/// intervention steps are weighted up (the human's correction is the most valuable data),
-/// the robot's pre-intervention steps down (the behaviour the human judged bad), demonstrations
-/// and the robot's other steps stay at 1. These are our values; Sirius sets its weights from
-/// sample ratios. The dynamics and the encoder train on every step unweighted: the monitor must
-/// imagine the robot's bad behaviour too.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SampleWeights {
-    pub demo: f64,
-    pub robot: f64,
-    pub intervention: f64,
-    pub pre_intervention: f64,
-}
-
-impl Default for SampleWeights {
-    fn default() -> Self {
-        Self { demo: 1.0, robot: 1.0, intervention: 2.0, pre_intervention: 0.1 }
-    }
-}
-
-impl SampleWeights {
-    /// The weight of one step.
-    pub fn of(&self, mode: i8, class: crate::data::StepClass) -> f64 {
-        use crate::data::{StepClass, action_mode};
-        match (mode, class) {
-            (_, StepClass::Intervention) => self.intervention,
-            (_, StepClass::PreIntervention) => self.pre_intervention,
-            (action_mode::DEMO, _) => self.demo,
-            _ => self.robot,
-        }
-    }
-}
+pub use schedules::{ClassifierSchedule, ClassifierSelect, WorldModelSchedule, WorldSelect};
+pub use sizes::NetworkSizes;
+pub use weights::SampleWeights;
 
 /// Everything `train` needs besides the data.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -350,7 +87,7 @@ impl TrainConfig {
                 latent_noise_std: 0.0,
                 label_shift: 0,
                 imagined_fraction: 0.0,
-                imagined_futures: default_imagined_futures(),
+                imagined_futures: schedules::default_imagined_futures(),
             },
             policy: super::policy_stage::PolicySchedule::default(),
             sample_weights: SampleWeights::default(),
@@ -397,7 +134,7 @@ impl TrainConfig {
     /// Controller sizes on a short schedule for `foresight demo --quick`: the TOML file
     /// `host-tools/presets/quick.toml`, compiled in.
     pub fn quick() -> Self {
-        let mut c = Self::from_toml_str(include_str!("../../presets/quick.toml"))
+        let mut c = Self::from_toml_str(include_str!("../../../presets/quick.toml"))
             .expect("presets/quick.toml is valid");
         c.preset = "quick".into();
         c
@@ -533,7 +270,6 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
         }
     }
 }
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -550,7 +286,7 @@ mod tests {
 
     #[test]
     fn the_example_file_parses() {
-        let c = TrainConfig::from_toml_str(include_str!("../../presets/example.toml")).unwrap();
+        let c = TrainConfig::from_toml_str(include_str!("../../../presets/example.toml")).unwrap();
         assert_eq!((c.seed, c.sizes.latent_dim, c.world_model.epochs), (7, 48, 10));
     }
 

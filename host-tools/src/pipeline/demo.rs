@@ -1,195 +1,22 @@
-//! The pieces the CLI chains together, and `foresight demo`: the whole pipeline on the built-in
-//! task (generate -> train -> export -> shadow with the int8 core and the float monitor ->
-//! metrics table -> plots).
+//! `foresight demo`: the whole pipeline on the built-in task.
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
-use anyhow::{Context, Result, anyhow};
-use foresight_export::{
-    CalibrationData, CalibrationEpisode, ExportOptions, ExportOutput, FloatModel, FloatMonitorConfig,
-    OodThreshold,
-};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
+use anyhow::Result;
+use foresight_export::ExportOptions;
 
-use crate::data::{Dataset, StepClass, action_mode, hdf5};
-use crate::metrics::ShadowReport;
-use crate::plot::{EpisodeTimeline, plot_episode};
-use crate::shadow::{self, AlarmSource, EpisodeVerdicts, LeadTime};
+use super::table::random_flags;
+use super::{
+    LEAD_WINDOW, concat, create_run_dirs, default_export_options, export_from_dataset, float_config,
+    format_table, method_row, stage, timeline, write_run_data,
+};
+use crate::data::Dataset;
+use crate::plot::plot_episode;
+use crate::shadow::{self, AlarmSource, EpisodeVerdicts};
 use crate::sim::{self, SupervisorRules};
 use crate::train::{self, TrainConfig, TrainOptions};
-
-/// Calibration data and demo latents from a training dataset, then the bundle and its parity
-/// report. Demo episodes (every step `action_modes == -1`) form the OOD bank.
-pub fn export_from_dataset(
-    model: &FloatModel,
-    data: &Dataset,
-    options: &ExportOptions,
-) -> Result<ExportOutput> {
-    let episode =
-        |e: &crate::data::Episode| CalibrationEpisode { obs: e.obs.clone(), actions: e.actions.clone() };
-    let demos: Vec<&crate::data::Episode> =
-        data.episodes.iter().filter(|e| train::samples::is_demo(e)).collect();
-    if demos.is_empty() {
-        anyhow::bail!("the data has no demonstration episodes (action_modes -1) to build the OOD bank from");
-    }
-    // With an in-distribution OOD threshold, every `HELD_OUT_DEMO_EVERY`-th demonstration is
-    // held out of the bank and the threshold is calibrated on it.
-    let calibrate_alpha = matches!(options.ood_threshold, OodThreshold::InDistribution { .. })
-        && demos.len() >= HELD_OUT_DEMO_EVERY;
-    let held_out = |i: usize| calibrate_alpha && i % HELD_OUT_DEMO_EVERY == HELD_OUT_DEMO_EVERY - 1;
-    let bank_demos: Vec<f32> = demos
-        .iter()
-        .enumerate()
-        .filter(|&(i, _)| !held_out(i))
-        .flat_map(|(_, e)| train::encode_frames(model, &e.obs))
-        .collect();
-    let calibration = CalibrationData {
-        episodes: data.episodes.iter().map(episode).collect(),
-        in_distribution: demos
-            .iter()
-            .enumerate()
-            .filter(|&(i, _)| held_out(i))
-            .map(|(_, e)| episode(e))
-            .collect(),
-    };
-    Ok(foresight_export::export(model, &calibration, &bank_demos, options)?)
-}
-
-/// With [`OodThreshold::InDistribution`], one demonstration in this many is held out of the
-/// bank to calibrate the OOD threshold on (fewer demonstrations than this: no calibration).
-pub const HELD_OUT_DEMO_EVERY: usize = 5;
-
-/// The export options of the CLI and the demo: the defaults, with the OOD threshold calibrated
-/// on held-out demonstrations at the 99th percentile.
-pub fn default_export_options() -> ExportOptions {
-    ExportOptions { ood_threshold: OodThreshold::InDistribution { quantile: 0.99 }, ..Default::default() }
-}
-
-/// The float monitor's configuration that matches an export (same bank, ranges, hyperparameters,
-/// including the chosen OOD threshold).
-pub fn float_config(out: &ExportOutput) -> FloatMonitorConfig {
-    FloatMonitorConfig {
-        monitor: out.quantized.header.config,
-        bank: out.bank.vectors.clone(),
-        trusted: Some(out.calibration.trusted.clone()),
-    }
-}
-
-/// Concatenates datasets with the same observation layout, renaming episodes `demo_0..`.
-pub fn concat(parts: &[&Dataset]) -> Result<Dataset> {
-    let first = parts.first().ok_or_else(|| anyhow!("no datasets"))?;
-    let mut out = Dataset {
-        obs_keys: first.obs_keys.clone(),
-        action_dim: first.action_dim,
-        episodes: Vec::new(),
-        env_args: first.env_args.clone(),
-    };
-    for p in parts {
-        if p.obs_keys != out.obs_keys || p.action_dim != out.action_dim {
-            anyhow::bail!("datasets have different observation keys or action widths");
-        }
-        out.episodes.extend(p.episodes.iter().cloned());
-    }
-    for (i, e) in out.episodes.iter_mut().enumerate() {
-        e.name = format!("demo_{i}");
-    }
-    Ok(out)
-}
-
-/// One row of the shadowing table.
-#[derive(Clone, Debug)]
-pub struct MethodRow {
-    pub method: String,
-    pub report: ShadowReport,
-    pub alarm_steps: usize,
-    pub lead: LeadTime,
-}
-
-/// Shadowing metrics and lead time of one alarm source.
-pub fn method_row(method: &str, data: &Dataset, flags: &[Vec<bool>]) -> MethodRow {
-    let report = ShadowReport::of_episodes(data.episodes.iter().zip(flags.iter().map(Vec::as_slice)));
-    MethodRow {
-        method: method.to_string(),
-        report,
-        alarm_steps: flags.iter().map(|f| f.iter().filter(|x| **x).count()).sum(),
-        lead: shadow::lead_time(&data.episodes, flags, LEAD_WINDOW),
-    }
-}
-
-/// Steps before an intervention start in which an alarm counts as anticipating it (the labels'
-/// pre-intervention window is 15 steps; twice that allows for alarms that start earlier).
-pub const LEAD_WINDOW: usize = 30;
-
-/// Alarms at random steps with the same count per episode as `like`: the chance level.
-fn random_flags(like: &[Vec<bool>], seed: u64) -> Vec<Vec<bool>> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    like.iter()
-        .map(|f| {
-            let n = f.len();
-            let k = f.iter().filter(|x| **x).count();
-            let mut out = vec![false; n];
-            let mut placed = 0;
-            while placed < k {
-                let t = rng.random_range(0..n);
-                if !out[t] {
-                    out[t] = true;
-                    placed += 1;
-                }
-            }
-            out
-        })
-        .collect()
-}
-
-/// Renders the table of [`MethodRow`]s.
-pub fn format_table(rows: &[MethodRow]) -> String {
-    let opt = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |x| format!("{x:.p$}"));
-    let mut s = String::new();
-    let _ = writeln!(
-        s,
-        "{:<28} {:>7} {:>8} {:>8} {:>8} {:>8} {:>14} {:>10}",
-        "method", "IOU", "IOU(p)", "DCI", "DCI(p)", "alarms", "anticipated", "mean lead"
-    );
-    for r in rows {
-        let _ = writeln!(
-            s,
-            "{:<28} {:>7} {:>8} {:>8} {:>8} {:>8} {:>14} {:>10}",
-            r.method,
-            opt(r.report.iou, 3),
-            opt(r.report.iou_pooled, 3),
-            opt(r.report.dci, 1),
-            opt(r.report.dci_pooled, 1),
-            r.alarm_steps,
-            format!("{}/{}", r.lead.anticipated, r.lead.interventions),
-            opt(r.lead.mean_lead, 1),
-        );
-    }
-    s
-}
-
-/// Timeline of one episode under one monitor, for [`plot_episode`].
-pub fn timeline(
-    title: String,
-    ep: &crate::data::Episode,
-    v: &EpisodeVerdicts,
-    model: &foresight_core::config::MonitorConfig,
-    other: Option<(&str, &EpisodeVerdicts)>,
-) -> EpisodeTimeline {
-    EpisodeTimeline {
-        title,
-        ood_score: v.steps.iter().map(|s| s.ood_score).collect(),
-        ood_threshold: model.ood_threshold,
-        failure_score: v.steps.iter().map(|s| s.failure_score).collect(),
-        failure_threshold: model.failure_threshold,
-        alarms: v.flags(AlarmSource::Verdict),
-        human_failure: ep.classes.iter().map(|c| *c == StepClass::PreIntervention).collect(),
-        human_control: ep.action_modes.iter().map(|m| *m == action_mode::HUMAN).collect(),
-        other_alarms: other.map(|(name, o)| (name.to_string(), o.flags(AlarmSource::Verdict))),
-    }
-}
 
 /// `foresight demo` settings.
 #[derive(Clone, Debug)]
@@ -253,27 +80,6 @@ fn truncated(e: &crate::data::Episode, n: usize) -> crate::data::Episode {
         rewards: e.rewards[..n].to_vec(),
         success: e.success,
     }
-}
-
-/// Prints a progress line: seconds since `t0` and the stage starting now.
-pub(crate) fn stage(name: &str, t0: Instant) {
-    eprintln!("[{:>6.1} s] {name}", t0.elapsed().as_secs_f64());
-}
-
-/// Creates `out/data` and `out/plots` (and `extra`) for a run.
-pub(crate) fn create_run_dirs(out: &Path, extra: &[&str]) -> Result<()> {
-    for d in ["data", "plots"].iter().chain(extra) {
-        let d = out.join(d);
-        std::fs::create_dir_all(&d).with_context(|| format!("creating {}", d.display()))?;
-    }
-    Ok(())
-}
-
-/// Writes `ds` to `out/data/name` and returns the path.
-pub(crate) fn write_run_data(out: &Path, name: &str, ds: &Dataset) -> Result<PathBuf> {
-    let p = out.join("data").join(name);
-    hdf5::write(&p, ds, &Default::default()).with_context(|| format!("writing {}", p.display()))?;
-    Ok(p)
 }
 
 /// Runs the demo into `out` and returns the printed report.

@@ -20,16 +20,14 @@
 //! training accuracy rises). Regularisers: Adam weight decay and Gaussian noise on the training
 //! windows' latents.
 
-use std::ops::Range;
 use std::time::Instant;
 
+mod validate;
+mod windows;
+
 use anyhow::{Result, bail};
-use burn::module::Module;
-use burn::optim::decay::WeightDecayConfig;
-use burn::optim::grad_clipping::GradientClippingConfig;
-use burn::optim::{AdamConfig, GradientsParams};
-use burn::tensor::activation::log_softmax;
-use burn::tensor::{Bytes, Device, Tensor, TensorData};
+use burn::optim::GradientsParams;
+use burn::tensor::{Device, Tensor};
 use foresight_export::FloatModel;
 use foresight_export::float_model::Classifier;
 use rand::Rng;
@@ -40,8 +38,10 @@ use super::imagined::{ImaginedWindows, imagined_windows};
 use super::losses::cross_entropy;
 use super::nets::ClassifierNet;
 use super::samples::{Split, evenly_spaced};
-use super::{Progress, Selection, StageHooks, encode_latents, normals, stage_rng};
+use super::{Progress, Selection, StageHooks, adam, encode_latents, optimizer_bytes, stage_rng, with_state};
 use crate::data::Dataset;
+use validate::{ValWindows, argmax3, validate};
+use windows::{Sample, batch, imagined_batch, latent_noise, samples};
 
 /// Training-set loss of one epoch.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -101,182 +101,6 @@ pub struct ClassifierOutput {
     pub best_epoch: Option<usize>,
     /// The stage stopped before its last epoch (patience ran out).
     pub stopped_early: bool,
-}
-
-#[derive(Clone, Copy, Debug)]
-struct Sample {
-    episode: usize,
-    end: usize,
-    class: usize,
-}
-
-/// Every window of `w` steps of `episodes`, labelled with the class of the step `shift` steps
-/// before its end (`ClassifierSchedule::label_shift`).
-fn samples(data: &Dataset, episodes: &[usize], w: usize, shift: usize) -> Vec<Sample> {
-    episodes
-        .iter()
-        .flat_map(|&e| {
-            let ep = &data.episodes[e];
-            (w.saturating_sub(1).max(shift)..ep.len()).map(move |end| Sample {
-                episode: e,
-                end,
-                class: ep.classes[end - shift] as usize,
-            })
-        })
-        .collect()
-}
-
-fn batch(
-    data: &Dataset,
-    latents: &[Vec<f32>],
-    picked: &[Sample],
-    w: usize,
-    e: usize,
-    device: &Device,
-) -> (Tensor<3>, Tensor<2>) {
-    let a = data.action_dim;
-    let mut x = Vec::with_capacity(picked.len() * w * (e + a));
-    let mut y = vec![0.0f32; picked.len() * 3];
-    for (i, s) in picked.iter().enumerate() {
-        for j in s.end + 1 - w..=s.end {
-            x.extend_from_slice(&latents[s.episode][j * e..(j + 1) * e]);
-            x.extend_from_slice(&data.episodes[s.episode].actions[j * a..(j + 1) * a]);
-        }
-        y[i * 3 + s.class] = 1.0;
-    }
-    let n = picked.len();
-    (
-        Tensor::from_data(TensorData::new(x, [n, w, e + a]), device),
-        Tensor::from_data(TensorData::new(y, [n, 3]), device),
-    )
-}
-
-/// The `[n, w, e + a]` windows and one-hot labels of imagined windows `picked`.
-fn imagined_batch(
-    windows: &ImaginedWindows,
-    picked: &[usize],
-    w: usize,
-    e: usize,
-    a: usize,
-    device: &Device,
-) -> (Tensor<3>, Tensor<2>) {
-    let mut x = Vec::with_capacity(picked.len() * windows.width);
-    let mut y = vec![0.0f32; picked.len() * 3];
-    for (i, &p) in picked.iter().enumerate() {
-        x.extend_from_slice(windows.window(p));
-        y[i * 3 + usize::from(windows.classes[p])] = 1.0;
-    }
-    let n = picked.len();
-    (
-        Tensor::from_data(TensorData::new(x, [n, w, e + a]), device),
-        Tensor::from_data(TensorData::new(y, [n, 3]), device),
-    )
-}
-
-/// Gaussian noise on the latent part of `[n, w, e + a]` windows (the actions stay as recorded).
-fn latent_noise(
-    rng: &mut impl Rng,
-    n: usize,
-    w: usize,
-    e: usize,
-    a: usize,
-    std: f64,
-    device: &Device,
-) -> Tensor<3> {
-    let draws = normals(rng, n * w * e);
-    let mut x = vec![0.0f32; n * w * (e + a)];
-    for (row, d) in x.chunks_exact_mut(e + a).zip(draws.chunks_exact(e)) {
-        for (v, z) in row[..e].iter_mut().zip(d) {
-            *v = std as f32 * z;
-        }
-    }
-    Tensor::from_data(TensorData::new(x, [n, w, e + a]), device)
-}
-
-/// Argmax per row of `[N, 3]` logits.
-fn argmax3(logits: &[f32]) -> Vec<usize> {
-    logits.chunks_exact(3).map(|r| (0..3).fold(0, |best, c| if r[c] > r[best] { c } else { best })).collect()
-}
-
-/// The validation windows: real ones, or imagined ones when the classifier trains on those.
-enum ValWindows<'a> {
-    Real { data: &'a Dataset, latents: &'a [Vec<f32>], samples: Vec<Sample> },
-    Imagined { windows: ImaginedWindows, picked: Vec<usize> },
-}
-
-impl ValWindows<'_> {
-    fn len(&self) -> usize {
-        match self {
-            Self::Real { samples, .. } => samples.len(),
-            Self::Imagined { picked, .. } => picked.len(),
-        }
-    }
-
-    /// Windows, one-hot labels and classes of the validation windows `range`.
-    fn batch(
-        &self,
-        range: Range<usize>,
-        w: usize,
-        e: usize,
-        device: &Device,
-    ) -> (Tensor<3>, Tensor<2>, Vec<usize>) {
-        match self {
-            Self::Real { data, latents, samples } => {
-                let chunk = &samples[range];
-                let (x, y) = batch(data, latents, chunk, w, e, device);
-                (x, y, chunk.iter().map(|s| s.class).collect())
-            }
-            Self::Imagined { windows, picked } => {
-                let chunk = &picked[range];
-                let a = windows.width / w - e;
-                let (x, y) = imagined_batch(windows, chunk, w, e, a, device);
-                (x, y, chunk.iter().map(|&p| usize::from(windows.classes[p])).collect())
-            }
-        }
-    }
-}
-
-fn validate(
-    net: &ClassifierNet,
-    val: &ValWindows<'_>,
-    w: usize,
-    e: usize,
-    bs: usize,
-) -> Option<ClassifierVal> {
-    if val.len() == 0 {
-        return None;
-    }
-    let net = net.valid();
-    let device = Device::flex();
-    let mut ce_sum = [0.0f64; 3];
-    let mut hits = [0usize; 3];
-    let mut counts = [0usize; 3];
-    let (mut both1, mut either1) = (0usize, 0usize);
-    for start in (0..val.len()).step_by(bs) {
-        let (x, y, classes) = val.batch(start..(start + bs).min(val.len()), w, e, &device);
-        let logits = net.forward(x);
-        let per: Vec<f32> =
-            (log_softmax(logits.clone(), 1) * y).sum_dim(1).neg().to_data().try_to_vec::<f32>().expect("f32");
-        let pred = argmax3(&logits.to_data().try_to_vec::<f32>().expect("f32"));
-        for ((class, ce), p) in classes.into_iter().zip(per).zip(pred) {
-            ce_sum[class] += f64::from(ce);
-            counts[class] += 1;
-            hits[class] += usize::from(p == class);
-            both1 += usize::from(p == 1 && class == 1);
-            either1 += usize::from(p == 1 || class == 1);
-        }
-    }
-    let present: Vec<usize> = (0..3).filter(|&c| counts[c] > 0).collect();
-    let recall = [0, 1, 2].map(|c| if counts[c] > 0 { hits[c] as f64 / counts[c] as f64 } else { 0.0 });
-    Some(ClassifierVal {
-        cross_entropy: ce_sum.iter().sum::<f64>() / val.len() as f64,
-        balanced_cross_entropy: present.iter().map(|&c| ce_sum[c] / counts[c] as f64).sum::<f64>()
-            / present.len() as f64,
-        recall,
-        balanced_accuracy: present.iter().map(|&c| recall[c]).sum::<f64>() / present.len() as f64,
-        counts,
-        pre_intervention_iou: if either1 > 0 { both1 as f64 / either1 as f64 } else { 0.0 },
-    })
 }
 
 /// Trains the classifier of `model` (its encoder frozen: latents are computed once) for the
@@ -343,15 +167,7 @@ pub fn train_classifier(
 
     let device = Device::flex().autodiff();
     let mut net = ClassifierNet::from_float(&device, &model.classifier);
-    let mut optim = AdamConfig::new()
-        .with_grad_clipping(s.grad_clip_norm.map(GradientClippingConfig::Norm))
-        .with_weight_decay((s.weight_decay > 0.0).then(|| WeightDecayConfig::new(s.weight_decay as f32)))
-        .init();
-    if let Some(state) = hooks.optimizer_state.take() {
-        optim = optim
-            .from_bytes(Bytes::from_bytes_vec(state))
-            .map_err(|e| anyhow::anyhow!("loading the optimizer state: {e:?}"))?;
-    }
+    let mut optim = with_state(adam(s.grad_clip_norm, s.weight_decay), hooks.optimizer_state.take())?;
     let per_epoch = s.samples_per_epoch.unwrap_or(train.len()).div_ceil(s.batch_size).max(1);
 
     let mut epochs = Vec::new();
@@ -363,16 +179,10 @@ pub fn train_classifier(
         }),
         s.patience,
     );
-    let mut stopped_early = false;
     for epoch in hooks.first_epoch..s.epochs {
-        if selection.stop_before(epoch) {
-            stopped_early = true;
+        if !selection.runs(epoch, &mut hooks.epoch_budget) {
             break;
         }
-        if hooks.epoch_budget == Some(0) {
-            break;
-        }
-        hooks.epoch_budget = hooks.epoch_budget.map(|b| b - 1);
         let started = Instant::now();
         let mut rng = stage_rng(cfg.seed, 3, epoch);
         let bar = Progress::bar(hooks.progress, per_epoch, format!("classifier {}/{}", epoch + 1, s.epochs));
@@ -478,47 +288,18 @@ pub fn train_classifier(
             save(super::EpochState::Classifier {
                 row,
                 classifier: &current,
-                optimizer: optim.into_bytes().map_err(|e| anyhow::anyhow!("{e:?}"))?.to_vec(),
+                optimizer: optimizer_bytes(&optim)?,
                 best,
             })?;
         }
     }
     let best_epoch = selection.best.as_ref().map(|b| b.epoch);
     let classifier = selection.best.map_or_else(|| net.to_float(w), |b| b.weights);
-    Ok(ClassifierOutput { classifier, train_counts, epochs, best_epoch, stopped_early })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::data::{Episode, StepClass};
-
-    #[test]
-    fn a_shifted_label_is_the_class_of_the_step_that_many_before_the_window_end() {
-        let classes = [0, 0, 0, 1, 1, 2, 2, 0].map(|c| match c {
-            0 => StepClass::Normal,
-            1 => StepClass::PreIntervention,
-            _ => StepClass::Intervention,
-        });
-        let n = classes.len();
-        let ep = Episode {
-            name: "demo_0".into(),
-            obs: vec![0.0; n],
-            actions: vec![0.0; n],
-            action_modes: vec![0; n],
-            classes: classes.to_vec(),
-            rewards: vec![0.0; n],
-            success: false,
-        };
-        let data =
-            Dataset { obs_keys: Vec::new(), action_dim: 1, episodes: vec![ep], env_args: String::new() };
-        let got = |w, shift| -> Vec<(usize, usize)> {
-            samples(&data, &[0], w, shift).iter().map(|s| (s.end, s.class)).collect()
-        };
-        assert_eq!(got(3, 0), [(2, 0), (3, 1), (4, 1), (5, 2), (6, 2), (7, 0)]);
-        // Shift 2: the window ending at 5 (human in control there) labels step 3 (pre-intervention).
-        assert_eq!(got(3, 2), [(2, 0), (3, 0), (4, 0), (5, 1), (6, 1), (7, 2)]);
-        // A shift longer than the window starts the windows later.
-        assert_eq!(got(2, 4), [(4, 0), (5, 0), (6, 0), (7, 1)]);
-    }
+    Ok(ClassifierOutput {
+        classifier,
+        train_counts,
+        epochs,
+        best_epoch,
+        stopped_early: selection.stopped_early,
+    })
 }
