@@ -169,7 +169,7 @@ fn scale(l: WorldLosses, f: f64) -> WorldLosses {
 /// for the epochs `first_epoch .. cfg.world_model.epochs`.
 ///
 /// Cost: one epoch is `min(windows / batch_size, max_batches_per_epoch)` optimiser steps plus a
-/// validation pass over at most `max_val_windows` windows; see `train/mod.rs` for measured times.
+/// validation pass over at most `max_val_windows` windows; see `TrainConfig::controller` for measured times.
 pub fn train_world_model(
     data: &Dataset,
     split: &Split,
