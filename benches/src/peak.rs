@@ -123,66 +123,62 @@ pub fn measure_all(run_ms: u64, repeats: u32) -> Vec<Peak> {
     PeakPath::ALL.iter().filter_map(|&p| measure(p, run_ms, repeats)).collect()
 }
 
+/// One probe: the `$setup` template lines, then a loop of `$body` run `$iterations` times (counted
+/// down in `rcx`). Every register the templates write is caller-saved, so the C ABI's clobbers
+/// cover them all.
+macro_rules! probe_loop {
+    ($iterations:expr, [$($setup:literal),*], $body:expr) => {
+        asm!(
+            $($setup,)*
+            "2:",
+            $body,
+            "dec rcx",
+            "jnz 2b",
+            inout("rcx") $iterations => _,
+            clobber_abi("C"),
+            options(nostack, nomem),
+        )
+    };
+}
+
+/// The loop body of [`CHAINS`] accumulator chains: one template line per chain `0..=11`, the
+/// concatenation of the parts with `N` standing for the chain's register number.
+macro_rules! per_chain {
+    ($($part:tt),+) => {
+        concat!(
+            per_chain!(@chain 0; $($part),+), per_chain!(@chain 1; $($part),+),
+            per_chain!(@chain 2; $($part),+), per_chain!(@chain 3; $($part),+),
+            per_chain!(@chain 4; $($part),+), per_chain!(@chain 5; $($part),+),
+            per_chain!(@chain 6; $($part),+), per_chain!(@chain 7; $($part),+),
+            per_chain!(@chain 8; $($part),+), per_chain!(@chain 9; $($part),+),
+            per_chain!(@chain 10; $($part),+), per_chain!(@chain 11; $($part),+),
+        )
+    };
+    (@chain $n:literal; $($part:tt),+) => { concat!($(per_chain!(@part $n; $part)),+, "\n") };
+    (@part $n:literal; N) => { $n };
+    (@part $n:literal; $s:literal) => { $s };
+}
+
 #[target_feature(enable = "avx512f,avx512vnni")]
 unsafe fn avx512_vnni(iterations: u64) {
-    // SAFETY: register-only arithmetic; every register written is declared clobbered.
+    // SAFETY: register-only arithmetic on clobbered registers.
     unsafe {
-        asm!(
-            "vpternlogd zmm12, zmm12, zmm12, 0xff",
-            "vpabsb zmm13, zmm12",
-            "2:",
-            "vpdpbusd zmm0, zmm12, zmm13",
-            "vpdpbusd zmm1, zmm12, zmm13",
-            "vpdpbusd zmm2, zmm12, zmm13",
-            "vpdpbusd zmm3, zmm12, zmm13",
-            "vpdpbusd zmm4, zmm12, zmm13",
-            "vpdpbusd zmm5, zmm12, zmm13",
-            "vpdpbusd zmm6, zmm12, zmm13",
-            "vpdpbusd zmm7, zmm12, zmm13",
-            "vpdpbusd zmm8, zmm12, zmm13",
-            "vpdpbusd zmm9, zmm12, zmm13",
-            "vpdpbusd zmm10, zmm12, zmm13",
-            "vpdpbusd zmm11, zmm12, zmm13",
-            "dec {n}",
-            "jnz 2b",
-            n = inout(reg) iterations => _,
-            out("zmm0") _, out("zmm1") _, out("zmm2") _, out("zmm3") _,
-            out("zmm4") _, out("zmm5") _, out("zmm6") _, out("zmm7") _,
-            out("zmm8") _, out("zmm9") _, out("zmm10") _, out("zmm11") _,
-            out("zmm12") _, out("zmm13") _,
-            options(nostack, nomem),
+        probe_loop!(
+            iterations,
+            ["vpternlogd zmm12, zmm12, zmm12, 0xff", "vpabsb zmm13, zmm12"],
+            per_chain!("vpdpbusd zmm", N, ", zmm12, zmm13")
         );
     }
 }
 
 #[target_feature(enable = "avx2,avxvnni")]
 unsafe fn avx_vnni(iterations: u64) {
-    // SAFETY: register-only arithmetic; every register written is declared clobbered.
+    // SAFETY: register-only arithmetic on clobbered registers.
     unsafe {
-        asm!(
-            "vpcmpeqb ymm12, ymm12, ymm12",
-            "vpabsb ymm13, ymm12",
-            "2:",
-            "{{vex}} vpdpbusd ymm0, ymm12, ymm13",
-            "{{vex}} vpdpbusd ymm1, ymm12, ymm13",
-            "{{vex}} vpdpbusd ymm2, ymm12, ymm13",
-            "{{vex}} vpdpbusd ymm3, ymm12, ymm13",
-            "{{vex}} vpdpbusd ymm4, ymm12, ymm13",
-            "{{vex}} vpdpbusd ymm5, ymm12, ymm13",
-            "{{vex}} vpdpbusd ymm6, ymm12, ymm13",
-            "{{vex}} vpdpbusd ymm7, ymm12, ymm13",
-            "{{vex}} vpdpbusd ymm8, ymm12, ymm13",
-            "{{vex}} vpdpbusd ymm9, ymm12, ymm13",
-            "{{vex}} vpdpbusd ymm10, ymm12, ymm13",
-            "{{vex}} vpdpbusd ymm11, ymm12, ymm13",
-            "dec {n}",
-            "jnz 2b",
-            n = inout(reg) iterations => _,
-            out("ymm0") _, out("ymm1") _, out("ymm2") _, out("ymm3") _,
-            out("ymm4") _, out("ymm5") _, out("ymm6") _, out("ymm7") _,
-            out("ymm8") _, out("ymm9") _, out("ymm10") _, out("ymm11") _,
-            out("ymm12") _, out("ymm13") _,
-            options(nostack, nomem),
+        probe_loop!(
+            iterations,
+            ["vpcmpeqb ymm12, ymm12, ymm12", "vpabsb ymm13, ymm12"],
+            per_chain!("{{vex}} vpdpbusd ymm", N, ", ymm12, ymm13")
         );
     }
 }
@@ -192,33 +188,18 @@ unsafe fn avx2(iterations: u64) {
     // Twelve accumulators (ymm0-11) need all but four of the sixteen AVX2 registers: ymm12/13 are
     // the operands, ymm14 the i16 ones, ymm15 the one temporary that register renaming turns into
     // independent chains.
-    // SAFETY: register-only arithmetic; every register written is declared clobbered.
+    // SAFETY: register-only arithmetic on clobbered registers.
     unsafe {
-        asm!(
-            "vpcmpeqb ymm12, ymm12, ymm12",
-            "vpabsb ymm13, ymm12",
-            "vpabsw ymm14, ymm12",
-            "2:",
-            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm0, ymm0, ymm15",
-            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm1, ymm1, ymm15",
-            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm2, ymm2, ymm15",
-            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm3, ymm3, ymm15",
-            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm4, ymm4, ymm15",
-            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm5, ymm5, ymm15",
-            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm6, ymm6, ymm15",
-            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm7, ymm7, ymm15",
-            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm8, ymm8, ymm15",
-            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm9, ymm9, ymm15",
-            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm10, ymm10, ymm15",
-            "vpmaddubsw ymm15, ymm13, ymm12", "vpmaddwd ymm15, ymm15, ymm14", "vpaddd ymm11, ymm11, ymm15",
-            "dec {n}",
-            "jnz 2b",
-            n = inout(reg) iterations => _,
-            out("ymm0") _, out("ymm1") _, out("ymm2") _, out("ymm3") _,
-            out("ymm4") _, out("ymm5") _, out("ymm6") _, out("ymm7") _,
-            out("ymm8") _, out("ymm9") _, out("ymm10") _, out("ymm11") _,
-            out("ymm12") _, out("ymm13") _, out("ymm14") _, out("ymm15") _,
-            options(nostack, nomem),
+        probe_loop!(
+            iterations,
+            ["vpcmpeqb ymm12, ymm12, ymm12", "vpabsb ymm13, ymm12", "vpabsw ymm14, ymm12"],
+            per_chain!(
+                "vpmaddubsw ymm15, ymm13, ymm12\nvpmaddwd ymm15, ymm15, ymm14\nvpaddd ymm",
+                N,
+                ", ymm",
+                N,
+                ", ymm15"
+            )
         );
     }
 }

@@ -3,46 +3,20 @@
 //! time, so this one binary compares every path this CPU runs ([`paths`]); the ones it lacks are
 //! skipped (and say so).
 
+mod common;
+
 use foresight_core::kernels::*;
-use foresight_export::prepare::{bank_vector, fold_weight_sums, pack_weights};
+use foresight_export::prepare::bank_vector;
+use foresight_export::quantize::QDense;
 use proptest::prelude::*;
 use proptest::strategy::ValueTree;
-
-#[derive(Debug)]
-struct Layer {
-    in_dim: usize,
-    out_dim: usize,
-    packed: Vec<i8>,
-    bias: Vec<i32>,
-    sums: Vec<i32>,
-    mult: Vec<i32>,
-    shift: Vec<i8>,
-    lo: i32,
-    hi: i32,
-}
-
-impl Layer {
-    fn params(&self) -> DenseParams<'_> {
-        DenseParams {
-            in_dim: self.in_dim,
-            out_dim: self.out_dim,
-            weights: &self.packed,
-            bias: &self.bias,
-            weight_sums: &self.sums,
-            multiplier: &self.mult,
-            shift: &self.shift,
-            lo: self.lo,
-            hi: self.hi,
-        }
-    }
-}
 
 /// Values biased towards the edges: -128, -127, 127, 0 appear often.
 fn edgy_i8() -> impl Strategy<Value = i8> {
     prop_oneof![4 => any::<i8>(), 1 => Just(-128i8), 1 => Just(127i8), 1 => Just(-127i8), 1 => Just(0i8)]
 }
 
-fn layer() -> impl Strategy<Value = (Layer, usize, Vec<i8>)> {
+fn layer() -> impl Strategy<Value = (QDense, usize, Vec<i8>)> {
     layer_in(1..70, 1..90, 1..20)
 }
 
@@ -50,7 +24,7 @@ fn layer_in(
     outs: std::ops::Range<usize>,
     ins: std::ops::Range<usize>,
     batches: std::ops::Range<usize>,
-) -> impl Strategy<Value = (Layer, usize, Vec<i8>)> {
+) -> impl Strategy<Value = (QDense, usize, Vec<i8>)> {
     (outs, ins, batches, any::<bool>()).prop_flat_map(|(out_dim, in_dim, batch, relu)| {
         (
             proptest::collection::vec(edgy_i8(), out_dim * in_dim),
@@ -63,17 +37,12 @@ fn layer_in(
             proptest::collection::vec(edgy_i8(), batch * in_dim),
         )
             .prop_map(move |(w, bias, mult, shift, x)| {
-                let mut packed = vec![0; weights_len(out_dim, in_dim)];
-                pack_weights(&w, out_dim, in_dim, &mut packed);
-                let mut sums = vec![0; out_dim];
-                fold_weight_sums(&packed, out_dim, in_dim, &mut sums);
-                let lo = if relu { 0 } else { -128 };
-                (Layer { in_dim, out_dim, packed, bias, sums, mult, shift, lo, hi: 127 }, batch, x)
+                (QDense::from_int8(&w, in_dim, out_dim, bias, mult, shift, relu), batch, x)
             })
     })
 }
 
-fn check_dense(l: &Layer, batch: usize, x: &[i8]) -> Result<(), TestCaseError> {
+fn check_dense(l: &QDense, batch: usize, x: &[i8]) -> Result<(), TestCaseError> {
     let p = l.params();
     let mut want = vec![0i8; batch * l.out_dim];
     dense_s8_scalar(&p, x, batch, &mut want);
@@ -124,7 +93,7 @@ fn amx() -> Option<AmxGrant> {
 
 /// Layers and batches that fill AMX tiles: several 64-input chunks, tails in rows (batch not a
 /// multiple of 16 or 32), channels (panels odd and partial) and inputs (not a multiple of 4 or 64).
-fn amx_layer() -> impl Strategy<Value = (Layer, usize, Vec<i8>)> {
+fn amx_layer() -> impl Strategy<Value = (QDense, usize, Vec<i8>)> {
     layer_in(1..80, 1..300, 16..90)
 }
 
@@ -156,21 +125,15 @@ fn dense_paths_large_batch() {
     });
     for _ in 0..3 {
         let (o, i, w, x) = strat.new_tree(&mut runner).unwrap().current();
-        let mut packed = vec![0; weights_len(o, i)];
-        pack_weights(&w, o, i, &mut packed);
-        let mut sums = vec![0; o];
-        fold_weight_sums(&packed, o, i, &mut sums);
-        let l = Layer {
-            in_dim: i,
-            out_dim: o,
-            packed,
-            bias: (0..o as i32).map(|v| v * 977 - 3000).collect(),
-            sums,
-            mult: (0..o as i32).map(|v| (1 << 30) + v * 12345).collect(),
-            shift: (0..o).map(|v| (v % 8) as i8 - 2).collect(),
-            lo: -128,
-            hi: 127,
-        };
+        let l = QDense::from_int8(
+            &w,
+            i,
+            o,
+            (0..o as i32).map(|v| v * 977 - 3000).collect(),
+            (0..o as i32).map(|v| (1 << 30) + v * 12345).collect(),
+            (0..o).map(|v| (v % 8) as i8 - 2).collect(),
+            false,
+        );
         check_dense(&l, 203, &x).unwrap();
     }
 }
@@ -194,10 +157,7 @@ proptest! {
     fn knn_paths_are_bit_identical((count, dim, k, v, queries) in knn_case()) {
         let mut rows = vec![0i8; count * dim];
         let inv: Vec<u32> = v.chunks(dim).zip(rows.chunks_mut(dim)).map(|(v, r)| bank_vector(v, r)).collect();
-        let mut packed = vec![0; weights_len(count, dim)];
-        pack_weights(&rows, count, dim, &mut packed);
-        let mut sums = vec![0; count];
-        fold_weight_sums(&packed, count, dim, &mut sums);
+        let (packed, sums) = common::packed(&rows, count, dim);
         let bank = KnnBank { count, dim, vectors: &packed, sums: &sums, inv_norm: &inv };
         prop_assert!(bank.is_consistent());
         let batch = queries.len() / dim;

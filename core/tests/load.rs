@@ -5,6 +5,7 @@ mod common;
 
 use common::{TestDims, aligned, bundle, random_model, refold, test_config, tiny};
 use foresight_core::bundle::{Bundle, Limits, LoadError, Part, Problem, Tensor};
+use foresight_core::config::MonitorConfig;
 use foresight_core::format::{FORMAT_VERSION, MAGIC, MAX_HEADER_LEN, crc32, encode_header, payload_offset};
 use foresight_core::monitor::Monitor;
 use foresight_export::quantize::QuantModel;
@@ -277,24 +278,21 @@ fn config_and_bank_errors() {
     // An inverse norm of 2^31 or more (the stored form never has one; SIMD multiplies them signed).
     let e = load_err(|m| m.bank_inv_norm[3] = 1 << 31);
     assert_eq!(e, inv(Part::Bank, 0, Problem::TooLarge { value: 1 << 31, max: i32::MAX as u32 }));
-    // Gate: K > P, P beyond capacity.
-    let e = load_err(|m| m.header.config.gate_count = 4);
-    assert_eq!(e, inv(Part::Gate, 0, Problem::TooLarge { value: 4, max: 3 }));
-    let e = load_err(|m| m.header.config.gate_window = 65);
-    assert_eq!(e, inv(Part::Gate, 0, Problem::TooLarge { value: 65, max: 64 }));
-    let e = load_err(|m| m.header.config.gate_count = 0);
-    assert_eq!(e, inv(Part::Gate, 0, Problem::TooSmall { value: 0, min: 1 }));
-    // Look-ahead beyond the horizon or the window, zero futures, zero horizon.
-    let e = load_err(|m| m.header.config.classifier_lookahead = 5);
-    assert_eq!(e, inv(Part::Lookahead, 0, Problem::TooLarge { value: 5, max: 4 }));
-    let e = load_err(|m| m.header.config.futures = 0);
-    assert_eq!(e, inv(Part::Futures, 0, Problem::TooSmall { value: 0, min: 1 }));
-    let e = load_err(|m| m.header.config.horizon = 0);
-    assert_eq!(e, inv(Part::Horizon, 0, Problem::TooSmall { value: 0, min: 1 }));
-    let e = load_err(|m| m.header.config.ood_smoothing = 17);
-    assert_eq!(e, inv(Part::Smoothing, 0, Problem::TooLarge { value: 17, max: 16 }));
-    let e = load_err(|m| m.header.config.failure_threshold = f32::NAN);
-    assert_eq!(e, inv(Part::Thresholds, 0, Problem::NotFinite { index: 0 }));
+    // Gate: K > P, P beyond capacity; look-ahead beyond the horizon or the window, zero futures,
+    // zero horizon; a smoothing window beyond capacity; a NaN threshold.
+    let config_errors: [(fn(&mut MonitorConfig), Part, Problem); 8] = [
+        (|c| c.gate_count = 4, Part::Gate, Problem::TooLarge { value: 4, max: 3 }),
+        (|c| c.gate_window = 65, Part::Gate, Problem::TooLarge { value: 65, max: 64 }),
+        (|c| c.gate_count = 0, Part::Gate, Problem::TooSmall { value: 0, min: 1 }),
+        (|c| c.classifier_lookahead = 5, Part::Lookahead, Problem::TooLarge { value: 5, max: 4 }),
+        (|c| c.futures = 0, Part::Futures, Problem::TooSmall { value: 0, min: 1 }),
+        (|c| c.horizon = 0, Part::Horizon, Problem::TooSmall { value: 0, min: 1 }),
+        (|c| c.ood_smoothing = 17, Part::Smoothing, Problem::TooLarge { value: 17, max: 16 }),
+        (|c| c.failure_threshold = f32::NAN, Part::Thresholds, Problem::NotFinite { index: 0 }),
+    ];
+    for (i, (edit, part, problem)) in config_errors.into_iter().enumerate() {
+        assert_eq!(load_err(|m| edit(&mut m.header.config)), inv(part, 0, problem), "config edit {i}");
+    }
     // Header dims that disagree with the payload.
     let e = load_err(|m| m.header.dims.latent = 9);
     assert!(matches!(e, LoadError::Invalid { part: Part::Encoder, .. }), "{e:?}");
@@ -373,17 +371,8 @@ fn bundle_len_is_exact_whatever_the_header_said_about_the_payload() {
     // length and CRC encode longer: the padding after the header moves with them.
     let header = Header {
         format_version: FORMAT_VERSION,
-        dims: Dims {
-            obs: 26,
-            action: 7,
-            latent: 64,
-            history: 10,
-            z: 16,
-            prior_modes: 10,
-            policy_modes: 5,
-            classifier_window: 10,
-        },
-        config: foresight_core::config::MonitorConfig::default(),
+        dims: Dims { obs: 26, ..TestDims::CONTROLLER.header_dims() },
+        config: MonitorConfig::default(),
         bank_size: 4096,
         payload_len: 0,
         payload_crc: 0,

@@ -317,29 +317,9 @@ fn abandoned_tick_keeps_its_sample_but_scores_nothing() {
 #[test]
 #[ignore]
 fn controller_scale_tick() {
-    let dims = TestDims {
-        obs: 32,
-        action: 7,
-        latent: 64,
-        history: 10,
-        z: 16,
-        prior_modes: 10,
-        policy_modes: 5,
-        window: 10,
-        enc_hidden: 256,
-        prior_hidden: 256,
-        dec_hidden: 256,
-        blocks: 2,
-        policy_hidden: 256,
-        policy_layers: 1,
-        cls_hidden: 128,
-        cls_layers: 1,
-        cls_head_hidden: 128,
-        bank: 4096,
-    };
     let mut cfg = foresight_core::config::MonitorConfig::PAPER;
     cfg.seed = 1;
-    let m = random_model(&dims, cfg, 1);
+    let m = random_model(&TestDims::CONTROLLER, cfg, 1);
     let bytes = bundle(&m);
     let b = Bundle::load(&bytes).unwrap();
     let mut mem = vec![0u8; Monitor::scratch_bytes(&b)];

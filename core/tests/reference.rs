@@ -16,18 +16,9 @@ use foresight_core::kernels::{
 use foresight_core::monitor::{Monitor, Reason};
 use foresight_export::quantize::{QDense, QLstm, QuantModel};
 
+/// The kernel view of `d` with the clamp this use of it asks for (`relu`: `[0, 127]`).
 fn params(d: &QDense, relu: bool) -> DenseParams<'_> {
-    DenseParams {
-        in_dim: d.in_dim as usize,
-        out_dim: d.out_dim as usize,
-        weights: &d.weights,
-        bias: &d.bias,
-        weight_sums: &d.weight_sums,
-        multiplier: &d.multiplier,
-        shift: &d.shift,
-        lo: if relu { 0 } else { -128 },
-        hi: 127,
-    }
+    DenseParams { lo: if relu { 0 } else { -128 }, ..d.params() }
 }
 
 fn lin(d: &QDense, relu: bool, x: &[i8]) -> Vec<i8> {

@@ -157,6 +157,36 @@ fn sampled(entry: &TraceEntry, max: usize) -> impl Iterator<Item = (&[f32], &[f3
     })
 }
 
+/// Running absolute errors of one layer's dequantized outputs against the float ones.
+#[derive(Default)]
+struct Errors {
+    max: f32,
+    sum: f64,
+    n: usize,
+    float_abs_max: f32,
+}
+
+impl Errors {
+    fn add(&mut self, got: f32, float: f32) {
+        let e = (got - float).abs();
+        self.max = self.max.max(e);
+        self.sum += f64::from(e);
+        self.n += 1;
+        self.float_abs_max = self.float_abs_max.max(float.abs());
+    }
+
+    fn layer_error(&self, name: String, applications: usize, out_scale: f32) -> LayerError {
+        LayerError {
+            name,
+            applications,
+            max_abs_error: self.max,
+            mean_abs_error: if self.n > 0 { (self.sum / self.n as f64) as f32 } else { 0.0 },
+            float_abs_max: self.float_abs_max,
+            out_scale,
+        }
+    }
+}
+
 /// Per-layer isolated errors from a float trace.
 pub fn layer_errors(
     model: &FloatModel,
@@ -168,7 +198,7 @@ pub fn layer_errors(
     let (pm, a) = (model.policy.modes, model.action_dim);
     for (name, layer) in q.dense_layers() {
         let Some(entry) = trace.layers.get(&name) else { continue };
-        let (mut max, mut sum, mut n, mut fmax) = (0.0f32, 0.0f64, 0usize, 0.0f32);
+        let mut errors = Errors::default();
         for (x, y) in sampled(entry, max_applications) {
             let yq = layer.run_float(x);
             // The policy head keeps rows [means | logits] of the trained [means | scales | logits].
@@ -177,29 +207,18 @@ pub fn layer_errors(
             } else {
                 y.to_vec()
             };
+            // ReLU layers' float outputs are already clamped at 0 like the kernel's.
             for (u, v) in yq.iter().zip(&yf) {
-                // ReLU layers' float outputs are already clamped at 0 like the kernel's.
-                let e = (u - v).abs();
-                max = max.max(e);
-                sum += f64::from(e);
-                n += 1;
-                fmax = fmax.max(v.abs());
+                errors.add(*u, *v);
             }
         }
         let out_scale = layer.out_scales.iter().copied().fold(0.0f32, f32::max);
-        out.push(LayerError {
-            name,
-            applications: entry.applications().min(max_applications),
-            max_abs_error: max,
-            mean_abs_error: if n > 0 { (sum / n as f64) as f32 } else { 0.0 },
-            float_abs_max: fmax,
-            out_scale,
-        });
+        out.push(errors.layer_error(name, entry.applications().min(max_applications), out_scale));
     }
     for (i, b) in q.decoder_blocks.iter().enumerate() {
         let name = format!("dynamics.decoder_blocks.{i}.norm");
         let Some(entry) = trace.layers.get(&name) else { continue };
-        let (mut max, mut sum, mut n, mut fmax) = (0.0f32, 0.0f64, 0usize, 0.0f32);
+        let mut errors = Errors::default();
         let p = b.norm.params();
         for (x, y) in sampled(entry, max_applications) {
             let xi: Vec<i16> =
@@ -207,21 +226,10 @@ pub fn layer_errors(
             let mut yq = vec![0i8; b.norm.dim];
             kernels::layer_norm_s16(&p, &xi, 1, &mut yq);
             for (u, v) in yq.iter().zip(y) {
-                let e = (f32::from(*u) * b.norm.out_scale - v).abs();
-                max = max.max(e);
-                sum += f64::from(e);
-                n += 1;
-                fmax = fmax.max(v.abs());
+                errors.add(f32::from(*u) * b.norm.out_scale, *v);
             }
         }
-        out.push(LayerError {
-            name,
-            applications: entry.applications().min(max_applications),
-            max_abs_error: max,
-            mean_abs_error: if n > 0 { (sum / n as f64) as f32 } else { 0.0 },
-            float_abs_max: fmax,
-            out_scale: b.norm.out_scale,
-        });
+        out.push(errors.layer_error(name, entry.applications().min(max_applications), b.norm.out_scale));
     }
     out
 }

@@ -106,6 +106,22 @@ unsafe fn tail_word(row: *const i8, start: usize, n: usize) -> i32 {
     v as i32
 }
 
+/// The weights of input group `g` in each of `P` panels, made unsigned (`w ^ 0x80`): one load
+/// and one xor per panel. A macro, not a function: the hot loop's code must not hang on an
+/// inlining decision.
+macro_rules! unsigned_weights {
+    ($w:expr, $s:expr, $g:expr, $flip:expr, $P:ident) => {{
+        let mut wv = [$flip; $P];
+        for p in 0..$P {
+            wv[p] = _mm512_xor_si512(
+                _mm512_loadu_si512($w.add(p * $s.panel_len + $g * GROUP_BYTES).cast()),
+                $flip,
+            );
+        }
+        wv
+    }};
+}
+
 /// `R` rows x `P` panels: accumulate, then store accumulators (`ACC`) or requantized bytes.
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
 #[inline]
@@ -125,13 +141,7 @@ unsafe fn tile<const R: usize, const P: usize, const ACC: bool>(
     // full input groups (the tail is read byte by byte) and stores are masked to real channels.
     unsafe {
         for g in 0..s.full {
-            let mut wv = [flip; P];
-            for p in 0..P {
-                wv[p] = _mm512_xor_si512(
-                    _mm512_loadu_si512(w.add(p * s.panel_len + g * GROUP_BYTES).cast()),
-                    flip,
-                );
-            }
+            let wv = unsigned_weights!(w, s, g, flip, P);
             for r in 0..R {
                 let xb = _mm512_set1_epi32(x.add(r * s.k + g * K_GROUP).cast::<i32>().read_unaligned());
                 for p in 0..P {
@@ -141,13 +151,7 @@ unsafe fn tile<const R: usize, const P: usize, const ACC: bool>(
         }
         if s.tail > 0 {
             let g = s.full;
-            let mut wv = [flip; P];
-            for p in 0..P {
-                wv[p] = _mm512_xor_si512(
-                    _mm512_loadu_si512(w.add(p * s.panel_len + g * GROUP_BYTES).cast()),
-                    flip,
-                );
-            }
+            let wv = unsigned_weights!(w, s, g, flip, P);
             for r in 0..R {
                 let xb = _mm512_set1_epi32(tail_word(x.add(r * s.k), g * K_GROUP, s.tail));
                 for p in 0..P {

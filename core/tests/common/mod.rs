@@ -8,6 +8,7 @@
 use foresight_core::config::MonitorConfig;
 use foresight_core::format::{Dims, FORMAT_VERSION, Header, InputQuant};
 use foresight_core::kernels::{STD_EPS_SCALE, TANH_INPUT_SCALE, weights_len};
+use foresight_export::ModelDims;
 use foresight_export::prepare::{
     bank_vector, fold_weight_sums, layer_norm_fold, mode_weight_table, pack_weights, quantize_multiplier,
 };
@@ -32,6 +33,19 @@ impl Rng {
     /// Uniform in `[lo, hi)`.
     pub fn float(&mut self, lo: f32, hi: f32) -> f32 {
         lo + (hi - lo) * ((self.next_u64() >> 40) as f32 / (1u64 << 24) as f32)
+    }
+    /// Any int8 value.
+    pub fn i8(&mut self) -> i8 {
+        self.next_u64() as i8
+    }
+    /// Uniform in `[0, 1)`, at f64 precision.
+    pub fn f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+    /// Standard normal (Box-Muller).
+    pub fn normal(&mut self) -> f64 {
+        let (u, v) = (self.f64().max(1e-300), self.f64());
+        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
     }
 }
 
@@ -102,6 +116,48 @@ impl TestDims {
         cls_head_hidden: 6,
         bank: 20,
     };
+
+    /// The controller scale: the exporter's (and the benchmarks') sizes, a bank of 4096.
+    pub const CONTROLLER: Self = Self::of(&ModelDims::CONTROLLER, 4096);
+
+    /// The exporter's model sizes `m` with a bank of `bank` vectors (a test model's encoder has
+    /// two layers whatever `m.encoder_layers` says).
+    pub const fn of(m: &ModelDims, bank: usize) -> Self {
+        Self {
+            obs: m.obs_dim,
+            action: m.action_dim,
+            latent: m.latent_dim,
+            history: m.history,
+            z: m.z_dim,
+            prior_modes: m.prior_modes,
+            policy_modes: m.policy_modes,
+            window: m.classifier_window,
+            enc_hidden: m.encoder_hidden,
+            prior_hidden: m.prior_hidden,
+            dec_hidden: m.decoder_hidden,
+            blocks: m.decoder_blocks,
+            policy_hidden: m.policy_hidden,
+            policy_layers: m.policy_layers,
+            cls_hidden: m.classifier_hidden,
+            cls_layers: m.classifier_layers,
+            cls_head_hidden: m.classifier_head_hidden,
+            bank,
+        }
+    }
+
+    /// The sizes a bundle header records.
+    pub fn header_dims(&self) -> Dims {
+        Dims {
+            obs: self.obs as u16,
+            action: self.action as u16,
+            latent: self.latent as u16,
+            history: self.history as u16,
+            z: self.z as u16,
+            prior_modes: self.prior_modes as u16,
+            policy_modes: self.policy_modes as u16,
+            classifier_window: self.window as u16,
+        }
+    }
 }
 
 /// A small config for tests: few futures, short horizon.
@@ -125,26 +181,20 @@ pub fn test_config(seed: u64) -> MonitorConfig {
 /// core never reads them.
 pub fn random_dense(rng: &mut Rng, in_dim: usize, out_dim: usize) -> QDense {
     let row_major: Vec<i8> = (0..in_dim * out_dim).map(|_| rng.int(-40, 40) as i8).collect();
-    let mut weights = vec![0i8; weights_len(out_dim, in_dim)];
-    pack_weights(&row_major, out_dim, in_dim, &mut weights);
-    let mut weight_sums = vec![0i32; out_dim];
-    fold_weight_sums(&weights, out_dim, in_dim, &mut weight_sums);
     let fan = (in_dim as f64).sqrt() * 40.0 * 40.0;
     let (multiplier, shift) =
         (0..out_dim).map(|_| quantize_multiplier(rng.float(0.5, 1.5) as f64 * 60.0 / fan).unwrap()).unzip();
-    QDense {
-        in_dim,
-        out_dim,
-        weights,
-        bias: (0..out_dim).map(|_| rng.int(-500, 500) as i32).collect(),
-        weight_sums,
-        multiplier,
-        shift,
-        in_scales: vec![1.0; in_dim],
-        in_offsets: vec![0.0; in_dim],
-        out_scales: vec![1.0; out_dim],
-        relu: false,
-    }
+    let bias = (0..out_dim).map(|_| rng.int(-500, 500) as i32).collect();
+    QDense::from_int8(&row_major, in_dim, out_dim, bias, multiplier, shift, false)
+}
+
+/// `rows` (`[count x dim]`, row-major) in the packed layout, and their row sums.
+pub fn packed(rows: &[i8], count: usize, dim: usize) -> (Vec<i8>, Vec<i32>) {
+    let mut vectors = vec![0i8; weights_len(count, dim)];
+    pack_weights(rows, count, dim, &mut vectors);
+    let mut sums = vec![0i32; count];
+    fold_weight_sums(&vectors, count, dim, &mut sums);
+    (vectors, sums)
 }
 
 /// Recomputes the row sums after a test edits the weights.
@@ -208,29 +258,16 @@ pub fn random_model(d: &TestDims, config: MonitorConfig, seed: u64) -> QuantMode
         let v: Vec<f32> = (0..e).map(|_| rng.float(-1.0, 1.0)).collect();
         *inv = bank_vector(&v, row);
     }
-    let mut bank_vectors = vec![0i8; weights_len(d.bank, e)];
-    pack_weights(&rows, d.bank, e, &mut bank_vectors);
-    let mut bank_sums = vec![0i32; d.bank];
-    fold_weight_sums(&bank_vectors, d.bank, e, &mut bank_sums);
+    let (bank_vectors, bank_sums) = packed(&rows, d.bank, e);
     let quant = |range: f32, centre: f32| InputQuant {
         centre,
         inv_scale: 127.0 / range,
         lo: centre - range,
         hi: centre + range,
     };
-    let dims = Dims {
-        obs: d.obs as u16,
-        action: a as u16,
-        latent: e as u16,
-        history: d.history as u16,
-        z: z as u16,
-        prior_modes: m as u16,
-        policy_modes: d.policy_modes as u16,
-        classifier_window: d.window as u16,
-    };
     let header = Header {
         format_version: FORMAT_VERSION,
-        dims,
+        dims: d.header_dims(),
         config,
         bank_size: d.bank as u32,
         payload_len: 0,

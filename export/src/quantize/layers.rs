@@ -4,6 +4,8 @@
 use foresight_core::format;
 use foresight_core::kernels;
 
+use crate::prepare::{fold_weight_sums, pack_weights};
+
 /// One quantized dense layer, owned, with the scales it was made for.
 #[derive(Clone, Debug, PartialEq)]
 pub struct QDense {
@@ -26,6 +28,37 @@ pub struct QDense {
 }
 
 impl QDense {
+    /// The layer of int8 row-major weights `[out_dim x in_dim]`, packed with their row sums, and
+    /// the given per-channel constants; `relu` selects the `[0, 127]` clamp. Its scales are the
+    /// identity (inputs and outputs in integer units), for a caller that has others to set.
+    pub fn from_int8(
+        row_major: &[i8],
+        in_dim: usize,
+        out_dim: usize,
+        bias: Vec<i32>,
+        multiplier: Vec<i32>,
+        shift: Vec<i8>,
+        relu: bool,
+    ) -> Self {
+        let mut weights = vec![0i8; kernels::weights_len(out_dim, in_dim)];
+        pack_weights(row_major, out_dim, in_dim, &mut weights);
+        let mut weight_sums = vec![0i32; out_dim];
+        fold_weight_sums(&weights, out_dim, in_dim, &mut weight_sums);
+        Self {
+            in_dim,
+            out_dim,
+            weights,
+            bias,
+            weight_sums,
+            multiplier,
+            shift,
+            in_scales: vec![1.0; in_dim],
+            in_offsets: vec![0.0; in_dim],
+            out_scales: vec![1.0; out_dim],
+            relu,
+        }
+    }
+
     pub fn view(&self) -> format::Dense<'_> {
         format::Dense {
             in_dim: self.in_dim as u32,

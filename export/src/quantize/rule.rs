@@ -1,10 +1,10 @@
 //! The one quantization rule: per-row symmetric int8 weights with the input scales and offsets
 //! folded in, accumulator-unit biases and a requantization per output row.
 
-use foresight_core::kernels::{self, GATE_SCALE, HIDDEN_SCALE, weights_len};
+use foresight_core::kernels::{self, GATE_SCALE, HIDDEN_SCALE};
 
 use crate::float_model::{Linear, LstmLayer};
-use crate::prepare::{fold_weight_sums, pack_weights, quantize_multiplier};
+use crate::prepare::quantize_multiplier;
 
 use super::layers::{QDense, QLstm};
 
@@ -60,22 +60,11 @@ pub fn quantize_dense(
         multiplier[o] = m;
         shift[o] = s;
     }
-    let mut weights = vec![0i8; weights_len(out_dim, in_dim)];
-    pack_weights(&q, out_dim, in_dim, &mut weights);
-    let mut weight_sums = vec![0i32; out_dim];
-    fold_weight_sums(&weights, out_dim, in_dim, &mut weight_sums);
     QDense {
-        in_dim,
-        out_dim,
-        weights,
-        bias,
-        weight_sums,
-        multiplier,
-        shift,
         in_scales: in_scales.to_vec(),
         in_offsets: offsets.to_vec(),
         out_scales: out_scales.to_vec(),
-        relu,
+        ..QDense::from_int8(&q, in_dim, out_dim, bias, multiplier, shift, relu)
     }
 }
 
