@@ -41,6 +41,13 @@ pub struct EpisodeTimeline {
     pub other_alarms: Option<(String, Vec<bool>)>,
 }
 
+/// Draws a chart's legend, in one style for every plot.
+fn legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+) -> Result<()> {
+    chart.configure_series_labels().border_style(BLACK).background_style(WHITE.mix(0.8)).draw().map_err(err)
+}
+
 fn err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
     anyhow!("plot: {e:?}")
 }
@@ -92,12 +99,7 @@ pub fn plot_episode(path: &Path, t: &EpisodeTimeline) -> Result<()> {
             .map_err(err)?
             .label(format!("threshold {threshold:.4}"))
             .legend(|(x, y)| PathElement::new([(x, y), (x + 16, y)], BLACK));
-        chart
-            .configure_series_labels()
-            .border_style(BLACK)
-            .background_style(WHITE.mix(0.8))
-            .draw()
-            .map_err(err)?;
+        legend(&mut chart)?;
         Ok(())
     };
     score_panel(&panels[0], "OOD score (kNN to demo latents)", &t.ood_score, t.ood_threshold, BLUE)?;
@@ -205,12 +207,7 @@ pub fn plot_lines(
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], colour.stroke_width(2)));
         chart.draw_series(s.points.iter().map(|p| Circle::new(*p, 4, colour.filled()))).map_err(err)?;
     }
-    chart
-        .configure_series_labels()
-        .border_style(BLACK)
-        .background_style(WHITE.mix(0.8))
-        .draw()
-        .map_err(err)?;
+    legend(&mut chart)?;
     root.present().with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }

@@ -1,5 +1,9 @@
 //! The verdict in its C form ([`FsVerdict`] with [`FsReason`] and [`FsUntrusted`]), converted
 //! from the core's, and the verdict of a refused call.
+//!
+//! The C enums repeat the core's variants and docs on purpose: they are the ABI that compiled C++
+//! controllers rely on, so their values are pinned here, and the conversions below are exhaustive
+//! matches, so a variant added to the core fails to compile until it has a C value of its own.
 
 use foresight_core::monitor::{Reason, Untrusted, Verdict};
 
