@@ -36,10 +36,7 @@ struct DenseLayer {
 impl DenseLayer {
     fn random(in_dim: usize, out_dim: usize, relu: bool, rng: &mut Lcg) -> Self {
         let row_major: Vec<i8> = (0..in_dim * out_dim).map(|_| rng.weight()).collect();
-        let mut weights = vec![0i8; kernels::weights_len(out_dim, in_dim)];
-        prepare::pack_weights(&row_major, out_dim, in_dim, &mut weights);
-        let mut sums = vec![0i32; out_dim];
-        prepare::fold_weight_sums(&weights, out_dim, in_dim, &mut sums);
+        let (weights, sums) = prepare::pack_with_sums(&row_major, out_dim, in_dim);
         // A requantization scale that keeps typical outputs inside int8 (not all saturated).
         let (m, s) = prepare::quantize_multiplier(1.0 / (in_dim as f64 * 64.0)).expect("representable scale");
         Self {

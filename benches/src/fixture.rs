@@ -2,7 +2,7 @@
 //! weights, its bundle, and the input streams the ticks are fed.
 
 use foresight_core::config::MonitorConfig;
-use foresight_core::kernels::{self, KnnBank};
+use foresight_core::kernels::KnnBank;
 use foresight_export::{ModelDims, prepare};
 
 use crate::workload::{self, KernelCall};
@@ -109,10 +109,7 @@ pub fn random_bank(count: usize, dim: usize, rng: &mut Lcg) -> StoredBank {
         let v: Vec<f32> = (0..dim).map(|_| rng.unit()).collect();
         *inv = prepare::bank_vector(&v, row);
     }
-    let mut vectors = vec![0i8; kernels::weights_len(count, dim)];
-    prepare::pack_weights(&rows, count, dim, &mut vectors);
-    let mut sums = vec![0i32; count];
-    prepare::fold_weight_sums(&vectors, count, dim, &mut sums);
+    let (vectors, sums) = prepare::pack_with_sums(&rows, count, dim);
     StoredBank { count, dim, vectors, sums, inv_norm }
 }
 

@@ -157,7 +157,7 @@ proptest! {
     fn knn_paths_are_bit_identical((count, dim, k, v, queries) in knn_case()) {
         let mut rows = vec![0i8; count * dim];
         let inv: Vec<u32> = v.chunks(dim).zip(rows.chunks_mut(dim)).map(|(v, r)| bank_vector(v, r)).collect();
-        let (packed, sums) = common::packed(&rows, count, dim);
+        let (packed, sums) = foresight_export::prepare::pack_with_sums(&rows, count, dim);
         let bank = KnnBank { count, dim, vectors: &packed, sums: &sums, inv_norm: &inv };
         prop_assert!(bank.is_consistent());
         let batch = queries.len() / dim;

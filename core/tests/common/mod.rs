@@ -7,10 +7,10 @@
 
 use foresight_core::config::MonitorConfig;
 use foresight_core::format::{Dims, FORMAT_VERSION, Header, InputQuant};
-use foresight_core::kernels::{STD_EPS_SCALE, TANH_INPUT_SCALE, weights_len};
+use foresight_core::kernels::{STD_EPS_SCALE, TANH_INPUT_SCALE};
 use foresight_export::ModelDims;
 use foresight_export::prepare::{
-    bank_vector, fold_weight_sums, layer_norm_fold, mode_weight_table, pack_weights, quantize_multiplier,
+    bank_vector, fold_weight_sums, layer_norm_fold, mode_weight_table, pack_with_sums, quantize_multiplier,
 };
 use foresight_export::quantize::{QBlock, QDense, QLayerNorm, QLstm, QuantModel};
 use rkyv::util::AlignedVec;
@@ -188,15 +188,6 @@ pub fn random_dense(rng: &mut Rng, in_dim: usize, out_dim: usize) -> QDense {
     QDense::from_int8(&row_major, in_dim, out_dim, bias, multiplier, shift, false)
 }
 
-/// `rows` (`[count x dim]`, row-major) in the packed layout, and their row sums.
-pub fn packed(rows: &[i8], count: usize, dim: usize) -> (Vec<i8>, Vec<i32>) {
-    let mut vectors = vec![0i8; weights_len(count, dim)];
-    pack_weights(rows, count, dim, &mut vectors);
-    let mut sums = vec![0i32; count];
-    fold_weight_sums(&vectors, count, dim, &mut sums);
-    (vectors, sums)
-}
-
 /// Recomputes the row sums after a test edits the weights.
 pub fn refold(d: &mut QDense) {
     fold_weight_sums(&d.weights, d.out_dim, d.in_dim, &mut d.weight_sums);
@@ -258,7 +249,7 @@ pub fn random_model(d: &TestDims, config: MonitorConfig, seed: u64) -> QuantMode
         let v: Vec<f32> = (0..e).map(|_| rng.float(-1.0, 1.0)).collect();
         *inv = bank_vector(&v, row);
     }
-    let (bank_vectors, bank_sums) = packed(&rows, d.bank, e);
+    let (bank_vectors, bank_sums) = pack_with_sums(&rows, d.bank, e);
     let quant = |range: f32, centre: f32| InputQuant {
         centre,
         inv_scale: 127.0 / range,

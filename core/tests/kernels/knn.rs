@@ -3,7 +3,7 @@
 use foresight_core::kernels::*;
 use foresight_export::prepare::bank_vector;
 
-use crate::common::{self, Rng};
+use crate::common::Rng;
 
 /// The packed stored form of a float bank.
 struct Bank {
@@ -20,7 +20,7 @@ impl Bank {
         let mut rows = vec![0i8; count * dim];
         let inv: Vec<u32> =
             vectors.iter().zip(rows.chunks_mut(dim)).map(|(v, r)| bank_vector(v, r)).collect();
-        let (packed, sums) = common::packed(&rows, count, dim);
+        let (packed, sums) = foresight_export::prepare::pack_with_sums(&rows, count, dim);
         Self { dim, rows, packed, sums, inv }
     }
     fn params(&self) -> KnnBank<'_> {

@@ -19,4 +19,4 @@ pub use bank_vector::bank_vector;
 pub use layer_norm::layer_norm_fold;
 pub use mode_table::mode_weight_table;
 pub use multiplier::quantize_multiplier;
-pub use pack::{fold_weight_sums, pack_weights};
+pub use pack::{fold_weight_sums, pack_weights, pack_with_sums};

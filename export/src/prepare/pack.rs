@@ -1,6 +1,6 @@
 //! The dense kernels' packed weight layout, written from row-major weights (the layout is
-//! described once, in the core's `kernels::dense_s8`): [`pack_weights`] and the row sums of the
-//! packed form, [`fold_weight_sums`].
+//! described once, in the core's `kernels::dense_s8`): [`pack_weights`], the row sums of the
+//! packed form, [`fold_weight_sums`], and both at once, [`pack_with_sums`].
 
 use foresight_core::kernels::{GROUP_BYTES, K_GROUP, PANEL_ROWS, weights_len};
 
@@ -39,6 +39,16 @@ pub fn fold_weight_sums(packed: &[i8], out_dim: usize, in_dim: usize, sums: &mut
             .map(|col| packed.get(packed_index(row, col, in_dim)).map_or(0, |&w| i32::from(w)))
             .sum();
     }
+}
+
+/// Row-major `[rows x dim]` int8 vectors in the packed layout, with their row sums: what a
+/// bundle stores for a dense layer's weights or for the demo bank.
+pub fn pack_with_sums(row_major: &[i8], rows: usize, dim: usize) -> (Vec<i8>, Vec<i32>) {
+    let mut packed = vec![0i8; weights_len(rows, dim)];
+    pack_weights(row_major, rows, dim, &mut packed);
+    let mut sums = vec![0i32; rows];
+    fold_weight_sums(&packed, rows, dim, &mut sums);
+    (packed, sums)
 }
 
 #[cfg(test)]

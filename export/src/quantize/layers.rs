@@ -4,7 +4,7 @@
 use foresight_core::format;
 use foresight_core::kernels;
 
-use crate::prepare::{fold_weight_sums, pack_weights};
+use crate::prepare::pack_with_sums;
 
 /// One quantized dense layer, owned, with the scales it was made for.
 #[derive(Clone, Debug, PartialEq)]
@@ -40,10 +40,7 @@ impl QDense {
         shift: Vec<i8>,
         relu: bool,
     ) -> Self {
-        let mut weights = vec![0i8; kernels::weights_len(out_dim, in_dim)];
-        pack_weights(row_major, out_dim, in_dim, &mut weights);
-        let mut weight_sums = vec![0i32; out_dim];
-        fold_weight_sums(&weights, out_dim, in_dim, &mut weight_sums);
+        let (weights, weight_sums) = pack_with_sums(row_major, out_dim, in_dim);
         Self {
             in_dim,
             out_dim,

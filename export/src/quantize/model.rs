@@ -2,12 +2,12 @@
 //! [module docs](super) for which scale goes where), the demo bank and the header.
 
 use foresight_core::format::{self, Dims, FORMAT_VERSION, Header};
-use foresight_core::kernels::{self, HIDDEN_SCALE, STD_EPS_SCALE, STD_RAW_SCALE, weights_len};
+use foresight_core::kernels::{self, HIDDEN_SCALE, STD_EPS_SCALE, STD_RAW_SCALE};
 
 use crate::bank::DemoBank;
 use crate::calibrate::{Calibration, group};
 use crate::float_model::FloatModel;
-use crate::prepare::{bank_vector, fold_weight_sums, layer_norm_fold, mode_weight_table, pack_weights};
+use crate::prepare::{bank_vector, layer_norm_fold, mode_weight_table, pack_with_sums};
 
 use super::QuantizeError;
 use super::layers::{QBlock, QDense, QLayerNorm, QLstm};
@@ -228,10 +228,7 @@ pub fn quantize(model: &FloatModel, cal: &Calibration, bank: &DemoBank) -> Resul
     for (v, r) in bank.vectors.chunks_exact(e).zip(rows.chunks_exact_mut(e)) {
         bank_inv_norm.push(bank_vector(v, r));
     }
-    let mut bank_vectors = vec![0i8; weights_len(count, e)];
-    pack_weights(&rows, count, e, &mut bank_vectors);
-    let mut bank_sums = vec![0i32; count];
-    fold_weight_sums(&bank_vectors, count, e, &mut bank_sums);
+    let (bank_vectors, bank_sums) = pack_with_sums(&rows, count, e);
 
     let cfg = model.config;
     let mut monitor_config = cfg;

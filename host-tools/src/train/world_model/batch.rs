@@ -61,8 +61,7 @@ impl BatchSource<'_> {
     /// observations, the reparameterisation noise and (with the imagination term on) the mode
     /// draws from `rng`, on `device`.
     pub fn batch(&self, ws: &[Window], noise_std: f64, rng: &mut impl Rng, device: &Device) -> Batch {
-        let Self { data, cfg, dims, .. } = self;
-        let normalized = &self.normalized;
+        let Self { data, normalized, cfg, dims } = self;
         let s = &cfg.world_model;
         let b = ws.len();
         let (mut obs, act) = gather(data, normalized, ws, s.window);

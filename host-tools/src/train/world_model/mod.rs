@@ -62,7 +62,7 @@ use super::{Progress, Selection, StageHooks, adam, optimizer_bytes, stage_rng, w
 use crate::data::Dataset;
 use batch::{BatchSource, Dims};
 pub(crate) use loss::sample_logits;
-use loss::{losses, prior_rollout};
+use loss::{Terms, losses, prior_rollout};
 
 /// Mean loss terms over an epoch (train) or over the validation windows.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -124,6 +124,18 @@ fn scalar(t: Tensor<1>) -> f64 {
     f64::from(t.into_scalar::<f32>())
 }
 
+impl WorldLosses {
+    /// Adds `w` times one batch's loss terms (all but the validation-only prior rollout).
+    fn add(&mut self, t: Terms, w: f64) {
+        self.total += w * scalar(t.total);
+        self.dynamics_mse += w * scalar(t.mse);
+        self.kl += w * scalar(t.kl);
+        self.policy_nll += w * scalar(t.nll);
+        self.latent_anchor += w * scalar(t.anchor);
+        self.imagination_mse += w * t.imagination.map_or(0.0, scalar);
+    }
+}
+
 fn validate(model: &WorldModel, source: &BatchSource<'_>, val: &[Window]) -> Option<WorldLosses> {
     if val.is_empty() {
         return None;
@@ -140,14 +152,9 @@ fn validate(model: &WorldModel, source: &BatchSource<'_>, val: &[Window]) -> Opt
         let batch = source.batch(chunk, 0.0, &mut rng, &device);
         let w = chunk.len() as f64;
         let t = losses(&model, &batch, s, dims);
-        sums.total += w * scalar(t.total);
-        sums.dynamics_mse += w * scalar(t.mse);
-        sums.kl += w * scalar(t.kl);
-        sums.policy_nll += w * scalar(t.nll);
-        sums.latent_anchor += w * scalar(t.anchor);
-        sums.imagination_mse += w * t.imagination.map_or(0.0, scalar);
         sums.prior_rollout_mse +=
             w * scalar(prior_rollout(&model, &t.latents, &batch, dims, |l| sample_logits(l, &mut rng)));
+        sums.add(t, w);
         batches += w;
     }
     Some(scale(sums, 1.0 / batches))
@@ -213,12 +220,7 @@ pub fn train_world_model(
             let t = losses(&model, &batch, s, dims);
             let grads = GradientsParams::from_grads(t.total.backward(), &model);
             model = optim.step(s.learning_rate, model, grads);
-            sums.total += scalar(t.total);
-            sums.dynamics_mse += scalar(t.mse);
-            sums.kl += scalar(t.kl);
-            sums.policy_nll += scalar(t.nll);
-            sums.latent_anchor += scalar(t.anchor);
-            sums.imagination_mse += t.imagination.map_or(0.0, scalar);
+            sums.add(t, 1.0);
             let n = (i + 1) as f64;
             bar.tick(format!(
                 "loss {:.4} mse {:.4} nll {:.3} kl {:.2}",
