@@ -25,21 +25,45 @@ fn layer_in(
     ins: std::ops::Range<usize>,
     batches: std::ops::Range<usize>,
 ) -> impl Strategy<Value = (QDense, usize, Vec<i8>)> {
-    (outs, ins, batches, any::<bool>()).prop_flat_map(|(out_dim, in_dim, batch, relu)| {
+    layer_with(outs, ins, batches, (1i32 << 30)..=i32::MAX, -30i8..=31)
+}
+
+/// A layer whose multipliers and shifts come from `mults` and `shifts`.
+fn layer_with<M, S>(
+    outs: std::ops::Range<usize>,
+    ins: std::ops::Range<usize>,
+    batches: std::ops::Range<usize>,
+    mults: M,
+    shifts: S,
+) -> impl Strategy<Value = (QDense, usize, Vec<i8>)>
+where
+    M: Strategy<Value = i32> + Clone,
+    S: Strategy<Value = i8> + Clone,
+{
+    (outs, ins, batches, any::<bool>()).prop_flat_map(move |(out_dim, in_dim, batch, relu)| {
         (
             proptest::collection::vec(edgy_i8(), out_dim * in_dim),
             proptest::collection::vec(
                 prop_oneof![any::<i32>(), -50_000i32..50_000, Just(i32::MAX), Just(i32::MIN)],
                 out_dim,
             ),
-            proptest::collection::vec((1i32 << 30)..=i32::MAX, out_dim),
-            proptest::collection::vec(-30i8..=31, out_dim),
+            proptest::collection::vec(mults.clone(), out_dim),
+            proptest::collection::vec(shifts.clone(), out_dim),
             proptest::collection::vec(edgy_i8(), batch * in_dim),
         )
             .prop_map(move |(w, bias, mult, shift, x)| {
                 (QDense::from_int8(&w, in_dim, out_dim, bias, mult, shift, relu), batch, x)
             })
     })
+}
+
+/// Shifts of at least 0, where the 256-bit paths clamp on 32-bit lanes, with any i32 multiplier
+/// (negative ones, and `i32::MIN`, which at shift 0 sends a panel back to the 64-bit clamp) and
+/// extreme biases, so the accumulators reach both ends of the i32 range.
+fn narrow_layer() -> impl Strategy<Value = (QDense, usize, Vec<i8>)> {
+    let mults = prop_oneof![any::<i32>(), Just(i32::MIN), Just(i32::MAX), Just(-(1i32 << 30))];
+    let shifts = prop_oneof![0i8..=31, Just(0i8), Just(1i8), Just(31i8)];
+    layer_with(1..40, 1..40, 1..14, mults, shifts)
 }
 
 fn check_dense(l: &QDense, batch: usize, x: &[i8]) -> Result<(), TestCaseError> {
@@ -102,6 +126,11 @@ proptest! {
 
     #[test]
     fn dense_paths_are_bit_identical((l, batch, x) in layer()) {
+        check_dense(&l, batch, &x)?;
+    }
+
+    #[test]
+    fn dense_paths_are_bit_identical_at_narrow_shifts((l, batch, x) in narrow_layer()) {
         check_dense(&l, batch, &x)?;
     }
 
@@ -210,4 +239,25 @@ fn lstm_cell_exhaustive_gates() {
             assert_eq!((&h, &cc), (&hw, &cw), "{}, c0 = {c0}", kx.name());
         }
     }
+}
+
+/// The one case at shift 0 whose shifted value leaves the i32 range: `i32::MIN x i32::MIN`
+/// (`2^62 >> 31 = 2^31`) must clamp to the top, not wrap to the bottom, on every path.
+#[test]
+fn dense_paths_at_the_product_edge() {
+    let (o, i) = (16, 4);
+    let l = QDense::from_int8(
+        &vec![0i8; o * i],
+        i,
+        o,
+        vec![i32::MIN; o],
+        (0..o).map(|c| if c == 3 { i32::MIN } else { i32::MAX - c as i32 }).collect(),
+        vec![0; o],
+        false,
+    );
+    let x = vec![1i8; 2 * i];
+    check_dense(&l, 2, &x).unwrap();
+    let mut y = vec![0i8; 2 * o];
+    dense_s8_scalar(&l.params(), &x, 2, &mut y);
+    assert_eq!((y[3], y[0]), (127, -128), "i32::MIN^2 clamps to 127; MIN x MAX to -128");
 }

@@ -7,8 +7,10 @@
 //!   (the packed form never holds -128) and `|x| <= 128`, so a pair sum is at most 32512 and the
 //!   16-bit step never saturates. 4 rows x 16 channels.
 //!
-//! The requantization is the scalar rule in i64 lanes (AVX2 has no 64-bit arithmetic shift or
-//! min/max: they are built from logical shifts, compares and blends, exactly).
+//! The requantization is the scalar rule in i64 lanes. AVX2 has no 64-bit arithmetic shift or
+//! min/max: the shift is a logical one on a biased sum (exact, see `round_shift`), and the clamp
+//! runs on 32-bit lanes where the layer's shifts guarantee the values fit (compares and blends
+//! on 64-bit lanes otherwise).
 
 use super::dense_s8::{
     DenseParams, GROUP_BYTES, K_GROUP, PANEL_ROWS, dense_s8_acc_scalar, dense_s8_scalar, simd_shapes_ok,
@@ -43,10 +45,20 @@ macro_rules! dense_256 {
                 m_odd: [__m256i; 2],
                 r_even: [__m256i; 2],
                 r_odd: [__m256i; 2],
+                /// `2^(r-1) + 2^62`: the rounding term and the bias that makes the sum
+                /// non-negative (see [`requantize8`]).
                 round_even: [__m256i; 2],
                 round_odd: [__m256i; 2],
+                /// `2^(62-r)`, the biased shift's excess.
+                excess_even: [__m256i; 2],
+                excess_odd: [__m256i; 2],
                 lo: __m256i,
                 hi: __m256i,
+                lo32: __m256i,
+                hi32: __m256i,
+                /// Every channel's shifted value fits in an i32, so the clamp can run on 32-bit
+                /// lanes.
+                narrow: bool,
                 n: usize,
                 first: usize,
             }
@@ -65,25 +77,38 @@ macro_rules! dense_256 {
                         .zip(p.shift.get(ch).unwrap_or(&[]))
                         .for_each(|(d, s)| *d = (*s).clamp(-30, 31) as i32);
                 }
+                // (acc * m + 2^(r-1)) >> r fits in an i32 for every i32 acc when r >= 32, and
+                // when r = 31 unless m = i32::MIN (|acc * m| <= 2^62 - 2^31 then).
+                let narrow = m.iter().zip(&sh).all(|(&m, &s)| s >= 1 || (s == 0 && m != i32::MIN));
                 let ld = |a: &[i32; 16], h: usize| {
                     // SAFETY: 8 values from a 16-value array, h in 0..2.
                     unsafe { _mm256_loadu_si256(a.as_ptr().add(8 * h).cast()) }
                 };
+                let zero = _mm256_setzero_si256();
                 let one = _mm256_set1_epi64x(1);
                 let lo32 = _mm256_set1_epi64x(0xFFFF_FFFF);
+                let bias62 = _mm256_set1_epi64x(1 << 62);
                 let mut q = Panel {
                     bias: [ld(&b, 0), ld(&b, 1)],
-                    m_even: [_mm256_setzero_si256(); 2],
-                    m_odd: [_mm256_setzero_si256(); 2],
-                    r_even: [_mm256_setzero_si256(); 2],
-                    r_odd: [_mm256_setzero_si256(); 2],
-                    round_even: [_mm256_setzero_si256(); 2],
-                    round_odd: [_mm256_setzero_si256(); 2],
+                    m_even: [zero; 2],
+                    m_odd: [zero; 2],
+                    r_even: [zero; 2],
+                    r_odd: [zero; 2],
+                    round_even: [zero; 2],
+                    round_odd: [zero; 2],
+                    excess_even: [zero; 2],
+                    excess_odd: [zero; 2],
                     lo: _mm256_set1_epi64x(p.lo as i64),
                     hi: _mm256_set1_epi64x(p.hi as i64),
+                    lo32: _mm256_set1_epi32(p.lo),
+                    hi32: _mm256_set1_epi32(p.hi),
+                    narrow,
                     n,
                     first,
                 };
+                let round =
+                    |r: __m256i| _mm256_add_epi64(_mm256_sllv_epi64(one, _mm256_sub_epi64(r, one)), bias62);
+                let excess = |r: __m256i| _mm256_srlv_epi64(bias62, r);
                 for h in 0..2 {
                     let mv = ld(&m, h);
                     let r = _mm256_add_epi32(ld(&sh, h), _mm256_set1_epi32(31));
@@ -91,18 +116,23 @@ macro_rules! dense_256 {
                     q.m_odd[h] = _mm256_srli_epi64(mv, 32);
                     q.r_even[h] = _mm256_and_si256(r, lo32);
                     q.r_odd[h] = _mm256_srli_epi64(r, 32);
-                    q.round_even[h] = _mm256_sllv_epi64(one, _mm256_sub_epi64(q.r_even[h], one));
-                    q.round_odd[h] = _mm256_sllv_epi64(one, _mm256_sub_epi64(q.r_odd[h], one));
+                    q.round_even[h] = round(q.r_even[h]);
+                    q.round_odd[h] = round(q.r_odd[h]);
+                    q.excess_even[h] = excess(q.r_even[h]);
+                    q.excess_odd[h] = excess(q.r_odd[h]);
                 }
                 q
             }
 
-            /// Arithmetic right shift of 64-bit lanes by per-lane counts (1..=62).
+            /// `(prod + 2^(r-1)) >> r` (arithmetic) on 64-bit lanes, `r` in `1..=62`. AVX2 has
+            /// no 64-bit arithmetic shift; a logical one is exact on the biased sum instead:
+            /// `prod + 2^62 >= 2^31` for every i32 x i32 product, and `2^62` is a multiple of
+            /// `2^r`, so `(prod + 2^(r-1) + 2^62) >> r = ((prod + 2^(r-1)) >> r) + 2^(62-r)`
+            /// (the sum stays below 2^64).
             #[target_feature(enable = $features)]
             #[inline]
-            fn srav64(x: __m256i, r: __m256i) -> __m256i {
-                let neg = _mm256_cmpgt_epi64(_mm256_setzero_si256(), x);
-                _mm256_xor_si256(_mm256_srlv_epi64(_mm256_xor_si256(x, neg), r), neg)
+            fn round_shift(prod: __m256i, round: __m256i, r: __m256i, excess: __m256i) -> __m256i {
+                _mm256_sub_epi64(_mm256_srlv_epi64(_mm256_add_epi64(prod, round), r), excess)
             }
 
             #[target_feature(enable = $features)]
@@ -112,17 +142,23 @@ macro_rules! dense_256 {
                 _mm256_blendv_epi8(y, hi, _mm256_cmpgt_epi64(y, hi))
             }
 
-            /// The scalar requantization on 8 lanes.
+            /// The scalar requantization on 8 lanes. Where every shifted value fits in an i32
+            /// (the usual case: `shift >= 0`), the clamp runs on the packed 32-bit lanes.
             #[target_feature(enable = $features)]
             #[inline]
             fn requantize8(v: __m256i, q: &Panel, h: usize) -> __m256i {
                 let pe = _mm256_mul_epi32(v, q.m_even[h]);
                 let po = _mm256_mul_epi32(_mm256_srli_epi64(v, 32), q.m_odd[h]);
-                let ye = srav64(_mm256_add_epi64(pe, q.round_even[h]), q.r_even[h]);
-                let yo = srav64(_mm256_add_epi64(po, q.round_odd[h]), q.r_odd[h]);
-                let ye = clamp64(ye, q.lo, q.hi);
-                let yo = clamp64(yo, q.lo, q.hi);
-                _mm256_blend_epi32(ye, _mm256_slli_epi64(yo, 32), 0b1010_1010)
+                let ye = round_shift(pe, q.round_even[h], q.r_even[h], q.excess_even[h]);
+                let yo = round_shift(po, q.round_odd[h], q.r_odd[h], q.excess_odd[h]);
+                if q.narrow {
+                    let y = _mm256_blend_epi32(ye, _mm256_slli_epi64(yo, 32), 0b1010_1010);
+                    _mm256_min_epi32(_mm256_max_epi32(y, q.lo32), q.hi32)
+                } else {
+                    let ye = clamp64(ye, q.lo, q.hi);
+                    let yo = clamp64(yo, q.lo, q.hi);
+                    _mm256_blend_epi32(ye, _mm256_slli_epi64(yo, 32), 0b1010_1010)
+                }
             }
 
             #[inline(always)]
@@ -135,16 +171,28 @@ macro_rules! dense_256 {
                 v as i32
             }
 
-            /// One group of 4 inputs of `R` rows against the two halves of a panel.
+            /// One group of 4 inputs of `R` rows (row `r`'s word at `x + r * stride`) against the
+            /// two halves of a panel. Each word is broadcast straight from memory: staging the
+            /// words in an array first made the compiler copy them through the stack.
+            ///
+            /// # Safety
+            /// `R` words of 4 bytes must be readable at `x + r * stride`.
             #[target_feature(enable = $features)]
             #[inline]
             #[allow(clippy::needless_range_loop)] // constant indices keep the accumulators in registers
-            fn step<const R: usize>(acc: &mut [[__m256i; 2]; R], wv: [__m256i; 2], xw: [i32; R]) {
+            unsafe fn step<const R: usize>(
+                acc: &mut [[__m256i; 2]; R],
+                wv: [__m256i; 2],
+                x: *const i8,
+                stride: usize,
+            ) {
+                // SAFETY: the caller's contract.
+                let word = |r: usize| unsafe { x.add(r * stride).cast::<i32>().read_unaligned() };
                 if VNNI {
                     let flip = _mm256_set1_epi8(-128);
                     let wu = [_mm256_xor_si256(wv[0], flip), _mm256_xor_si256(wv[1], flip)];
                     for r in 0..R {
-                        let xb = _mm256_set1_epi32(xw[r]);
+                        let xb = _mm256_set1_epi32(word(r));
                         for h in 0..2 {
                             acc[r][h] = dpbusd(acc[r][h], wu[h], xb);
                         }
@@ -152,7 +200,7 @@ macro_rules! dense_256 {
                 } else {
                     let ones = _mm256_set1_epi16(1);
                     for r in 0..R {
-                        let xb = _mm256_set1_epi32(xw[r]);
+                        let xb = _mm256_set1_epi32(word(r));
                         let ax = _mm256_abs_epi8(xb);
                         for h in 0..2 {
                             let p16 = _mm256_maddubs_epi16(ax, _mm256_sign_epi8(wv[h], xb));
@@ -196,11 +244,7 @@ macro_rules! dense_256 {
                     for g in 0..s.full {
                         let wp = w.add(g * GROUP_BYTES);
                         let wv = [_mm256_loadu_si256(wp.cast()), _mm256_loadu_si256(wp.add(32).cast())];
-                        let mut xw = [0i32; R];
-                        for r in 0..R {
-                            xw[r] = x.add(r * s.k + g * K_GROUP).cast::<i32>().read_unaligned();
-                        }
-                        step::<R>(&mut acc, wv, xw);
+                        step::<R>(&mut acc, wv, x.add(g * K_GROUP), s.k);
                     }
                     if s.tail > 0 {
                         let g = s.full;
@@ -210,7 +254,7 @@ macro_rules! dense_256 {
                         for r in 0..R {
                             xw[r] = tail_word(x.add(r * s.k), g * K_GROUP, s.tail);
                         }
-                        step::<R>(&mut acc, wv, xw);
+                        step::<R>(&mut acc, wv, xw.as_ptr().cast(), 4);
                     }
                     for r in 0..R {
                         let corr = _mm256_set1_epi32(if VNNI { (*sums.add(r)).wrapping_mul(128) } else { 0 });
