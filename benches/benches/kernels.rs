@@ -113,9 +113,11 @@ fn bench_call(c: &mut Criterion<ThreadCpu>, call: &KernelCall, quick: bool, rng:
             let a: Vec<i8> = (0..batch * dim).map(|_| rng.activation()).collect();
             let r: Vec<i8> = (0..batch * dim).map(|_| rng.activation()).collect();
             let mut out = vec![0i16; batch * dim];
-            g.bench_function("scalar", |b| {
-                b.iter(|| kernels::add_s8_to_s16(black_box(&a), black_box(&r), &mut out))
-            });
+            for kx in kernel_paths() {
+                g.bench_function(kx.name(), |b| {
+                    b.iter(|| kx.add_s8_to_s16(black_box(&a), black_box(&r), &mut out))
+                });
+            }
         }
         Op::LayerNorm { dim } => {
             let gamma = vec![1.0f32; dim];
@@ -144,9 +146,11 @@ fn bench_call(c: &mut Criterion<ThreadCpu>, call: &KernelCall, quick: bool, rng:
             let input: Vec<i16> =
                 (0..batch * dim).map(|_| i16::from(rng.activation()) + i16::from(rng.activation())).collect();
             let mut out = vec![0i8; batch * dim];
-            g.bench_function("scalar", |b| {
-                b.iter(|| kernels::layer_norm_s16(black_box(&p), black_box(&input), batch, &mut out))
-            });
+            for kx in kernel_paths() {
+                g.bench_function(kx.name(), |b| {
+                    b.iter(|| kx.layer_norm_s16(black_box(&p), black_box(&input), batch, &mut out))
+                });
+            }
         }
         Op::Knn { bank, dim, k } => {
             let stored = fixture::random_bank(bank, dim, rng);

@@ -6,7 +6,7 @@
 mod common;
 
 use foresight_core::kernels::*;
-use foresight_export::prepare::bank_vector;
+use foresight_export::prepare::{bank_vector, layer_norm_fold};
 use foresight_export::quantize::QDense;
 use proptest::prelude::*;
 use proptest::strategy::ValueTree;
@@ -260,4 +260,111 @@ fn dense_paths_at_the_product_edge() {
     let mut y = vec![0i8; 2 * o];
     dense_s8_scalar(&l.params(), &x, 2, &mut y);
     assert_eq!((y[3], y[0]), (127, -128), "i32::MIN^2 clamps to 127; MIN x MAX to -128");
+}
+
+/// A LayerNorm's parameters and `batch` input rows of `n`.
+#[derive(Debug, Clone)]
+struct LayerNormCase {
+    n: usize,
+    batch: usize,
+    m: Vec<i32>,
+    sh: Vec<i8>,
+    b: Vec<i32>,
+    eps_term: u64,
+    lo: i32,
+    hi: i32,
+    x: Vec<i16>,
+}
+
+/// A LayerNorm's per-channel parameters and input rows: residual sums or any i16 (garbage the
+/// kernel must still agree on), any multiplier, shifts and biases inside the 256-bit paths'
+/// fast range or anywhere (the portable fallback), any clamp.
+fn layer_norm_case() -> impl Strategy<Value = LayerNormCase> {
+    let flags = (any::<bool>(), any::<bool>(), any::<bool>());
+    (1usize..300, 1usize..20, flags).prop_flat_map(|(n, batch, (narrow_shifts, small_biases, residual))| {
+        let shifts = if narrow_shifts { (1i8..=31).boxed() } else { (-30i8..=31).boxed() };
+        let biases = if small_biases {
+            (-(1i32 << 28)..=(1 << 28)).boxed()
+        } else {
+            prop_oneof![any::<i32>(), Just(i32::MAX), Just(i32::MIN)].boxed()
+        };
+        let xs = if residual { (-256i16..=254).boxed() } else { any::<i16>().boxed() };
+        (
+            Just(n),
+            Just(batch),
+            proptest::collection::vec(prop_oneof![any::<i32>(), Just(i32::MIN), Just(i32::MAX)], n),
+            proptest::collection::vec(shifts, n),
+            proptest::collection::vec(biases, n),
+            prop_oneof![Just(0u64), 0u64..1 << 20, any::<u64>()],
+            prop_oneof![Just((-128, 127)), Just((0, 127)), (-128i32..=127, -128i32..=127)],
+            proptest::collection::vec(xs, n * batch),
+        )
+            .prop_map(|(n, batch, m, sh, b, eps_term, (lo, hi), x)| LayerNormCase {
+                n,
+                batch,
+                m,
+                sh,
+                b,
+                eps_term,
+                lo,
+                hi,
+                x,
+            })
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(200))]
+
+    #[test]
+    fn layer_norm_paths_are_bit_identical(c in layer_norm_case()) {
+        let LayerNormCase { n, batch, ref m, ref sh, ref b, eps_term, lo, hi, ref x } = c;
+        let p = LayerNormParams { dim: n, multiplier: m, shift: sh, bias: b, eps_term, lo, hi };
+        let mut want = vec![0i8; n * batch];
+        layer_norm_s16(&p, x, batch, &mut want);
+        for kx in paths() {
+            let mut got = vec![0i8; n * batch];
+            kx.layer_norm_s16(&p, x, batch, &mut got);
+            prop_assert_eq!(&got, &want, "{}", kx.name());
+        }
+    }
+}
+
+/// Folded from float parameters as the exporter folds them, on residual sums: the outputs use
+/// the int8 range, so an off-by-one anywhere in the normalisation shows.
+fn folded_layer_norm() -> impl Strategy<Value = (Vec<i32>, Vec<i8>, Vec<i32>, u64, usize, Vec<i16>)> {
+    (8usize..300, 1usize..12).prop_flat_map(|(n, batch)| {
+        (
+            proptest::collection::vec(-2.0f32..2.0, n),
+            proptest::collection::vec(-1.0f32..1.0, n),
+            0.005f32..0.05,
+            0.01f32..0.05,
+            Just(batch),
+            proptest::collection::vec(-256i16..=254, n * batch),
+        )
+            .prop_map(move |(gamma, beta, s_in, s_out, batch, x)| {
+                let (mut m, mut sh, mut b) = (vec![0; n], vec![0; n], vec![0; n]);
+                let eps = layer_norm_fold(&gamma, &beta, 1e-5, s_in, s_out, &mut m, &mut sh, &mut b)
+                    .expect("foldable");
+                (m, sh, b, eps, batch, x)
+            })
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(100))]
+
+    #[test]
+    fn layer_norm_paths_agree_on_folded_parameters((m, sh, b, eps_term, batch, x) in folded_layer_norm()) {
+        let n = m.len();
+        let p = LayerNormParams { dim: n, multiplier: &m, shift: &sh, bias: &b, eps_term, lo: -128, hi: 127 };
+        let mut want = vec![0i8; n * batch];
+        layer_norm_s16(&p, &x, batch, &mut want);
+        prop_assert!(want.iter().any(|&v| v != 0 && v.unsigned_abs() < 127), "outputs inside the range");
+        for kx in paths() {
+            let mut got = vec![0i8; n * batch];
+            kx.layer_norm_s16(&p, &x, batch, &mut got);
+            prop_assert_eq!(&got, &want, "{}", kx.name());
+        }
+    }
 }

@@ -65,20 +65,22 @@ mod recompiled {
     use super::{LayerNormParams, add_s8_to_s16, layer_norm_s16};
 
     macro_rules! with_features {
-        ($features:literal, $ln:ident, $add:ident) => {
-            /// [`layer_norm_s16`] compiled with these features.
-            ///
-            /// # Safety
-            /// The CPU must support them.
-            #[target_feature(enable = $features)]
-            pub(super) unsafe fn $ln(
-                p: &LayerNormParams<'_>,
-                input: &[i16],
-                batch: usize,
-                output: &mut [i8],
-            ) {
-                layer_norm_s16(p, input, batch, output)
-            }
+        ($features:literal, $add:ident $(, $ln:ident)?) => {
+            $(
+                /// [`layer_norm_s16`] compiled with these features.
+                ///
+                /// # Safety
+                /// The CPU must support them.
+                #[target_feature(enable = $features)]
+                pub(super) unsafe fn $ln(
+                    p: &LayerNormParams<'_>,
+                    input: &[i16],
+                    batch: usize,
+                    output: &mut [i8],
+                ) {
+                    layer_norm_s16(p, input, batch, output)
+                }
+            )?
 
             /// [`add_s8_to_s16`] compiled with these features.
             ///
@@ -91,8 +93,9 @@ mod recompiled {
         };
     }
 
-    with_features!("avx2", layer_norm_s16_avx2, add_s8_to_s16_avx2);
-    with_features!("avx512f,avx512bw,avx512vl", layer_norm_s16_avx512, add_s8_to_s16_avx512);
+    // The 256-bit paths' LayerNorm is hand-written (`layer_norm_s16_avx2`).
+    with_features!("avx2", add_s8_to_s16_avx2);
+    with_features!("avx512f,avx512bw,avx512vl", add_s8_to_s16_avx512, layer_norm_s16_avx512);
 }
 
 impl Kernels {
@@ -183,8 +186,8 @@ impl Kernels {
     pub fn layer_norm_s16(self, p: &LayerNormParams<'_>, input: &[i16], batch: usize, output: &mut [i8]) {
         by_path!(self,
             scalar => layer_norm_s16(p, input, batch, output),
-            avx2 => recompiled::layer_norm_s16_avx2(p, input, batch, output),
-            avxvnni => recompiled::layer_norm_s16_avx2(p, input, batch, output),
+            avx2 => super::layer_norm_s16_avx2(p, input, batch, output),
+            avxvnni => super::layer_norm_s16_avx2(p, input, batch, output),
             avx512 => recompiled::layer_norm_s16_avx512(p, input, batch, output),
             // SAFETY: the grant proves AVX-512 F, BW and VL.
             amx(_g) => unsafe { recompiled::layer_norm_s16_avx512(p, input, batch, output) },

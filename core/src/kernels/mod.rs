@@ -37,6 +37,7 @@
 //! | dense | [`dense_s8_avx512vnni`], [`dense_s8_avxvnni`], [`dense_s8_avx2`] (+ `_acc_` forms), [`dense_s8_amx`] |
 //! | kNN | [`knn_distance_s8_avx512vnni`], [`knn_distance_s8_avxvnni`], [`knn_distance_s8_avx2`], [`knn_distance_s8_amx`] |
 //! | LSTM cell | [`lstm_cells_s8_avx512`] (with `avx512bw`), [`lstm_cells_s8_avx2`] |
+//! | LayerNorm | [`layer_norm_s16_avx2`] |
 //!
 //! The path is chosen at run time, not by `cfg`: every x86-64 build compiles all of them, and a
 //! [`Kernels`] value (one variant per path, each holding a proof that the CPU has the features:
@@ -44,9 +45,10 @@
 //! [`Kernels::detect`] (CPUID and XGETBV, no std needed) gives the fastest path without AMX;
 //! the monitor starts on it. So one binary runs on any x86-64 CPU, built without
 //! `-C target-cpu`; other architectures build the scalar reference only. The results are the
-//! same bits on every path. LayerNorm and the residual sum have one portable source, which
-//! [`Kernels::layer_norm_s16`] and [`Kernels::add_s8_to_s16`] run compiled for the path's
-//! vector width.
+//! same bits on every path. The residual sum has one portable source, which
+//! [`Kernels::add_s8_to_s16`] runs compiled for the path's vector width; so does
+//! [`Kernels::layer_norm_s16`] on AVX-512, where the compiler has the 64-bit shifts and clamps it
+//! needs (the 256-bit paths run [`layer_norm_s16_avx2`]).
 
 mod add_s8_to_s16;
 mod amx;
@@ -63,6 +65,8 @@ mod dispatch;
 mod gmm;
 mod isqrt;
 mod knn_s8;
+#[cfg(target_arch = "x86_64")]
+mod layer_norm_avx2;
 mod layer_norm_s16;
 #[cfg(target_arch = "x86_64")]
 mod lstm_cell_avx2;
@@ -94,6 +98,8 @@ pub use knn_s8::{DISTANCE_ONE, KNN_MAX_K, KnnBank, knn_distance_s8_scalar};
 pub use knn_s8::{
     knn_distance_s8_amx, knn_distance_s8_avx2, knn_distance_s8_avx512vnni, knn_distance_s8_avxvnni,
 };
+#[cfg(target_arch = "x86_64")]
+pub use layer_norm_avx2::layer_norm_s16_avx2;
 pub use layer_norm_s16::{LayerNormParams, NORMALIZED_SHIFT, layer_norm_s16};
 #[cfg(target_arch = "x86_64")]
 pub use lstm_cell_avx2::lstm_cells_s8_avx2;
