@@ -57,31 +57,15 @@ macro_rules! by_path {
     };
 }
 
-/// The portable kernels of the tick (one source, plain integer code) compiled again with each
-/// path's features, so the compiler vectorises them for it: the same operations, the same bits.
-/// Without this they would be built for baseline x86-64 (SSE2), which has no `pmuldq`.
+/// The residual sum (one source, plain integer code) compiled again with each path's features,
+/// so the compiler vectorises it for that width: the same operations, the same bits. Without
+/// this it would be built for baseline x86-64 (SSE2).
 #[cfg(target_arch = "x86_64")]
 mod recompiled {
-    use super::{LayerNormParams, add_s8_to_s16, layer_norm_s16};
+    use super::add_s8_to_s16;
 
     macro_rules! with_features {
-        ($features:literal, $add:ident $(, $ln:ident)?) => {
-            $(
-                /// [`layer_norm_s16`] compiled with these features.
-                ///
-                /// # Safety
-                /// The CPU must support them.
-                #[target_feature(enable = $features)]
-                pub(super) unsafe fn $ln(
-                    p: &LayerNormParams<'_>,
-                    input: &[i16],
-                    batch: usize,
-                    output: &mut [i8],
-                ) {
-                    layer_norm_s16(p, input, batch, output)
-                }
-            )?
-
+        ($features:literal, $add:ident) => {
             /// [`add_s8_to_s16`] compiled with these features.
             ///
             /// # Safety
@@ -93,9 +77,8 @@ mod recompiled {
         };
     }
 
-    // The 256-bit paths' LayerNorm is hand-written (`layer_norm_s16_avx2`).
     with_features!("avx2", add_s8_to_s16_avx2);
-    with_features!("avx512f,avx512bw,avx512vl", add_s8_to_s16_avx512, layer_norm_s16_avx512);
+    with_features!("avx512f,avx512bw,avx512vl", add_s8_to_s16_avx512);
 }
 
 impl Kernels {
@@ -181,16 +164,16 @@ impl Kernels {
         )
     }
 
-    /// [`layer_norm_s16`] compiled for this path (same bits on every path).
+    /// [`layer_norm_s16`] on this path (same bits on every path).
     #[inline]
     pub fn layer_norm_s16(self, p: &LayerNormParams<'_>, input: &[i16], batch: usize, output: &mut [i8]) {
         by_path!(self,
             scalar => layer_norm_s16(p, input, batch, output),
             avx2 => super::layer_norm_s16_avx2(p, input, batch, output),
             avxvnni => super::layer_norm_s16_avx2(p, input, batch, output),
-            avx512 => recompiled::layer_norm_s16_avx512(p, input, batch, output),
+            avx512 => super::layer_norm_s16_avx512(p, input, batch, output),
             // SAFETY: the grant proves AVX-512 F, BW and VL.
-            amx(_g) => unsafe { recompiled::layer_norm_s16_avx512(p, input, batch, output) },
+            amx(_g) => unsafe { super::layer_norm_s16_avx512(p, input, batch, output) },
         )
     }
 

@@ -99,9 +99,9 @@ pub(crate) fn normalize(n32: i32, rs: RowScale, xi: i16, m: i32, shift: i8, b: i
 /// `output[b] = LayerNorm(input[b])` for `b < batch` (`batch x dim` both). Inputs are meant to be
 /// residual sums (`|x| <= 256`); larger values saturate to garbage but never panic. Cost per row:
 /// two passes of a few integer ops per element, one 32-step integer square root, one division.
-/// Portable integer code, the reference of [`layer_norm_s16_avx2`](super::layer_norm_s16_avx2);
-/// [`Kernels::layer_norm_s16`](super::Kernels::layer_norm_s16) runs it compiled for the AVX-512
-/// path's vector width (inlined into a `#[target_feature]` copy).
+/// Portable integer code, the reference of [`layer_norm_s16_avx2`](super::layer_norm_s16_avx2)
+/// and [`layer_norm_s16_avx512`](super::layer_norm_s16_avx512), which
+/// [`Kernels::layer_norm_s16`](super::Kernels::layer_norm_s16) runs on those paths.
 #[inline(always)]
 pub fn layer_norm_s16(p: &LayerNormParams<'_>, input: &[i16], batch: usize, output: &mut [i8]) {
     let n = p.dim;

@@ -37,7 +37,7 @@
 //! | dense | [`dense_s8_avx512vnni`], [`dense_s8_avxvnni`], [`dense_s8_avx2`] (+ `_acc_` forms), [`dense_s8_amx`] |
 //! | kNN | [`knn_distance_s8_avx512vnni`], [`knn_distance_s8_avxvnni`], [`knn_distance_s8_avx2`], [`knn_distance_s8_amx`] |
 //! | LSTM cell | [`lstm_cells_s8_avx512`] (with `avx512bw`), [`lstm_cells_s8_avx2`] |
-//! | LayerNorm | [`layer_norm_s16_avx2`] |
+//! | LayerNorm | [`layer_norm_s16_avx512`] (with `avx512bw`), [`layer_norm_s16_avx2`] |
 //!
 //! The path is chosen at run time, not by `cfg`: every x86-64 build compiles all of them, and a
 //! [`Kernels`] value (one variant per path, each holding a proof that the CPU has the features:
@@ -46,9 +46,7 @@
 //! the monitor starts on it. So one binary runs on any x86-64 CPU, built without
 //! `-C target-cpu`; other architectures build the scalar reference only. The results are the
 //! same bits on every path. The residual sum has one portable source, which
-//! [`Kernels::add_s8_to_s16`] runs compiled for the path's vector width; so does
-//! [`Kernels::layer_norm_s16`] on AVX-512, where the compiler has the 64-bit shifts and clamps it
-//! needs (the 256-bit paths run [`layer_norm_s16_avx2`]).
+//! [`Kernels::add_s8_to_s16`] runs compiled for the path's vector width.
 
 mod add_s8_to_s16;
 mod amx;
@@ -67,6 +65,8 @@ mod isqrt;
 mod knn_s8;
 #[cfg(target_arch = "x86_64")]
 mod layer_norm_avx2;
+#[cfg(target_arch = "x86_64")]
+mod layer_norm_avx512;
 mod layer_norm_s16;
 #[cfg(target_arch = "x86_64")]
 mod lstm_cell_avx2;
@@ -92,7 +92,7 @@ pub use dense_s8_avx2::{dense_s8_acc_avx2, dense_s8_acc_avxvnni, dense_s8_avx2, 
 pub use dense_s8_avx512vnni::{dense_s8_acc_avx512vnni, dense_s8_avx512vnni};
 pub use dispatch::Kernels;
 pub use gmm::{ModeActionParams, STD_EPS_SCALE, TANH_INPUT_SCALE, mode_action_s8, pick_mode, sample_z_s8};
-pub use isqrt::isqrt_u64;
+pub use isqrt::{isqrt_u64, isqrt_u64_bitwise};
 pub use knn_s8::{DISTANCE_ONE, KNN_MAX_K, KnnBank, knn_distance_s8_scalar};
 #[cfg(target_arch = "x86_64")]
 pub use knn_s8::{
@@ -100,6 +100,8 @@ pub use knn_s8::{
 };
 #[cfg(target_arch = "x86_64")]
 pub use layer_norm_avx2::layer_norm_s16_avx2;
+#[cfg(target_arch = "x86_64")]
+pub use layer_norm_avx512::layer_norm_s16_avx512;
 pub use layer_norm_s16::{LayerNormParams, NORMALIZED_SHIFT, layer_norm_s16};
 #[cfg(target_arch = "x86_64")]
 pub use lstm_cell_avx2::lstm_cells_s8_avx2;
