@@ -70,6 +70,27 @@ fn reads_the_h5py_fixture_with_the_users_key_order() {
 }
 
 #[test]
+fn quaternion_specs_feed_sign_free_rotations_in_place() {
+    use foresight_host::data::keys::rot6;
+    let raw = hdf5::read(&fixture("good.hdf5"), &keys(&["object", "robot0_eef_quat"])).unwrap();
+    let fed = hdf5::read(&fixture("good.hdf5"), &keys(&["object@rot6:3", "robot0_eef_quat@rot6:0"])).unwrap();
+    let widths: Vec<_> = fed.obs_keys.iter().map(|k| (k.name.as_str(), k.width)).collect();
+    assert_eq!(widths, [("object@rot6:3", 9), ("robot0_eef_quat@rot6:0", 6)]);
+    for (r, f) in raw.episodes.iter().zip(&fed.episodes) {
+        for (rr, fr) in r.obs.chunks_exact(11).zip(f.obs.chunks_exact(15)) {
+            assert_eq!(rr[..3], fr[..3]);
+            assert_eq!(rot6(rr[3..7].try_into().unwrap()), fr[3..9]);
+            assert_eq!(rot6(rr[7..11].try_into().unwrap()), fr[9..15]);
+        }
+    }
+    // A quaternion that does not fit in its key is refused, naming the demo and the spec.
+    let err = hdf5::read(&fixture("good.hdf5"), &keys(&["object@rot6:4"])).unwrap_err().to_string();
+    assert!(err.contains("demo_0") && err.contains("object@rot6:4"), "{err}");
+    let err = hdf5::read(&fixture("good.hdf5"), &keys(&["object@rot6"])).unwrap_err().to_string();
+    assert!(err.contains("expected `name@rot6:OFFSET"), "{err}");
+}
+
+#[test]
 fn default_key_order_is_sorted_and_masks_filter_demos() {
     let ds = hdf5::read(&fixture("good.hdf5"), &ReadOptions::default()).unwrap();
     let names: Vec<_> = ds.obs_keys.iter().map(|k| k.name.as_str()).collect();

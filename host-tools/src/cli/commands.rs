@@ -9,7 +9,7 @@ use super::{
     BenchSimArgs, CompareArgs, DemoArgs, EpisodeKind, EvalArgs, ExportArgs, GenerateArgs, MonitorArgs,
     RobotArg, RoundsArgs, TrainArgs,
 };
-use crate::data::{Dataset, StepClass, action_mode, hdf5};
+use crate::data::{Dataset, StepClass, action_mode, hdf5, keys};
 use crate::pipeline::{self, DemoPlan};
 use crate::plot::plot_episode;
 use crate::shadow::{self, AlarmSource};
@@ -29,6 +29,35 @@ fn read_data(path: &Path, keys: Option<Vec<String>>) -> Result<Dataset> {
 fn read_all(paths: &[std::path::PathBuf], keys: Option<Vec<String>>) -> Result<Dataset> {
     let parts = paths.iter().map(|p| read_data(p, keys.clone())).collect::<Result<Vec<_>>>()?;
     pipeline::concat(&parts.iter().collect::<Vec<_>>())
+}
+
+/// Reads training data with `keys`; where a raw key holds a quaternion whose stored sign flips
+/// ([`keys::flipping_quaternions`]), says so and reads it again with those blocks sign-free, unless
+/// `raw_quaternions`. Returns the data and the keys it was read with (which every later read of
+/// the same episodes' kind must use: a model records them).
+fn read_training(
+    read: impl Fn(Option<Vec<String>>) -> Result<Dataset>,
+    keys: Option<Vec<String>>,
+    raw_quaternions: bool,
+) -> Result<(Dataset, Option<Vec<String>>)> {
+    let data = read(keys.clone())?;
+    let found = keys::flipping_quaternions(&data);
+    if raw_quaternions || found.is_empty() {
+        return Ok((data, keys));
+    }
+    let names: Vec<String> = data.obs_keys.iter().map(|k| k.name.clone()).collect();
+    for f in &found {
+        println!(
+            "{}: values {}..{} are a unit quaternion whose stored sign flips on {:.1} % of steps; fed \
+             sign-free as a 6-D rotation (--raw-quaternions keeps them as stored)",
+            names[f.key],
+            f.offset,
+            f.offset + 4,
+            100.0 * f.flip_rate
+        );
+    }
+    let keys = Some(keys::with_rot6(&names, &found));
+    Ok((read(keys.clone())?, keys))
 }
 
 fn read_model(path: &Path) -> Result<FloatModel> {
@@ -161,7 +190,7 @@ fn train_config(config: Option<&Path>, preset: &str, seed: Option<u64>) -> Resul
 
 pub fn train(a: TrainArgs) -> Result<()> {
     let cfg = train_config(a.config.as_deref(), &a.preset, a.seed)?;
-    let data = read_all(&a.data, a.keys.clone())?;
+    let (data, _) = read_training(|k| read_all(&a.data, k), a.keys.clone(), a.raw_quaternions)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let opts = TrainOptions {
         progress: true,
@@ -191,9 +220,11 @@ pub fn compare(a: CompareArgs) -> Result<()> {
     if !(a.rate > 0.0 && a.rate < 1.0) {
         bail!("--rate {} is not in (0, 1)", a.rate);
     }
+    let (train_data, keys) =
+        read_training(|k| crate::baselines::read(&a.train, k), a.keys.clone(), a.raw_quaternions)?;
     let opts = crate::baselines::CompareOptions {
-        train_data: crate::baselines::read(&a.train, a.keys.clone())?,
-        test_data: crate::baselines::read(&a.test, a.keys.clone())?,
+        train_data,
+        test_data: crate::baselines::read(&a.test, keys)?,
         out: a.out.clone(),
         model_dir: a.model,
         train: cfg,

@@ -62,6 +62,10 @@ pub struct CompareArgs {
     /// Observation keys, in concatenation order (default: every low-dim key, sorted).
     #[arg(long, value_delimiter = ',')]
     pub keys: Option<Vec<String>>,
+    /// Keep quaternions whose stored sign flips as stored (by default they are fed sign-free,
+    /// `name@rot6:OFFSET`; see README, "Quaternions").
+    #[arg(long)]
+    pub raw_quaternions: bool,
     /// Reuse a `foresight train --out` directory trained on the same file instead of training.
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -194,6 +198,10 @@ pub struct TrainArgs {
     /// Observation keys, in concatenation order (default: every low-dim key, sorted).
     #[arg(long, value_delimiter = ',')]
     pub keys: Option<Vec<String>>,
+    /// Keep quaternions whose stored sign flips as stored (by default they are fed sign-free,
+    /// `name@rot6:OFFSET`; see README, "Quaternions").
+    #[arg(long)]
+    pub raw_quaternions: bool,
     #[arg(long)]
     pub seed: Option<u64>,
 }

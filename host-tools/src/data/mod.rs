@@ -4,6 +4,7 @@
 //! module's children) reads and writes them.
 
 pub mod hdf5;
+pub mod keys;
 
 use foresight_export::float_model::ObsKey;
 

@@ -71,6 +71,8 @@ pub enum DataError {
     BadValue { demo: String, key: String, step: usize, value: f64 },
     #[error("{demo}/{key}: {source}")]
     Hdf5 { demo: String, key: String, source: hdf5_pure::Error },
+    #[error("{demo}: {source}")]
+    KeySpec { demo: String, source: crate::data::keys::KeySpecError },
     #[error("no demos in `data`")]
     NoDemos,
     #[error("mask/{0}: no such filter")]
@@ -86,8 +88,9 @@ type Result<T> = std::result::Result<T, DataError>;
 /// What to read.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct ReadOptions {
-    /// Observation keys to concatenate, in this order. `None`: every key under the first demo's
-    /// `obs`, sorted by name.
+    /// Observation keys to concatenate, in this order, each a [`crate::data::keys::KeySpec`]
+    /// (`name`, or `name@rot6:OFFSET...` for sign-free quaternions). `None`: every key under the
+    /// first demo's `obs`, sorted by name.
     pub obs_keys: Option<Vec<String>>,
     /// Read only the demos listed in `mask/<filter>`.
     pub filter: Option<String>,

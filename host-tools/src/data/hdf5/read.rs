@@ -6,6 +6,7 @@ use std::path::Path;
 use hdf5_pure::{AttrValue, DType, File};
 
 use super::{DataError, ReadOptions, Result, attr_int, attr_string, demo_names, open, read_mask, sort_demos};
+use crate::data::keys::KeySpec;
 use crate::data::{Dataset, Episode, StepClass};
 use crate::labels;
 use foresight_export::float_model::ObsKey;
@@ -178,6 +179,10 @@ fn read_file(file: &File, opts: &ReadOptions) -> Result<Dataset> {
             k
         }
     };
+    let specs = keys
+        .iter()
+        .map(|k| KeySpec::parse(k).map_err(|e| DataError::KeySpec { demo: first.clone(), source: e }))
+        .collect::<Result<Vec<_>>>()?;
     let data_attrs = file.group("data").and_then(|g| g.attrs()).map_err(|source| DataError::Hdf5 {
         demo: "data".into(),
         key: "attrs".into(),
@@ -215,15 +220,20 @@ fn read_file(file: &File, opts: &ReadOptions) -> Result<Dataset> {
             });
         }
 
-        // Observations, concatenated per step in key order.
+        // Observations, concatenated per step in key order, each key as its spec feeds it.
         let mut parts = Vec::with_capacity(keys.len());
         let mut w_here = Vec::with_capacity(keys.len());
-        for k in &keys {
-            let key = format!("obs/{k}");
+        for spec in &specs {
+            let key = format!("obs/{}", spec.name);
             let ds = cx.require(&key)?;
-            let (v, w) = cx.floats(&ds, &key, steps)?;
+            let (v, raw) = cx.floats(&ds, &key, steps)?;
+            let w = spec.width(raw).map_err(|e| DataError::KeySpec { demo: demo.clone(), source: e })?;
+            let mut fed = Vec::with_capacity(steps * w);
+            for row in v.chunks_exact(raw.max(1)) {
+                spec.feed(row, &mut fed);
+            }
             w_here.push(w);
-            parts.push(v);
+            parts.push(fed);
         }
         let w0 = widths.get_or_insert_with(|| w_here.clone());
         if let Some(i) = (0..keys.len()).find(|&i| w0[i] != w_here[i]) {
