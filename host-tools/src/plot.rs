@@ -282,6 +282,7 @@ pub fn plot_training(dir: &Path, report: &crate::train::TrainReport) -> Result<V
                 series("train mse (posterior z)", train(|t| t.dynamics_mse)),
                 series("val mse (posterior z)", val(|v| v.dynamics_mse)),
                 series("val prior-rollout mse (imagination)", val(|v| v.prior_rollout_mse)),
+                series("val prior-rollout median (typical window)", val(|v| v.prior_rollout_median)),
             ],
         )?;
         plot(

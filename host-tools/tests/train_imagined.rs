@@ -39,3 +39,20 @@ fn an_imagined_fraction_outside_zero_to_one_is_refused() {
         assert!(format!("{err:#}").contains("imagined_fraction"), "{err:#}");
     }
 }
+
+#[test]
+fn the_look_ahead_is_the_models_and_must_fit_the_horizon_and_the_window() {
+    for bad in ["0", "11"] {
+        let text = format!("[classifier]\nlookahead = {bad}\n");
+        let err = TrainConfig::from_toml_str(&text).unwrap_err();
+        assert!(format!("{err:#}").contains("lookahead"), "{err:#}");
+    }
+    let mut cfg =
+        TrainConfig::from_toml_str("preset = \"tiny\"\n[classifier]\nlookahead = 3\nlabel_shift = 3\n")
+            .unwrap();
+    cfg.world_model.epochs = 1;
+    cfg.classifier.epochs = 1;
+    let out = train(&synthetic::dataset(&SyntheticSpec::SMALL), &cfg).unwrap();
+    assert_eq!(out.model.config.classifier_lookahead, 3);
+    assert_eq!(TrainConfig::tiny().classifier.lookahead, 5, "the paper's C by default");
+}

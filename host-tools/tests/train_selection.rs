@@ -83,3 +83,23 @@ fn a_resumed_run_keeps_the_same_best_epochs() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_median_window_selects_on_its_own_and_lies_within_the_rollout_errors() {
+    let data = synthetic::dataset(&SyntheticSpec::SMALL);
+    let mut cfg = config();
+    cfg.world_model.select = WorldSelect::PriorRolloutMedian;
+    cfg.world_model.patience = None;
+    cfg.classifier.epochs = 0;
+    let out = train(&data, &cfg).unwrap();
+    let rows: Vec<_> = out.report.world_model.iter().map(|e| e.val.unwrap()).collect();
+    assert_eq!(rows.len(), 4);
+    for v in &rows {
+        // A median of non-negative per-window errors is positive and finite, and at most twice
+        // their mean (at least half the windows reach it).
+        assert!(v.prior_rollout_median.is_finite() && v.prior_rollout_median > 0.0, "{v:?}");
+        assert!(v.prior_rollout_median <= 2.0 * v.prior_rollout_mse * (1.0 + 1e-6), "{v:?}");
+    }
+    let medians: Vec<f64> = rows.iter().map(|v| v.prior_rollout_median).collect();
+    assert_eq!(out.report.world_model_best_epoch, Some(argmin(&medians)), "{medians:?}");
+}

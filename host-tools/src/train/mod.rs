@@ -176,6 +176,8 @@ pub fn train_with(data: &Dataset, cfg: &TrainConfig, opts: &TrainOptions) -> Res
             let (mut model, posterior) =
                 init::random_model(&cfg.sizes, &data.obs_keys, data.action_dim, &mut rng);
             model.obs_norm = obs_normalization(data, &split.train);
+            model.config.classifier_lookahead =
+                u16::try_from(cfg.classifier.lookahead).context("classifier.lookahead")?;
             model.check().context("initial model")?;
             let report = TrainReport {
                 preset: cfg.preset.clone(),

@@ -88,6 +88,7 @@ impl TrainConfig {
                 label_shift: 0,
                 imagined_fraction: 0.0,
                 imagined_futures: schedules::default_imagined_futures(),
+                lookahead: schedules::default_lookahead(),
             },
             policy: super::policy_stage::PolicySchedule::default(),
             sample_weights: SampleWeights::default(),
@@ -232,6 +233,14 @@ impl TrainConfig {
         }
         if !(0.0..=1.0).contains(&c.imagined_fraction) {
             bail!("classifier.imagined_fraction must be in [0, 1]");
+        }
+        let horizon = usize::from(foresight_core::config::MonitorConfig::PAPER.horizon);
+        if c.lookahead == 0 || c.lookahead > horizon.min(self.sizes.classifier_window) {
+            bail!(
+                "classifier.lookahead ({}) must be in 1..={} (the horizon and the classifier window)",
+                c.lookahead,
+                horizon.min(self.sizes.classifier_window)
+            );
         }
         if c.imagined_fraction > 0.0 && c.imagined_futures == 0 {
             bail!("classifier.imagined_futures must be at least 1 when imagined_fraction > 0");

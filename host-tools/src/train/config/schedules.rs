@@ -73,6 +73,9 @@ pub enum WorldSelect {
     /// The lowest validation `prior_rollout_mse`: the imagination error of rollouts whose z come
     /// from the prior, as in the monitor.
     PriorRolloutMse,
+    /// The lowest validation `prior_rollout_median`: the same error for a typical validation
+    /// window, not pulled by the few far outside the training range.
+    PriorRolloutMedian,
     /// The lowest validation total loss.
     Total,
 }
@@ -137,6 +140,16 @@ pub struct ClassifierSchedule {
     /// Imagined futures drawn per step for those windows (each one a training window).
     #[serde(default = "default_imagined_futures")]
     pub imagined_futures: usize,
+    /// The monitor's look-ahead C: the imagined step at which the classifier's window ends
+    /// (`MonitorConfig::classifier_lookahead`; SPEC.md and the paper: 5). The window holds the
+    /// last `W - C` real pairs, then `C` imagined ones. Smaller is less imagination (1: one
+    /// imagined pair); at most the horizon and the window.
+    #[serde(default = "default_lookahead")]
+    pub lookahead: usize,
+}
+
+pub(super) fn default_lookahead() -> usize {
+    usize::from(foresight_core::config::MonitorConfig::PAPER.classifier_lookahead)
 }
 
 pub(super) fn default_imagined_futures() -> usize {

@@ -75,7 +75,7 @@ pub(super) fn losses(model: &WorldModel, batch: &Batch, s: &WorldModelSchedule, 
 
     let imagination = (s.imagination_weight > 0.0).then(|| {
         let mut draws = batch.mode_draws.iter();
-        prior_rollout(model, &latents, batch, d, |l| mode_at(l, draws.next().copied().unwrap_or(0.0)))
+        prior_rollout(model, &latents, batch, d, |l| mode_at(l, draws.next().copied().unwrap_or(0.0))).mean()
     });
     let mut total = mse.clone()
         + kl.clone().mul_scalar(s.kl_weight)
@@ -87,9 +87,10 @@ pub(super) fn losses(model: &WorldModel, batch: &Batch, s: &WorldModelSchedule, 
     Terms { total, mse, kl, nll, anchor, imagination, latents }
 }
 
-/// The mean squared error `[1]` of an autoregressive rollout of the batch's windows whose z come
-/// from the prior, as in imagination: per row and prediction `pick(logits)` chooses the mode,
-/// then `z = mean + std * eps`. The mode choice is not differentiated.
+/// The mean squared error of an autoregressive rollout of the batch's windows whose z come from
+/// the prior, as in imagination, per window `[B]` (mean over its predictions and latent
+/// dimensions): per row and prediction `pick(logits)` chooses the mode, then
+/// `z = mean + std * eps`. The mode choice is not differentiated.
 pub(super) fn prior_rollout(
     model: &WorldModel,
     latents: &Tensor<3>,
@@ -119,12 +120,12 @@ pub(super) fn prior_rollout(
         let z = mean + std * batch.eps[k].clone();
         let predicted = model.decode(cond, z);
         let target = step_of(latents, j);
-        mse.push((predicted.clone() - target).square().mean());
+        mse.push((predicted.clone() - target).square().mean_dim(1).reshape([b]));
         window.remove(0);
         window.push(predicted);
     }
     let n = mse.len() as f64;
-    Tensor::cat(mse, 0).sum().div_scalar(n)
+    Tensor::stack::<2>(mse, 0).sum_dim(0).reshape([b]).div_scalar(n)
 }
 
 /// A mode index drawn with probabilities `softmax(logits)`.

@@ -25,7 +25,8 @@
 //! - **imagination** (our addition, off unless `imagination_weight > 0`): with SPEC's KL weight
 //!   of 1e-5 the posterior may carry the whole target in z, so the dynamics MSE is low while the
 //!   prior, which is all the monitor samples from, stays untrained (on the Nut Assembly
-//!   development data: training MSE 0.017, validation prior-rollout MSE 0.58-0.90). This term
+//!   development data: training MSE 0.017, validation prior-rollout MSE 0.58-0.90, a mean made
+//!   by two far out-of-range validation episodes; the median window's is about 0.05). This term
 //!   rolls every training window out a second time with z from the prior, as in imagination (the
 //!   mode drawn from the prior's logits, then `mean + std * eps`), and adds the MSE of those
 //!   predictions. Gradients reach the chosen mode's mean and spread, the decoder, the action
@@ -36,8 +37,9 @@
 //! + imagination_weight * imagination MSE.
 //!
 //! Model selection: after every epoch the validation windows are rolled out with z from the
-//! prior, as in imagination (`prior_rollout_mse`), and the stage keeps the epoch with the lowest
-//! such error (`WorldModelSchedule::select`), stopping after `patience` epochs without a better
+//! prior, as in imagination (`prior_rollout_mse`, and its median over the windows,
+//! `prior_rollout_median`), and the stage keeps the epoch with the lowest such error
+//! (`WorldModelSchedule::select`), stopping after `patience` epochs without a better
 //! one. The total loss is a poor guide for the monitor: it is dominated by the policy NLL, which
 //! keeps falling while the imagination error rises. Regularisers: Adam weight decay and Gaussian
 //! noise on the normalised training observations.
@@ -80,6 +82,12 @@ pub struct WorldLosses {
     /// Validation only: MSE of a rollout whose z are drawn from the prior (mode from the logits,
     /// then `mean + std * eps`), as in imagination; 0 in training rows.
     pub prior_rollout_mse: f64,
+    /// Validation only: the median over the validation windows of that MSE. The mean is pulled
+    /// up by a few episodes far outside the training range (on the Nut Assembly development
+    /// data two of the 15 validation episodes sit more than 5 standard deviations out on more
+    /// than half of their steps); the median says how well a typical window is imagined.
+    #[serde(default)]
+    pub prior_rollout_median: f64,
     /// The imagination term (before its weight; 0 when `imagination_weight` is 0).
     #[serde(default)]
     pub imagination_mse: f64,
@@ -116,6 +124,7 @@ pub fn selection_score(row: &WorldEpoch, select: WorldSelect) -> Option<f64> {
     match select {
         WorldSelect::Last => None,
         WorldSelect::PriorRolloutMse => Some(v.prior_rollout_mse),
+        WorldSelect::PriorRolloutMedian => Some(v.prior_rollout_median),
         WorldSelect::Total => Some(v.total),
     }
 }
@@ -148,16 +157,21 @@ fn validate(model: &WorldModel, source: &BatchSource<'_>, val: &[Window]) -> Opt
     let mut rng = stage_rng(cfg.seed, 2, 0);
     let mut sums = WorldLosses::default();
     let mut batches = 0.0;
+    let mut rows: Vec<f32> = Vec::with_capacity(val.len());
     for chunk in val.chunks(s.batch_size) {
         let batch = source.batch(chunk, 0.0, &mut rng, &device);
         let w = chunk.len() as f64;
         let t = losses(&model, &batch, s, dims);
-        sums.prior_rollout_mse +=
-            w * scalar(prior_rollout(&model, &t.latents, &batch, dims, |l| sample_logits(l, &mut rng)));
+        let per_window = prior_rollout(&model, &t.latents, &batch, dims, |l| sample_logits(l, &mut rng));
+        rows.extend(per_window.to_data().try_to_vec::<f32>().expect("f32"));
         sums.add(t, w);
         batches += w;
     }
-    Some(scale(sums, 1.0 / batches))
+    let mut out = scale(sums, 1.0 / batches);
+    out.prior_rollout_mse = rows.iter().map(|&v| f64::from(v)).sum::<f64>() / rows.len() as f64;
+    rows.sort_by(f32::total_cmp);
+    out.prior_rollout_median = f64::from(rows[rows.len() / 2]);
+    Some(out)
 }
 
 fn scale(l: WorldLosses, f: f64) -> WorldLosses {
@@ -168,6 +182,7 @@ fn scale(l: WorldLosses, f: f64) -> WorldLosses {
         policy_nll: l.policy_nll * f,
         latent_anchor: l.latent_anchor * f,
         prior_rollout_mse: l.prior_rollout_mse * f,
+        prior_rollout_median: l.prior_rollout_median * f,
         imagination_mse: l.imagination_mse * f,
     }
 }
@@ -236,8 +251,14 @@ pub fn train_world_model(
             WorldEpoch { epoch, batches: per_epoch, train, val, seconds: started.elapsed().as_secs_f64() };
         bar.finish(match &row.val {
             Some(v) => format!(
-                "train {:.4} | val {:.4} (mse {:.4}, prior-rollout mse {:.4}, nll {:.3}) | {:.1}s",
-                train.total, v.total, v.dynamics_mse, v.prior_rollout_mse, v.policy_nll, row.seconds
+                "train {:.4} | val {:.4} (mse {:.4}, prior-rollout mse {:.4} median {:.4}, nll {:.3}) | {:.1}s",
+                train.total,
+                v.total,
+                v.dynamics_mse,
+                v.prior_rollout_mse,
+                v.prior_rollout_median,
+                v.policy_nll,
+                row.seconds
             ),
             None => format!("train {:.4} | {:.1}s", train.total, row.seconds),
         });
@@ -255,8 +276,8 @@ pub fn train_world_model(
                 row.train.imagination_mse,
                 row.train.policy_nll,
                 row.val.map_or("-".into(), |v| format!(
-                    "loss {:.4} mse {:.4} prior-rollout mse {:.4} nll {:.3}",
-                    v.total, v.dynamics_mse, v.prior_rollout_mse, v.policy_nll
+                    "loss {:.4} mse {:.4} prior-rollout mse {:.4} median {:.4} nll {:.3}",
+                    v.total, v.dynamics_mse, v.prior_rollout_mse, v.prior_rollout_median, v.policy_nll
                 )),
                 if best && score.is_some() { " (best)" } else { "" },
                 row.seconds
