@@ -43,4 +43,17 @@ impl FloatModel {
     pub fn obs_dim(&self) -> usize {
         self.obs_keys.iter().map(|k| k.width).sum()
     }
+
+    /// Lowers the classifier's logit of `class` by `delta` in its last head layer's bias (the
+    /// float counterpart of `QuantModel::lower_class_logit`). `false` (nothing changed) for a
+    /// class the head does not have.
+    pub fn lower_class_logit(&mut self, class: usize, delta: f32) -> bool {
+        match self.classifier.head.last_mut().and_then(|l| l.bias.get_mut(class)) {
+            Some(b) => {
+                *b -= delta;
+                true
+            }
+            None => false,
+        }
+    }
 }

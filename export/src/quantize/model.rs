@@ -287,3 +287,25 @@ pub fn quantize(model: &FloatModel, cal: &Calibration, bank: &DemoBank) -> Resul
         header,
     })
 }
+
+impl QuantModel {
+    /// Lowers the classifier's logit of `class` by `delta` (float logit units) in its last head
+    /// layer's int32 bias: `round(delta / t)` accumulator steps, `t` the row's weight step
+    /// (`out_scale * multiplier * 2^-(31 + shift)`). The kernels see only another bias, so every
+    /// path stays bit-identical. The calibration's knob for how readily a future votes failure
+    /// (`FloatModel::lower_class_logit` is the float reference's counterpart). Returns the bias
+    /// steps applied; `None` (nothing changed) for a class the head does not have or a `delta`
+    /// that is not finite.
+    pub fn lower_class_logit(&mut self, class: usize, delta: f32) -> Option<i32> {
+        let last = self.classifier_head.last_mut()?;
+        if class >= last.out_dim || !delta.is_finite() {
+            return None;
+        }
+        let m = f64::from(last.multiplier[class]) * (-(31.0 + f64::from(last.shift[class]))).exp2();
+        let t = f64::from(last.out_scales[class]) * m;
+        let steps = (f64::from(delta) / t).round().clamp(-f64::from(1 << 30), f64::from(1 << 30)) as i32;
+        let b = &mut last.bias[class];
+        *b = b.saturating_sub(steps).clamp(i32::MIN / 2, i32::MAX / 2);
+        Some(steps)
+    }
+}

@@ -16,6 +16,7 @@
 //! ones. The test file is read only to score. The second table compares every method at the
 //! monitor's alarm rate on the test episodes (set from each method's own scores, label-free).
 
+mod calibrate;
 pub mod cvae;
 pub mod features;
 pub mod nets;
@@ -29,6 +30,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use foresight_core::config::MonitorConfig;
+use foresight_core::format::FAILURE_CLASS;
 use foresight_export::FloatModel;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -39,6 +41,7 @@ use crate::metrics::ShadowReport;
 use crate::pipeline;
 use crate::shadow::{self, AlarmSource, EpisodeVerdicts};
 use crate::train::{self, Split, TrainConfig, TrainOptions, TrainReport};
+use calibrate::failure_scores;
 use report::{render_markdown, render_text};
 use thresholds::{GateChoice, Scores};
 
@@ -120,10 +123,6 @@ pub struct Comparison {
 
 fn subset(data: &Dataset, idx: &[usize]) -> Dataset {
     Dataset { episodes: idx.iter().map(|&i| data.episodes[i].clone()).collect(), ..data.clone() }
-}
-
-fn failure_scores(v: &[EpisodeVerdicts]) -> Vec<Vec<Option<f32>>> {
-    v.iter().map(|e| e.steps.iter().map(|s| s.failure_score).collect()).collect()
 }
 
 fn ood_flags(v: &[EpisodeVerdicts]) -> Vec<Vec<bool>> {
@@ -233,11 +232,18 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
     stage("exporting the int8 bundle", t0);
     let mut exported =
         pipeline::export_from_dataset(&model, &o.train_data, &pipeline::default_export_options())?;
-    stage("calibrating beta and K of P on the validation episodes (int8 core)", t0);
-    let val_verdicts = shadow::run_int8(&exported.bundle_bytes, &val_data)?;
-    let (gate, gate_candidates) =
-        thresholds::calibrate_gate(&val_eps, &failure_scores(&val_verdicts), o.rate);
+    stage(
+        "calibrating alpha, the failure logit's offset, beta and K of P on the validation episodes (int8 core)",
+        t0,
+    );
+    let cal = calibrate::calibrate_monitor(&exported.quantized, &val_data, o.rate, o.progress)?;
+    let (alpha, val_ood, gate) = (cal.alpha, cal.val_ood.clone(), cal.verdict.gate);
+    let (gate_candidates, val_verdicts) = (cal.verdict.candidates.clone(), &cal.verdict.verdicts);
+    let calibrated_on = exported.quantized.clone();
+    exported.quantized.lower_class_logit(FAILURE_CLASS, gate.logit_offset);
+    model.lower_class_logit(FAILURE_CLASS, gate.logit_offset);
     let header = &mut exported.quantized.header.config;
+    header.ood_threshold = alpha;
     header.failure_threshold = gate.beta;
     header.gate_count = gate.k;
     header.gate_window = gate.p;
@@ -255,6 +261,14 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
     let ood_test = ood_flags(&int8);
     let gated_test = source_flags(&int8, AlarmSource::FailureOnly);
     let verdict_test = thresholds::any(&[ood_test.clone(), gated_test.clone()]);
+    // The failure test alone, with its own gate (and, where it differs, its own offset).
+    let alone = cal.failure_alone.gate;
+    let alone_scores = if alone.logit_offset == gate.logit_offset {
+        failure_scores(&int8)
+    } else {
+        failure_scores(&shadow::run_int8(&calibrate::bundle_at(&calibrated_on, alone.logit_offset)?, test)?)
+    };
+    let alone_test = thresholds::gated_flags(&alone_scores, alone.beta, alone.k, alone.p);
     let paper = MonitorConfig::PAPER;
     let paper_gated = thresholds::gated_flags(
         &failure_scores(&int8),
@@ -262,10 +276,10 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
         paper.gate_count,
         paper.gate_window,
     );
-    let gate_text = format!("beta {:.3}, K {} of P {}", gate.beta, gate.k, gate.p);
+    let gate_text =
+        format!("failure logit -{}, beta {:.3}, K {} of P {}", gate.logit_offset, gate.beta, gate.k, gate.p);
     let alpha_text = format!("alpha {:.4}", config.ood_threshold);
-    let val_ood = ood_flags(&val_verdicts);
-    let val_gated = thresholds::gated_flags(&failure_scores(&val_verdicts), gate.beta, gate.k, gate.p);
+    let val_gated = thresholds::gated_flags(&failure_scores(val_verdicts), gate.beta, gate.k, gate.p);
     let val_rate = |f: &[Vec<bool>]| Some(thresholds::nominal_alarm_rate(&val_eps, f));
     let mut rows = vec![
         result(
@@ -276,7 +290,16 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
             &verdict_test,
         ),
         result("Foresight int8, OOD only", alpha_text.clone(), val_rate(&val_ood), test, &ood_test),
-        result("Foresight int8, failure only", gate_text.clone(), val_rate(&val_gated), test, &gated_test),
+        result(
+            "Foresight int8, failure only",
+            format!(
+                "failure logit -{}, beta {:.3}, K {} of P {}",
+                alone.logit_offset, alone.beta, alone.k, alone.p
+            ),
+            Some(alone.nominal_rate),
+            test,
+            &alone_test,
+        ),
         result(
             "Foresight int8, paper beta/gate",
             format!("{alpha_text}; beta 0.6, K 5 of P 10"),

@@ -53,7 +53,11 @@ pub(super) fn render_text(c: &Comparison) -> String {
         c.test_episodes,
         100.0 * c.rate
     );
-    let _ = writeln!(s, "gate candidates on validation (beta at the rate; pooled IOU):");
+    let _ = writeln!(
+        s,
+        "gate candidates on validation at the chosen failure logit offset -{} (beta at the rate; pooled IOU):",
+        c.gate.logit_offset
+    );
     for g in &c.gate_candidates {
         let _ = writeln!(
             s,

@@ -139,9 +139,22 @@ pub fn alarms_at_rate(channels: &[Scores], target: f64) -> Vec<Vec<bool>> {
 /// stricter ones.
 pub const GATE_CANDIDATES: [(u16, u16); 7] = [(1, 1), (2, 3), (3, 5), (5, 10), (7, 10), (10, 10), (16, 20)];
 
+/// How much the failure class's logit is lowered in the exported classifier head, in logit
+/// units, tried by the calibration (`QuantModel::lower_class_logit`). The failure score counts
+/// futures whose argmax is the failure class, and they mostly agree (the window's first `W - C`
+/// pairs are real), so the score sits at 0 or 1 on most ticks and beta alone has little to
+/// choose from: on the Nut Assembly development data even beta = 1 with the strictest gate
+/// alarmed on 9.5-32 % of the nominal validation steps. Lowering the logit makes a future vote
+/// failure only when the classifier is surer, a knob with resolution below beta = 1; it is exact
+/// in int8 (another bias) and needs no format change. `compare` tries them in turn and keeps the
+/// smallest at which some gate meets the rule (`calibrate`).
+pub const FAILURE_LOGIT_OFFSETS: [f32; 12] = [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0, 2.5, 3.0, 4.0];
+
 /// One calibrated gate.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct GateChoice {
+    /// The failure logit's offset the scores were recorded with ([`FAILURE_LOGIT_OFFSETS`]).
+    pub logit_offset: f32,
     pub beta: f32,
     pub k: u16,
     pub p: u16,
@@ -149,6 +162,20 @@ pub struct GateChoice {
     pub nominal_rate: f64,
     /// Pooled IOU of the gated alarms on the validation episodes.
     pub val_iou: Option<f64>,
+}
+
+impl GateChoice {
+    /// The selection rule between two calibrated gates: one within `rate` beats one that is not;
+    /// two within it compete on validation IOU; two outside it on the lower nominal rate. Ties
+    /// keep `other` (the earlier candidate).
+    pub fn beats(&self, other: &GateChoice, rate: f64) -> bool {
+        match (self.nominal_rate <= rate, other.nominal_rate <= rate) {
+            (true, false) => true,
+            (false, true) => false,
+            (true, true) => self.val_iou.unwrap_or(0.0) > other.val_iou.unwrap_or(0.0),
+            (false, false) => self.nominal_rate < other.nominal_rate,
+        }
+    }
 }
 
 /// Gated failure alarms for recorded per-tick failure scores (`None`: not scored, the gate
@@ -171,13 +198,19 @@ pub fn gated_flags(failure_scores: &[Vec<Option<f32>>], beta: f32, k: u16, p: u1
         .collect()
 }
 
-/// Calibrates beta and K-of-P on validation episodes by [the rule](self). Returns the choice and
-/// every candidate.
+/// Calibrates beta and K-of-P on validation episodes by [the rule](self), judging the gated
+/// alarms OR-ed with `base` (the monitor's OOD alarms, so that the verdict it deploys keeps the
+/// rate; `None`: the gate alone). Returns the choice and every candidate.
 pub fn calibrate_gate(
     val: &[&Episode],
     failure_scores: &[Vec<Option<f32>>],
+    base: Option<&[Vec<bool>]>,
     rate: f64,
 ) -> (GateChoice, Vec<GateChoice>) {
+    let with_base = |gated: Vec<Vec<bool>>| match base {
+        Some(b) => any(&[b.to_vec(), gated]),
+        None => gated,
+    };
     let mut levels: Vec<f32> =
         failure_scores.iter().flatten().flatten().copied().filter(|v| *v > 0.0 && *v < 1.0).collect();
     levels.sort_by(f32::total_cmp);
@@ -189,7 +222,7 @@ pub fn calibrate_gate(
         .map(|&(k, p)| {
             // The rate falls as beta rises: the first level within the rate is the lowest; when
             // even beta = 1 exceeds it, beta = 1.
-            let flags_of = |b: f32| gated_flags(failure_scores, b, k, p);
+            let flags_of = |b: f32| with_base(gated_flags(failure_scores, b, k, p));
             let (beta, flags) = levels
                 .iter()
                 .map(|&b| (b, flags_of(b)))
@@ -197,6 +230,7 @@ pub fn calibrate_gate(
                 .unwrap_or_else(|| (1.0, flags_of(1.0)));
             let report = ShadowReport::of_episodes(val.iter().copied().zip(flags.iter().map(Vec::as_slice)));
             GateChoice {
+                logit_offset: 0.0,
                 beta,
                 k,
                 p,
@@ -205,19 +239,8 @@ pub fn calibrate_gate(
             }
         })
         .collect();
-    // Candidates within the rate compete on validation IOU; when none is, the lowest rate wins.
-    let within: Vec<GateChoice> = candidates.iter().copied().filter(|c| c.nominal_rate <= rate).collect();
-    let best = if within.is_empty() {
-        candidates
-            .iter()
-            .copied()
-            .fold(candidates[0], |b, c| if c.nominal_rate < b.nominal_rate { c } else { b })
-    } else {
-        within
-            .iter()
-            .copied()
-            .fold(within[0], |b, c| if c.val_iou.unwrap_or(0.0) > b.val_iou.unwrap_or(0.0) { c } else { b })
-    };
+    let best =
+        candidates[1..].iter().copied().fold(candidates[0], |b, c| if c.beats(&b, rate) { c } else { b });
     (best, candidates)
 }
 
@@ -235,10 +258,33 @@ mod tests {
     fn a_classifier_that_always_says_failure_gets_the_strictest_gate() {
         let ep = episode(vec![action_mode::ROBOT; 40]);
         let scores: Vec<Option<f32>> = (0..40).map(|t| (t >= 3).then_some(1.0)).collect();
-        let (choice, all) = calibrate_gate(&[&ep], &[scores], 0.05);
+        let (choice, all) = calibrate_gate(&[&ep], &[scores.clone()], None, 0.05);
         // No beta keeps the rate: every candidate takes beta = 1, the fewest alarms win.
         assert!(all.iter().all(|c| c.beta == 1.0 && c.nominal_rate > 0.05));
         assert_eq!((choice.k, choice.p), (16, 20));
+        // Base alarms count in the rate: every candidate alarms at least as often with them.
+        let base = vec![(0..40).map(|t| t % 10 == 0).collect::<Vec<bool>>()];
+        let (_, with) = calibrate_gate(&[&ep], &[scores], Some(&base), 0.05);
+        assert!(with.iter().zip(&all).all(|(w, a)| w.nominal_rate >= a.nominal_rate));
+    }
+
+    #[test]
+    fn the_gate_takes_what_the_base_alarms_leave() {
+        // 100 nominal robot steps; every future fails on 4 of them; the base alarms on 3 others.
+        let ep = episode(vec![action_mode::ROBOT; 100]);
+        let scores = vec![(0..100).map(|t| Some(if (90..94).contains(&t) { 1.0 } else { 0.0 })).collect()];
+        let base = vec![(0..100).map(|t| t < 3).collect::<Vec<bool>>()];
+        let verdict_rate = |g: &GateChoice| {
+            let gated = gated_flags(&scores, g.beta, g.k, g.p);
+            nominal_alarm_rate(&[&ep], &any(&[base.clone(), gated]))
+        };
+        // Calibrated alone, the gate keeps 5 % by itself, and the verdict with the base does not.
+        let (alone, _) = calibrate_gate(&[&ep], &scores, None, 0.05);
+        assert!(alone.nominal_rate <= 0.05);
+        assert!(verdict_rate(&alone) > 0.05);
+        // Calibrated with the base counted, the verdict keeps it.
+        let (joint, _) = calibrate_gate(&[&ep], &scores, Some(&base), 0.05);
+        assert!(joint.nominal_rate <= 0.05 && verdict_rate(&joint) <= 0.05);
     }
 
     #[test]
@@ -281,7 +327,7 @@ mod tests {
                 })
             })
             .collect();
-        let (choice, all) = calibrate_gate(&[&ep], &[scores.clone()], 0.05);
+        let (choice, all) = calibrate_gate(&[&ep], &[scores.clone()], None, 0.05);
         assert_eq!(all.len(), GATE_CANDIDATES.len());
         assert!(all.iter().all(|c| c.nominal_rate <= 0.05 || c.beta == 1.0));
         // The single-tick gate must rise above the 0.5 blips; a gate can keep them out at 0.5.

@@ -1,0 +1,203 @@
+//! The monitor's thresholds by the rule ([`super::thresholds`]), from int8 passes over the
+//! validation episodes: alpha, the failure logit's offset, beta and K of P.
+//!
+//! The monitor is a two-test method, so its OOD test gets half the rate: alpha is the exporter's
+//! (from held-out demonstrations), raised where needed so that the test alone alarms on at most
+//! half the rate of nominal validation steps ([`ood_by_rule`]). Then, for each offset of
+//! [`FAILURE_LOGIT_OFFSETS`] in turn, the failure logit is lowered in a copy of the bundle, the
+//! validation episodes are shadowed, and the gate is calibrated twice:
+//! - for the verdict the monitor deploys (OOD or gated failure), which must keep the whole rate;
+//! - for the failure test alone, a one-test ablation like the window classifier, with the whole
+//!   rate to itself.
+//!
+//! Each keeps the smallest offset at which its gate meets the rate (when none does, the lowest
+//! rate); the search stops once the verdict's does. Not the best validation IOU over offsets:
+//! with 15 validation episodes that choice overfits them (on the Nut Assembly development data
+//! it raised the validation IOU from 0.192 to 0.224 and lowered the test IOU).
+
+use anyhow::{Context, Result};
+use foresight_core::format::FAILURE_CLASS;
+use foresight_export::quantize::QuantModel;
+
+use super::thresholds::{self, FAILURE_LOGIT_OFFSETS, GateChoice, Scores};
+use crate::data::{Dataset, Episode};
+use crate::shadow::{self, EpisodeVerdicts};
+
+/// One calibrated gate with what it was chosen on.
+#[derive(Clone, Debug)]
+pub(super) struct Pick {
+    pub gate: GateChoice,
+    /// Every (K, P) candidate at the gate's offset.
+    pub candidates: Vec<GateChoice>,
+    /// The validation episodes shadowed at the gate's offset.
+    pub verdicts: Vec<EpisodeVerdicts>,
+}
+
+/// The monitor's thresholds.
+#[derive(Clone, Debug)]
+pub(super) struct MonitorCalibration {
+    pub alpha: f32,
+    /// The OOD alarms on the validation episodes at `alpha`.
+    pub val_ood: Vec<Vec<bool>>,
+    /// The gate of the verdict the monitor deploys.
+    pub verdict: Pick,
+    /// The gate of the failure test alone.
+    pub failure_alone: Pick,
+}
+
+/// Per-tick failure scores of shadowed episodes.
+pub(super) fn failure_scores(v: &[EpisodeVerdicts]) -> Vec<Vec<Option<f32>>> {
+    v.iter().map(|e| e.steps.iter().map(|s| s.failure_score).collect()).collect()
+}
+
+/// The monitor's OOD test under the rule, as a two-test method's: alpha is `alpha0` (the
+/// exporter's, from held-out demonstrations), raised where needed so that the test alone alarms
+/// on at most `rate` of the nominal validation steps. Returns alpha and the validation alarms it
+/// gives (`ood_score > alpha`, as the core decides).
+pub(super) fn ood_by_rule(
+    val: &[&Episode],
+    verdicts: &[EpisodeVerdicts],
+    alpha0: f32,
+    rate: f64,
+) -> (f32, Vec<Vec<bool>>) {
+    let scores: Scores =
+        verdicts.iter().map(|e| e.steps.iter().map(|s| s.ood_score.unwrap_or(f32::NAN)).collect()).collect();
+    let alpha = alpha0.max(thresholds::threshold_at_rate(&thresholds::nominal_scores(val, &scores), rate));
+    (alpha, thresholds::flags_above(&scores, alpha))
+}
+
+/// `q` with its failure logit lowered by `offset`, as bundle bytes.
+pub(super) fn bundle_at(q: &QuantModel, offset: f32) -> Result<Vec<u8>> {
+    let mut q = q.clone();
+    q.lower_class_logit(FAILURE_CLASS, offset).context("the classifier head has no failure class")?;
+    Ok(q.to_bundle()?)
+}
+
+/// Keeps the first pick within `rate`; until there is one, the one with the lowest rate.
+fn keep(best: &mut Option<Pick>, new: Pick, rate: f64) {
+    let replace = match best {
+        None => true,
+        Some(b) => b.gate.nominal_rate > rate && new.gate.nominal_rate < b.gate.nominal_rate,
+    };
+    if replace {
+        *best = Some(new);
+    }
+}
+
+/// Calibrates the monitor of `q` on the validation episodes `val` ([the module](self)).
+pub(super) fn calibrate_monitor(
+    q: &QuantModel,
+    val: &Dataset,
+    rate: f64,
+    progress: bool,
+) -> Result<MonitorCalibration> {
+    let val_eps: Vec<&Episode> = val.episodes.iter().collect();
+    let mut ood: Option<(f32, Vec<Vec<bool>>)> = None;
+    let (mut verdict, mut alone): (Option<Pick>, Option<Pick>) = (None, None);
+    for &offset in &FAILURE_LOGIT_OFFSETS {
+        let verdicts = shadow::run_int8(&bundle_at(q, offset)?, val)?;
+        // The OOD score does not depend on the classifier: alpha comes from the first pass.
+        let (_, val_ood) = ood.get_or_insert_with(|| {
+            ood_by_rule(&val_eps, &verdicts, q.header.config.ood_threshold, rate / 2.0)
+        });
+        let scores = failure_scores(&verdicts);
+        let pick = |base: Option<&[Vec<bool>]>| {
+            let (mut gate, mut candidates) = thresholds::calibrate_gate(&val_eps, &scores, base, rate);
+            gate.logit_offset = offset;
+            candidates.iter_mut().for_each(|c| c.logit_offset = offset);
+            Pick { gate, candidates, verdicts: verdicts.clone() }
+        };
+        let (v, f) = (pick(Some(val_ood.as_slice())), pick(None));
+        if progress {
+            let line = |g: &GateChoice| {
+                format!(
+                    "beta {:.3}, K {} of P {}, nominal alarms {:.1} %, val IOU {}",
+                    g.beta,
+                    g.k,
+                    g.p,
+                    100.0 * g.nominal_rate,
+                    g.val_iou.map_or("-".into(), |v| format!("{v:.3}"))
+                )
+            };
+            eprintln!(
+                "  failure logit -{offset}: verdict {}; failure test alone {}",
+                line(&v.gate),
+                line(&f.gate)
+            );
+        }
+        let done = v.gate.nominal_rate <= rate;
+        keep(&mut verdict, v, rate);
+        keep(&mut alone, f, rate);
+        if done {
+            break;
+        }
+    }
+    let (alpha, val_ood) = ood.context("no failure logit offset to try")?;
+    Ok(MonitorCalibration {
+        alpha,
+        val_ood,
+        verdict: verdict.context("no failure logit offset to try")?,
+        failure_alone: alone.context("no failure logit offset to try")?,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::action_mode;
+    use crate::shadow::StepVerdict;
+
+    #[test]
+    fn the_ood_test_keeps_half_the_rate_and_never_goes_below_the_demonstrations_alpha() {
+        // 40 nominal robot steps whose OOD scores are 0.00, 0.01, ..., 0.39; the first unscored.
+        let modes = vec![action_mode::ROBOT; 40];
+        let classes = crate::labels::classes_from_action_modes(&modes);
+        let ep = Episode { name: "e".into(), action_modes: modes, classes, ..Default::default() };
+        let steps = (0..40)
+            .map(|t| StepVerdict {
+                ask_for_help: false,
+                reason: foresight_core::monitor::Reason::None,
+                ood_score: (t > 0).then_some(0.01 * t as f32),
+                failure_score: None,
+                ood: false,
+                failure_tick: false,
+                gated: false,
+                gate_count: 0,
+            })
+            .collect();
+        let v = [EpisodeVerdicts { name: "e".into(), steps }];
+        // Half of a 10 % rate: at most 1 of the 39 scored steps may exceed alpha.
+        let (alpha, flags) = ood_by_rule(&[&ep], &v, 0.1, 0.05);
+        assert_eq!(alpha, 0.38);
+        assert_eq!(flags[0].iter().filter(|f| **f).count(), 1);
+        assert!(!flags[0][0], "an unscored step never alarms");
+        // A demonstrations' alpha above that stays.
+        let (alpha, flags) = ood_by_rule(&[&ep], &v, 0.5, 0.05);
+        assert_eq!(alpha, 0.5);
+        assert!(flags[0].iter().all(|f| !f));
+    }
+
+    #[test]
+    fn the_first_pick_within_the_rate_is_kept() {
+        let gate = |rate: f64, iou: f64| GateChoice {
+            logit_offset: 0.0,
+            beta: 1.0,
+            k: 1,
+            p: 1,
+            nominal_rate: rate,
+            val_iou: Some(iou),
+        };
+        let pick = |rate, iou| Pick { gate: gate(rate, iou), candidates: Vec::new(), verdicts: Vec::new() };
+        let mut best = None;
+        for (r, iou) in [(0.2, 0.3), (0.1, 0.1), (0.04, 0.2), (0.01, 0.9)] {
+            keep(&mut best, pick(r, iou), 0.05);
+        }
+        // Not the later one with the better IOU: the first within the rate.
+        assert_eq!(best.unwrap().gate.nominal_rate, 0.04);
+        let mut best = None;
+        for (r, iou) in [(0.2, 0.3), (0.1, 0.1), (0.15, 0.2)] {
+            keep(&mut best, pick(r, iou), 0.05);
+        }
+        assert_eq!(best.unwrap().gate.nominal_rate, 0.1, "none within: the lowest rate");
+    }
+}

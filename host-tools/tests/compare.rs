@@ -1,0 +1,51 @@
+//! `foresight compare` end to end on a small synthetic set: every method is scored, and the
+//! monitor's thresholds follow the one rule (alpha, the failure logit's offset, beta and K of P,
+//! all from validation episodes) and are the ones its saved bundle carries.
+
+use foresight_host::baselines::thresholds::FAILURE_LOGIT_OFFSETS;
+use foresight_host::baselines::{CompareOptions, nets::Fit, run_compare};
+use foresight_host::train::TrainConfig;
+use foresight_host::train::synthetic::{self, SyntheticSpec};
+
+#[test]
+fn the_monitor_keeps_the_rule_with_both_tests_and_its_bundle_carries_the_choice() {
+    let spec = SyntheticSpec { episodes: 16, ..SyntheticSpec::SMALL };
+    let out = std::env::temp_dir().join(format!("foresight-compare-{}", std::process::id()));
+    let rate = 0.05;
+    let opts = CompareOptions {
+        train_data: synthetic::dataset(&spec),
+        test_data: synthetic::dataset(&SyntheticSpec { seed: 99, ..spec }),
+        out: out.clone(),
+        model_dir: None,
+        train: TrainConfig { val_fraction: 0.3, ..TrainConfig::tiny() },
+        rate,
+        float_episodes: Some(0),
+        baseline_fit: Fit { epochs: 2, batches_per_epoch: 4, ..Fit::default() },
+        pato_samples: 4,
+        progress: false,
+    };
+    let (text, c) = run_compare(&opts).expect("compare runs");
+    for method in
+        ["Foresight int8", "window classifier", "ThriftyDAgger", "PATO", "MoMaRT", "alarm on every step"]
+    {
+        assert!(c.by_rule.iter().any(|r| r.method.starts_with(method)), "{method} missing:\n{text}");
+    }
+    let g = c.gate;
+    assert!(FAILURE_LOGIT_OFFSETS.contains(&g.logit_offset));
+    // The gate was judged on the verdict it deploys: its validation rate is the verdict's.
+    let verdict = &c.by_rule[0];
+    assert_eq!(verdict.method, "Foresight int8");
+    assert_eq!(verdict.val_nominal_rate, Some(g.nominal_rate), "{text}");
+    let ood = c.by_rule.iter().find(|r| r.method == "Foresight int8, OOD only").unwrap();
+    assert!(ood.val_nominal_rate.unwrap() <= rate / 2.0 + 1e-9, "{text}");
+    // The saved bundle carries alpha, beta, K and P as calibrated.
+    let bytes = std::fs::read(out.join("monitor.fsb")).unwrap();
+    let aligned = foresight_export::AlignedBytes::new(&bytes);
+    let bundle = foresight_core::bundle::Bundle::load(aligned.as_slice()).expect("the bundle loads");
+    let cfg = bundle.config();
+    assert_eq!(
+        (cfg.ood_threshold, cfg.failure_threshold, cfg.gate_count, cfg.gate_window),
+        (c.ood_threshold, g.beta, g.k, g.p)
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}
