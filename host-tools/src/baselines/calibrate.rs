@@ -52,8 +52,9 @@ pub(super) fn failure_scores(v: &[EpisodeVerdicts]) -> Vec<Vec<Option<f32>>> {
 
 /// The monitor's OOD test under the rule, as a two-test method's: alpha is `alpha0` (the
 /// exporter's, from held-out demonstrations), raised where needed so that the test alone alarms
-/// on at most `rate` of the nominal validation steps. Returns alpha and the validation alarms it
-/// gives (`ood_score > alpha`, as the core decides).
+/// on at most `rate` of the nominal validation steps. Without a scored nominal step there is
+/// nothing to raise it on and `alpha0` stays (an infinite alpha would make the bundle invalid).
+/// Returns alpha and the validation alarms it gives (`ood_score > alpha`, as the core decides).
 pub(super) fn ood_by_rule(
     val: &[&Episode],
     verdicts: &[EpisodeVerdicts],
@@ -62,7 +63,8 @@ pub(super) fn ood_by_rule(
 ) -> (f32, Vec<Vec<bool>>) {
     let scores: Scores =
         verdicts.iter().map(|e| e.steps.iter().map(|s| s.ood_score.unwrap_or(f32::NAN)).collect()).collect();
-    let alpha = alpha0.max(thresholds::threshold_at_rate(&thresholds::nominal_scores(val, &scores), rate));
+    let at_rate = thresholds::threshold_at_rate(&thresholds::nominal_scores(val, &scores), rate);
+    let alpha = if at_rate.is_finite() { alpha0.max(at_rate) } else { alpha0 };
     (alpha, thresholds::flags_above(&scores, alpha))
 }
 
@@ -175,6 +177,13 @@ mod tests {
         let (alpha, flags) = ood_by_rule(&[&ep], &v, 0.5, 0.05);
         assert_eq!(alpha, 0.5);
         assert!(flags[0].iter().all(|f| !f));
+        // Without a nominal step (all human), the demonstrations' alpha stays, finite.
+        let human = vec![action_mode::HUMAN; 40];
+        let classes = crate::labels::classes_from_action_modes(&human);
+        let ep = Episode { name: "e".into(), action_modes: human, classes, ..Default::default() };
+        let (alpha, flags) = ood_by_rule(&[&ep], &v, 0.1, 0.05);
+        assert_eq!(alpha, 0.1);
+        assert_eq!(flags[0].iter().filter(|f| **f).count(), 29, "scores 0.11 to 0.39 exceed it");
     }
 
     #[test]

@@ -220,8 +220,23 @@ pub fn compare(a: CompareArgs) -> Result<()> {
     if !(a.rate > 0.0 && a.rate < 1.0) {
         bail!("--rate {} is not in (0, 1)", a.rate);
     }
-    let (train_data, keys) =
-        read_training(|k| crate::baselines::read(&a.train, k), a.keys.clone(), a.raw_quaternions)?;
+    let read = |k| crate::baselines::read(&a.train, k);
+    let (train_data, keys) = match &a.model {
+        // A trained model reads the keys it was trained on (sign-free quaternions included).
+        Some(dir) => {
+            let keys: Vec<String> =
+                read_model(&dir.join("model.json"))?.obs_keys.iter().map(|k| k.name.clone()).collect();
+            let bare = keys.iter().map(|k| k.split('@').next().unwrap_or(k));
+            if let Some(given) = &a.keys
+                && *given != keys
+                && given.iter().map(String::as_str).ne(bare)
+            {
+                bail!("--keys differ from the keys of the model in {}: {}", dir.display(), keys.join(","));
+            }
+            (read(Some(keys.clone()))?, Some(keys))
+        }
+        None => read_training(read, a.keys.clone(), a.raw_quaternions)?,
+    };
     let opts = crate::baselines::CompareOptions {
         train_data,
         test_data: crate::baselines::read(&a.test, keys)?,

@@ -59,7 +59,8 @@ pub struct CompareArgs {
     /// Output directory (model, bundle, tables, plots).
     #[arg(long, default_value = "out/compare")]
     pub out: PathBuf,
-    /// Observation keys, in concatenation order (default: every low-dim key, sorted).
+    /// Observation keys, in concatenation order (default: every low-dim key, sorted; with
+    /// --model, the model's keys).
     #[arg(long, value_delimiter = ',')]
     pub keys: Option<Vec<String>>,
     /// Keep quaternions whose stored sign flips as stored (by default they are fed sign-free,
