@@ -2,7 +2,7 @@
 //! monitor's thresholds follow the one rule (alpha, the failure logit's offset, beta and K of P,
 //! all from validation episodes) and are the ones its saved bundle carries.
 
-use foresight_host::baselines::thresholds::FAILURE_LOGIT_OFFSETS;
+use foresight_host::baselines::thresholds::{FAILURE_LOGIT_OFFSETS, FIRST_TEST_SHARES};
 use foresight_host::baselines::{CompareOptions, nets::Fit, run_compare};
 use foresight_host::train::TrainConfig;
 use foresight_host::train::synthetic::{self, SyntheticSpec};
@@ -37,7 +37,8 @@ fn the_monitor_keeps_the_rule_with_both_tests_and_its_bundle_carries_the_choice(
     assert_eq!(verdict.method, "Foresight int8");
     assert_eq!(verdict.val_nominal_rate, Some(g.nominal_rate), "{text}");
     let ood = c.by_rule.iter().find(|r| r.method == "Foresight int8, OOD only").unwrap();
-    assert!(ood.val_nominal_rate.unwrap() <= rate / 2.0 + 1e-9, "{text}");
+    assert!(FIRST_TEST_SHARES.contains(&c.ood_share));
+    assert!(ood.val_nominal_rate.unwrap() <= c.ood_share * rate + 1e-9, "{text}");
     // The saved bundle carries alpha, beta, K and P as calibrated.
     let bytes = std::fs::read(out.join("monitor.fsb")).unwrap();
     let aligned = foresight_export::AlignedBytes::new(&bytes);

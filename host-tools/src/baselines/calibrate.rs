@@ -1,25 +1,27 @@
 //! The monitor's thresholds by the rule ([`super::thresholds`]), from int8 passes over the
 //! validation episodes: alpha, the failure logit's offset, beta and K of P.
 //!
-//! The monitor is a two-test method, so its OOD test gets half the rate: alpha is the exporter's
-//! (from held-out demonstrations), raised where needed so that the test alone alarms on at most
-//! half the rate of nominal validation steps ([`ood_by_rule`]). Then, for each offset of
+//! The monitor is a two-test method, so it splits the rate: for each share of
+//! [`FIRST_TEST_SHARES`] its OOD test gets, alpha is the exporter's (from held-out
+//! demonstrations), raised where needed so that the test alone alarms on at most that share of
+//! the rate of nominal validation steps ([`ood_by_rule`]). Then, for each offset of
 //! [`FAILURE_LOGIT_OFFSETS`] in turn, the failure logit is lowered in a copy of the bundle, the
-//! validation episodes are shadowed, and the gate is calibrated twice:
-//! - for the verdict the monitor deploys (OOD or gated failure), which must keep the whole rate;
-//! - for the failure test alone, a one-test ablation like the window classifier, with the whole
-//!   rate to itself.
+//! validation episodes are shadowed (once per offset, for every share), and the gate is
+//! calibrated for the verdict the monitor deploys (OOD or gated failure), which must keep the
+//! whole rate. Each share keeps the smallest offset at which its gate meets the rate (when none
+//! does, the lowest rate), and the share whose verdict has the best validation IOU is kept, as
+//! for every two-test method. Not the best validation IOU over offsets: with 15 validation
+//! episodes that choice overfits them (on the Nut Assembly development data it raised the
+//! validation IOU from 0.192 to 0.224 and lowered the test IOU).
 //!
-//! Each keeps the smallest offset at which its gate meets the rate (when none does, the lowest
-//! rate); the search stops once the verdict's does. Not the best validation IOU over offsets:
-//! with 15 validation episodes that choice overfits them (on the Nut Assembly development data
-//! it raised the validation IOU from 0.192 to 0.224 and lowered the test IOU).
+//! The failure test alone, a one-test ablation like the window classifier, is calibrated the
+//! same way with the whole rate to itself.
 
 use anyhow::{Context, Result};
 use foresight_core::format::FAILURE_CLASS;
 use foresight_export::quantize::QuantModel;
 
-use super::thresholds::{self, FAILURE_LOGIT_OFFSETS, GateChoice, Scores};
+use super::thresholds::{self, FAILURE_LOGIT_OFFSETS, FIRST_TEST_SHARES, GateChoice, Scores};
 use crate::data::{Dataset, Episode};
 use crate::shadow::{self, EpisodeVerdicts};
 
@@ -37,6 +39,8 @@ pub(super) struct Pick {
 #[derive(Clone, Debug)]
 pub(super) struct MonitorCalibration {
     pub alpha: f32,
+    /// The share of the rate the OOD test was given ([`FIRST_TEST_SHARES`]).
+    pub ood_share: f64,
     /// The OOD alarms on the validation episodes at `alpha`.
     pub val_ood: Vec<Vec<bool>>,
     /// The gate of the verdict the monitor deploys.
@@ -86,6 +90,67 @@ fn keep(best: &mut Option<Pick>, new: Pick, rate: f64) {
     }
 }
 
+/// The validation episodes shadowed at each failure logit offset, run when first asked for.
+struct Passes<'a> {
+    q: &'a QuantModel,
+    val: &'a Dataset,
+    runs: Vec<Option<Vec<EpisodeVerdicts>>>,
+}
+
+impl Passes<'_> {
+    fn at(&mut self, i: usize) -> Result<&[EpisodeVerdicts]> {
+        if self.runs[i].is_none() {
+            self.runs[i] = Some(shadow::run_int8(&bundle_at(self.q, FAILURE_LOGIT_OFFSETS[i])?, self.val)?);
+        }
+        Ok(self.runs[i].as_deref().unwrap_or_default())
+    }
+}
+
+/// The gate calibrated on the validation episodes shadowed at `offset`, judged with `base`.
+fn pick_at(
+    val: &[&Episode],
+    verdicts: &[EpisodeVerdicts],
+    offset: f32,
+    base: Option<&[Vec<bool>]>,
+    rate: f64,
+) -> Pick {
+    let (mut gate, mut candidates) = thresholds::calibrate_gate(val, &failure_scores(verdicts), base, rate);
+    gate.logit_offset = offset;
+    candidates.iter_mut().for_each(|c| c.logit_offset = offset);
+    Pick { gate, candidates, verdicts: verdicts.to_vec() }
+}
+
+/// The smallest offset's pick within `rate` (else the lowest rate), judged with `base`.
+fn first_within(
+    passes: &mut Passes,
+    val: &[&Episode],
+    base: Option<&[Vec<bool>]>,
+    rate: f64,
+    progress: Option<&str>,
+) -> Result<Pick> {
+    let mut best = None;
+    for (i, &offset) in FAILURE_LOGIT_OFFSETS.iter().enumerate() {
+        let pick = pick_at(val, passes.at(i)?, offset, base, rate);
+        if let Some(what) = progress {
+            let g = &pick.gate;
+            eprintln!(
+                "  {what}, failure logit -{offset}: beta {:.3}, K {} of P {}, nominal alarms {:.1} %, val IOU {}",
+                g.beta,
+                g.k,
+                g.p,
+                100.0 * g.nominal_rate,
+                g.val_iou.map_or("-".into(), |v| format!("{v:.3}"))
+            );
+        }
+        let done = pick.gate.nominal_rate <= rate;
+        keep(&mut best, pick, rate);
+        if done {
+            break;
+        }
+    }
+    best.context("no failure logit offset to try")
+}
+
 /// Calibrates the monitor of `q` on the validation episodes `val` ([the module](self)).
 pub(super) fn calibrate_monitor(
     q: &QuantModel,
@@ -94,53 +159,33 @@ pub(super) fn calibrate_monitor(
     progress: bool,
 ) -> Result<MonitorCalibration> {
     let val_eps: Vec<&Episode> = val.episodes.iter().collect();
-    let mut ood: Option<(f32, Vec<Vec<bool>>)> = None;
-    let (mut verdict, mut alone): (Option<Pick>, Option<Pick>) = (None, None);
-    for &offset in &FAILURE_LOGIT_OFFSETS {
-        let verdicts = shadow::run_int8(&bundle_at(q, offset)?, val)?;
-        // The OOD score does not depend on the classifier: alpha comes from the first pass.
-        let (_, val_ood) = ood.get_or_insert_with(|| {
-            ood_by_rule(&val_eps, &verdicts, q.header.config.ood_threshold, rate / 2.0)
-        });
-        let scores = failure_scores(&verdicts);
-        let pick = |base: Option<&[Vec<bool>]>| {
-            let (mut gate, mut candidates) = thresholds::calibrate_gate(&val_eps, &scores, base, rate);
-            gate.logit_offset = offset;
-            candidates.iter_mut().for_each(|c| c.logit_offset = offset);
-            Pick { gate, candidates, verdicts: verdicts.clone() }
-        };
-        let (v, f) = (pick(Some(val_ood.as_slice())), pick(None));
-        if progress {
-            let line = |g: &GateChoice| {
-                format!(
-                    "beta {:.3}, K {} of P {}, nominal alarms {:.1} %, val IOU {}",
-                    g.beta,
-                    g.k,
-                    g.p,
-                    100.0 * g.nominal_rate,
-                    g.val_iou.map_or("-".into(), |v| format!("{v:.3}"))
-                )
-            };
-            eprintln!(
-                "  failure logit -{offset}: verdict {}; failure test alone {}",
-                line(&v.gate),
-                line(&f.gate)
-            );
+    let mut passes = Passes { q, val, runs: vec![None; FAILURE_LOGIT_OFFSETS.len()] };
+    let failure_alone =
+        first_within(&mut passes, &val_eps, None, rate, progress.then_some("failure test alone"))?;
+    let mut best: Option<MonitorCalibration> = None;
+    let mut alphas_tried = Vec::new();
+    for &share in &FIRST_TEST_SHARES {
+        // The OOD score does not depend on the classifier: any pass gives alpha.
+        let (alpha, val_ood) =
+            ood_by_rule(&val_eps, passes.at(0)?, q.header.config.ood_threshold, share * rate);
+        if alphas_tried.contains(&alpha) {
+            continue; // the demonstrations' alpha for several shares: the same verdict
         }
-        let done = v.gate.nominal_rate <= rate;
-        keep(&mut verdict, v, rate);
-        keep(&mut alone, f, rate);
-        if done {
-            break;
+        alphas_tried.push(alpha);
+        let what = format!("verdict, OOD share {:.0} %", 100.0 * share);
+        let verdict = first_within(&mut passes, &val_eps, Some(&val_ood), rate, progress.then_some(&what))?;
+        let better = best.as_ref().is_none_or(|b| verdict.gate.beats(&b.verdict.gate, rate));
+        if better {
+            best = Some(MonitorCalibration {
+                alpha,
+                ood_share: share,
+                val_ood,
+                verdict,
+                failure_alone: failure_alone.clone(),
+            });
         }
     }
-    let (alpha, val_ood) = ood.context("no failure logit offset to try")?;
-    Ok(MonitorCalibration {
-        alpha,
-        val_ood,
-        verdict: verdict.context("no failure logit offset to try")?,
-        failure_alone: alone.context("no failure logit offset to try")?,
-    })
+    best.context("no OOD share to try")
 }
 
 #[cfg(test)]
@@ -150,7 +195,7 @@ mod tests {
     use crate::shadow::StepVerdict;
 
     #[test]
-    fn the_ood_test_keeps_half_the_rate_and_never_goes_below_the_demonstrations_alpha() {
+    fn the_ood_test_keeps_its_share_of_the_rate_and_never_goes_below_the_demonstrations_alpha() {
         // 40 nominal robot steps whose OOD scores are 0.00, 0.01, ..., 0.39; the first unscored.
         let modes = vec![action_mode::ROBOT; 40];
         let classes = crate::labels::classes_from_action_modes(&modes);

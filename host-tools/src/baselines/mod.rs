@@ -110,6 +110,8 @@ pub struct Comparison {
     pub gate: GateChoice,
     pub gate_candidates: Vec<GateChoice>,
     pub ood_threshold: f32,
+    /// The share of the rate the monitor's OOD test was given.
+    pub ood_share: f64,
     /// Table III: thresholds by the rule.
     pub by_rule: Vec<MethodResult>,
     /// The same methods at the int8 monitor's test alarm rate.
@@ -278,7 +280,7 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
     );
     let gate_text =
         format!("failure logit -{}, beta {:.3}, K {} of P {}", gate.logit_offset, gate.beta, gate.k, gate.p);
-    let alpha_text = format!("alpha {:.4}", config.ood_threshold);
+    let alpha_text = format!("alpha {:.4} (rate {:.0} %)", config.ood_threshold, 100.0 * cal.ood_share);
     let val_gated = thresholds::gated_flags(&failure_scores(val_verdicts), gate.beta, gate.k, gate.p);
     let val_rate = |f: &[Vec<bool>]| Some(thresholds::nominal_alarm_rate(&val_eps, f));
     let mut rows = vec![
@@ -354,8 +356,16 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
     let mut equal = Vec::new();
     let target = thresholds::alarm_rate(&verdict_test);
     for b in &baselines {
-        let th = thresholds::calibrate(&val_eps, &b.val, o.rate);
-        let text = th.iter().map(|t| format!("{t:.4}")).collect::<Vec<_>>().join(", ");
+        let cal = thresholds::calibrate(&val_eps, &b.val, o.rate);
+        let th = cal.thresholds;
+        let mut text = th.iter().map(|t| format!("{t:.4}")).collect::<Vec<_>>().join(", ");
+        if th.len() == 2 {
+            text.push_str(&format!(
+                " (rate {:.0} / {:.0} %)",
+                100.0 * cal.first_share,
+                100.0 * (1.0 - cal.first_share)
+            ));
+        }
         let vflags = thresholds::alarms(&b.val, &th);
         rows.push(result(&b.name, text, val_rate(&vflags), test, &thresholds::alarms(&b.test, &th)));
         equal.push(result(
@@ -396,6 +406,7 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
         gate,
         gate_candidates,
         ood_threshold: config.ood_threshold,
+        ood_share: cal.ood_share,
         by_rule: rows,
         equal_rate,
         equal_rate_target: target,

@@ -6,7 +6,13 @@
 //! validation episodes (episodes of the training file that no method trained on): robot steps
 //! the supervisor labelled normal (`action_modes` 0, class 0; neither pre-intervention nor
 //! human). This is a stated false-alarm rate, the way the OOD threshold alpha is set on held-out
-//! demonstrations. A method with two tests (ThriftyDAgger, PATO) gives each test half the rate.
+//! demonstrations. A method with two tests (ThriftyDAgger, PATO, the monitor) splits the rate
+//! between them: each share of [`FIRST_TEST_SHARES`] is tried for its first test, the second
+//! gets the rest, and the split whose alarms have the highest pooled IOU on the validation
+//! episodes is kept (ties: the earlier share, so half and half when nothing tells them apart).
+//! Each test keeps at least a tenth of the rate, so neither is switched off. A test that alarms
+//! on nominal steps without finding failures would otherwise spend half the budget: on the Nut
+//! Assembly development data the monitor's OOD test took half and scored IOU 0.04-0.05.
 //! No test episode and no test label is ever read here.
 //!
 //! **The monitor's gate.** The failure score is the fraction of imagined futures the classifier
@@ -91,11 +97,45 @@ pub fn alarm_rate(flags: &[Vec<bool>]) -> f64 {
     if n == 0 { 0.0 } else { a as f64 / n as f64 }
 }
 
-/// Thresholds of a method's tests by [the rule](self): each of the `channels` tests at
-/// `rate / channels` of the nominal validation steps. Returns the thresholds.
-pub fn calibrate(val: &[&Episode], channels: &[Scores], rate: f64) -> Vec<f32> {
-    let share = rate / channels.len().max(1) as f64;
-    channels.iter().map(|c| threshold_at_rate(&nominal_scores(val, c), share)).collect()
+/// The shares of the rate a two-test method's first test is given in turn ([the rule](self));
+/// the second test gets the rest.
+pub const FIRST_TEST_SHARES: [f64; 5] = [0.5, 0.25, 0.1, 0.75, 0.9];
+
+/// Pooled IOU of `flags` on the validation episodes (0 without a pre-intervention step).
+pub fn val_iou(val: &[&Episode], flags: &[Vec<bool>]) -> f64 {
+    ShadowReport::of_episodes(val.iter().copied().zip(flags.iter().map(Vec::as_slice)))
+        .iou_pooled
+        .unwrap_or(0.0)
+}
+
+/// A method's thresholds by [the rule](self), with the share of the rate its first test got.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Calibrated {
+    pub thresholds: Vec<f32>,
+    pub first_share: f64,
+}
+
+/// Thresholds of a method's tests by [the rule](self): one test gets the whole rate of the
+/// nominal validation steps; two split it, the split chosen by validation IOU; more share it
+/// equally.
+pub fn calibrate(val: &[&Episode], channels: &[Scores], rate: f64) -> Calibrated {
+    let at = |shares: &[f64]| -> Vec<f32> {
+        channels
+            .iter()
+            .zip(shares)
+            .map(|(c, s)| threshold_at_rate(&nominal_scores(val, c), s * rate))
+            .collect()
+    };
+    if channels.len() != 2 {
+        let share = 1.0 / channels.len().max(1) as f64;
+        return Calibrated { thresholds: at(&vec![share; channels.len()]), first_share: share };
+    }
+    let split = |s: f64| {
+        let thresholds = at(&[s, 1.0 - s]);
+        (val_iou(val, &alarms(channels, &thresholds)), Calibrated { thresholds, first_share: s })
+    };
+    let first = split(FIRST_TEST_SHARES[0]);
+    FIRST_TEST_SHARES[1..].iter().map(|&s| split(s)).fold(first, |b, c| if c.0 > b.0 { c } else { b }).1
 }
 
 /// The flags of a method's tests at the given thresholds (OR over the tests).
@@ -296,6 +336,43 @@ mod tests {
         assert_eq!(threshold_at_rate(&[], 0.1), f32::INFINITY);
         // NaN scores are not steps of the rate.
         assert_eq!(threshold_at_rate(&[f32::NAN, 1.0, 2.0], 0.5), 1.0);
+    }
+
+    #[test]
+    fn a_two_test_method_gives_the_rate_to_the_test_that_finds_failures() {
+        // 200 robot steps, then human control: steps 185..200 are pre-intervention.
+        let mut modes = vec![action_mode::ROBOT; 200];
+        modes.extend([action_mode::HUMAN; 20]);
+        let ep = episode(modes);
+        // The first test's score is noise; the second rises before the intervention, with
+        // nominal steps scattered above and below its pre-intervention level.
+        let noise: Scores = vec![(0..220).map(|t| ((t * 37) % 101) as f32).collect()];
+        let useful: Scores = vec![
+            (0..220)
+                .map(|t| {
+                    if (185..200).contains(&t) {
+                        50.0 + (t % 5) as f32
+                    } else {
+                        ((t * 13) % 97) as f32 - 40.0
+                    }
+                })
+                .collect(),
+        ];
+        let c = calibrate(&[&ep], &[noise.clone(), useful.clone()], 0.1);
+        assert_eq!(c.first_share, 0.1, "{c:?}");
+        let f = alarms(&[noise.clone(), useful.clone()], &c.thresholds);
+        assert!(nominal_alarm_rate(&[&ep], &f) <= 0.1);
+        // With the tests swapped, the useful one (now first) gets nine tenths.
+        assert_eq!(calibrate(&[&ep], &[useful.clone(), noise.clone()], 0.1).first_share, 0.9);
+        // Tests that never alarm before an intervention: nothing tells the splits apart (IOU 0
+        // for all) and half and half stays.
+        let blind: Scores =
+            vec![(0..220).map(|t| if t >= 185 { -100.0 } else { ((t * 37) % 101) as f32 }).collect()];
+        assert_eq!(calibrate(&[&ep], &[blind.clone(), blind], 0.1).first_share, 0.5);
+        // One test gets the whole rate.
+        let one = calibrate(&[&ep], &[useful.clone()], 0.1);
+        assert_eq!(one.first_share, 1.0);
+        assert_eq!(one.thresholds, vec![threshold_at_rate(&nominal_scores(&[&ep], &useful), 0.1)]);
     }
 
     #[test]
