@@ -96,7 +96,7 @@ fn md_table(rows: &[MethodResult]) -> String {
 
 pub(super) fn render_markdown(c: &Comparison) -> String {
     let mut s = format!(
-        "# Shadowing comparison\n\n{} training, {} validation, {} test episodes. Rule: every threshold is set so that at most {:.1} % of the nominal validation steps alarm (two-test methods: half each); the monitor's K of P is the candidate with the best validation IOU at that rate.\n\n## Thresholds by the rule\n\n",
+        "# Shadowing comparison\n\n{} training, {} validation, {} test episodes. Rule: every threshold is set so that at most {:.1} % of the nominal validation steps alarm (a two-test method splits it between its tests, the split chosen by validation IOU); the monitor's K of P is the candidate with the best validation IOU at that rate.\n\n## Thresholds by the rule\n\n",
         c.train_episodes,
         c.val_episodes,
         c.test_episodes,
