@@ -31,22 +31,23 @@ fn imagined_windows_train_the_classifier_reproducibly_and_leave_the_world_model_
     }
 }
 
-#[test]
-fn an_imagined_fraction_outside_zero_to_one_is_refused() {
-    for bad in ["1.5", "-0.1"] {
-        let text = format!("[classifier]\nimagined_fraction = {bad}\n");
+/// Asserts that `[classifier] key = v` is refused, naming the key, for every `v` of `bad`.
+fn refused(key: &str, bad: &[&str]) {
+    for v in bad {
+        let text = format!("[classifier]\n{key} = {v}\n");
         let err = TrainConfig::from_toml_str(&text).unwrap_err();
-        assert!(format!("{err:#}").contains("imagined_fraction"), "{err:#}");
+        assert!(format!("{err:#}").contains(key), "{err:#}");
     }
 }
 
 #[test]
+fn an_imagined_fraction_outside_zero_to_one_is_refused() {
+    refused("imagined_fraction", &["1.5", "-0.1"]);
+}
+
+#[test]
 fn the_look_ahead_is_the_models_and_must_fit_the_horizon_and_the_window() {
-    for bad in ["0", "11"] {
-        let text = format!("[classifier]\nlookahead = {bad}\n");
-        let err = TrainConfig::from_toml_str(&text).unwrap_err();
-        assert!(format!("{err:#}").contains("lookahead"), "{err:#}");
-    }
+    refused("lookahead", &["0", "11"]);
     let mut cfg =
         TrainConfig::from_toml_str("preset = \"tiny\"\n[classifier]\nlookahead = 3\nlabel_shift = 3\n")
             .unwrap();

@@ -25,14 +25,12 @@ use super::thresholds::{self, FAILURE_LOGIT_OFFSETS, FIRST_TEST_SHARES, GateChoi
 use crate::data::{Dataset, Episode};
 use crate::shadow::{self, EpisodeVerdicts};
 
-/// One calibrated gate with what it was chosen on.
+/// One calibrated gate with the candidates it was chosen from.
 #[derive(Clone, Debug)]
 pub(super) struct Pick {
     pub gate: GateChoice,
     /// Every (K, P) candidate at the gate's offset.
     pub candidates: Vec<GateChoice>,
-    /// The validation episodes shadowed at the gate's offset.
-    pub verdicts: Vec<EpisodeVerdicts>,
 }
 
 /// The monitor's thresholds.
@@ -45,6 +43,8 @@ pub(super) struct MonitorCalibration {
     pub val_ood: Vec<Vec<bool>>,
     /// The gate of the verdict the monitor deploys.
     pub verdict: Pick,
+    /// The validation episodes shadowed at the verdict's offset.
+    pub val_verdicts: Vec<EpisodeVerdicts>,
     /// The gate of the failure test alone.
     pub failure_alone: Pick,
 }
@@ -117,7 +117,7 @@ fn pick_at(
     let (mut gate, mut candidates) = thresholds::calibrate_gate(val, &failure_scores(verdicts), base, rate);
     gate.logit_offset = offset;
     candidates.iter_mut().for_each(|c| c.logit_offset = offset);
-    Pick { gate, candidates, verdicts: verdicts.to_vec() }
+    Pick { gate, candidates }
 }
 
 /// The smallest offset's pick within `rate` (else the lowest rate), judged with `base`.
@@ -162,7 +162,8 @@ pub(super) fn calibrate_monitor(
     let mut passes = Passes { q, val, runs: vec![None; FAILURE_LOGIT_OFFSETS.len()] };
     let failure_alone =
         first_within(&mut passes, &val_eps, None, rate, progress.then_some("failure test alone"))?;
-    let mut best: Option<MonitorCalibration> = None;
+    // (alpha, its share, its validation alarms, the verdict's pick)
+    let mut best: Option<(f32, f64, Vec<Vec<bool>>, Pick)> = None;
     let mut alphas_tried = Vec::new();
     for &share in &FIRST_TEST_SHARES {
         // The OOD score does not depend on the classifier: any pass gives alpha.
@@ -174,18 +175,17 @@ pub(super) fn calibrate_monitor(
         alphas_tried.push(alpha);
         let what = format!("verdict, OOD share {:.0} %", 100.0 * share);
         let verdict = first_within(&mut passes, &val_eps, Some(&val_ood), rate, progress.then_some(&what))?;
-        let better = best.as_ref().is_none_or(|b| verdict.gate.beats(&b.verdict.gate, rate));
-        if better {
-            best = Some(MonitorCalibration {
-                alpha,
-                ood_share: share,
-                val_ood,
-                verdict,
-                failure_alone: failure_alone.clone(),
-            });
+        if best.as_ref().is_none_or(|b| verdict.gate.beats(&b.3.gate, rate)) {
+            best = Some((alpha, share, val_ood, verdict));
         }
     }
-    best.context("no OOD share to try")
+    let (alpha, ood_share, val_ood, verdict) = best.context("no OOD share to try")?;
+    let pass = FAILURE_LOGIT_OFFSETS
+        .iter()
+        .position(|&o| o == verdict.gate.logit_offset)
+        .context("the verdict's offset is not one tried")?;
+    let val_verdicts = passes.at(pass)?.to_vec();
+    Ok(MonitorCalibration { alpha, ood_share, val_ood, verdict, val_verdicts, failure_alone })
 }
 
 #[cfg(test)]
@@ -241,7 +241,7 @@ mod tests {
             nominal_rate: rate,
             val_iou: Some(iou),
         };
-        let pick = |rate, iou| Pick { gate: gate(rate, iou), candidates: Vec::new(), verdicts: Vec::new() };
+        let pick = |rate, iou| Pick { gate: gate(rate, iou), candidates: Vec::new() };
         let mut best = None;
         for (r, iou) in [(0.2, 0.3), (0.1, 0.1), (0.04, 0.2), (0.01, 0.9)] {
             keep(&mut best, pick(r, iou), 0.05);

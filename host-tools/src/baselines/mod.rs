@@ -240,7 +240,7 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
     );
     let cal = calibrate::calibrate_monitor(&exported.quantized, &val_data, o.rate, o.progress)?;
     let (alpha, val_ood, gate) = (cal.alpha, cal.val_ood.clone(), cal.verdict.gate);
-    let (gate_candidates, val_verdicts) = (cal.verdict.candidates.clone(), &cal.verdict.verdicts);
+    let (gate_candidates, val_verdicts) = (cal.verdict.candidates.clone(), &cal.val_verdicts);
     let calibrated_on = exported.quantized.clone();
     exported.quantized.lower_class_logit(FAILURE_CLASS, gate.logit_offset);
     model.lower_class_logit(FAILURE_CLASS, gate.logit_offset);
@@ -278,8 +278,10 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
         paper.gate_count,
         paper.gate_window,
     );
-    let gate_text =
-        format!("failure logit -{}, beta {:.3}, K {} of P {}", gate.logit_offset, gate.beta, gate.k, gate.p);
+    let describe = |g: &GateChoice| {
+        format!("failure logit -{}, beta {:.3}, K {} of P {}", g.logit_offset, g.beta, g.k, g.p)
+    };
+    let gate_text = describe(&gate);
     let alpha_text = format!("alpha {:.4} (rate {:.0} %)", config.ood_threshold, 100.0 * cal.ood_share);
     let val_gated = thresholds::gated_flags(&failure_scores(val_verdicts), gate.beta, gate.k, gate.p);
     let val_rate = |f: &[Vec<bool>]| Some(thresholds::nominal_alarm_rate(&val_eps, f));
@@ -292,16 +294,7 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
             &verdict_test,
         ),
         result("Foresight int8, OOD only", alpha_text.clone(), val_rate(&val_ood), test, &ood_test),
-        result(
-            "Foresight int8, failure only",
-            format!(
-                "failure logit -{}, beta {:.3}, K {} of P {}",
-                alone.logit_offset, alone.beta, alone.k, alone.p
-            ),
-            Some(alone.nominal_rate),
-            test,
-            &alone_test,
-        ),
+        result("Foresight int8, failure only", describe(&alone), Some(alone.nominal_rate), test, &alone_test),
         result(
             "Foresight int8, paper beta/gate",
             format!("{alpha_text}; beta 0.6, K 5 of P 10"),

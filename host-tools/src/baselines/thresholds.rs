@@ -101,11 +101,10 @@ pub fn alarm_rate(flags: &[Vec<bool>]) -> f64 {
 /// the second test gets the rest.
 pub const FIRST_TEST_SHARES: [f64; 5] = [0.5, 0.25, 0.1, 0.75, 0.9];
 
-/// Pooled IOU of `flags` on the validation episodes (0 without a pre-intervention step).
-pub fn val_iou(val: &[&Episode], flags: &[Vec<bool>]) -> f64 {
-    ShadowReport::of_episodes(val.iter().copied().zip(flags.iter().map(Vec::as_slice)))
-        .iou_pooled
-        .unwrap_or(0.0)
+/// Pooled IOU of `flags` on the validation episodes (`None` without an alarm or a
+/// pre-intervention step).
+pub fn val_iou(val: &[&Episode], flags: &[Vec<bool>]) -> Option<f64> {
+    ShadowReport::of_episodes(val.iter().copied().zip(flags.iter().map(Vec::as_slice))).iou_pooled
 }
 
 /// A method's thresholds by [the rule](self), with the share of the rate its first test got.
@@ -132,7 +131,10 @@ pub fn calibrate(val: &[&Episode], channels: &[Scores], rate: f64) -> Calibrated
     }
     let split = |s: f64| {
         let thresholds = at(&[s, 1.0 - s]);
-        (val_iou(val, &alarms(channels, &thresholds)), Calibrated { thresholds, first_share: s })
+        (
+            val_iou(val, &alarms(channels, &thresholds)).unwrap_or(0.0),
+            Calibrated { thresholds, first_share: s },
+        )
     };
     let first = split(FIRST_TEST_SHARES[0]);
     FIRST_TEST_SHARES[1..].iter().map(|&s| split(s)).fold(first, |b, c| if c.0 > b.0 { c } else { b }).1
@@ -268,14 +270,13 @@ pub fn calibrate_gate(
                 .map(|&b| (b, flags_of(b)))
                 .find(|(_, f)| nominal_alarm_rate(val, f) <= rate)
                 .unwrap_or_else(|| (1.0, flags_of(1.0)));
-            let report = ShadowReport::of_episodes(val.iter().copied().zip(flags.iter().map(Vec::as_slice)));
             GateChoice {
                 logit_offset: 0.0,
                 beta,
                 k,
                 p,
                 nominal_rate: nominal_alarm_rate(val, &flags),
-                val_iou: report.iou_pooled,
+                val_iou: val_iou(val, &flags),
             }
         })
         .collect();

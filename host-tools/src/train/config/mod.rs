@@ -235,11 +235,11 @@ impl TrainConfig {
             bail!("classifier.imagined_fraction must be in [0, 1]");
         }
         let horizon = usize::from(foresight_core::config::MonitorConfig::PAPER.horizon);
-        if c.lookahead == 0 || c.lookahead > horizon.min(self.sizes.classifier_window) {
+        let most = horizon.min(self.sizes.classifier_window);
+        if c.lookahead == 0 || c.lookahead > most {
             bail!(
-                "classifier.lookahead ({}) must be in 1..={} (the horizon and the classifier window)",
-                c.lookahead,
-                horizon.min(self.sizes.classifier_window)
+                "classifier.lookahead ({}) must be in 1..={most} (the horizon and the classifier window)",
+                c.lookahead
             );
         }
         if c.imagined_fraction > 0.0 && c.imagined_futures == 0 {
