@@ -17,7 +17,9 @@
 //! Retraining as the rounds do: `DATA=a.hdf5,b.hdf5` trains on those files (e.g. a rounds run's
 //! `data/round0_demos.hdf5,data/round1.hdf5`) instead of fresh demonstrations, `FULL=1` uses the
 //! full rounds plan's training (else the quick one), and `W_DEMO`, `W_ROBOT`, `W_INTV`, `W_PRE`
-//! override the policy's sample weights (`train::SampleWeights`).
+//! override the policy's sample weights (`train::SampleWeights`). On robosuite, flipping
+//! quaternions are fed sign-free as in the rounds (`data::keys::Feed`); `RAW_QUATERNIONS=1` keeps
+//! them as stored.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -25,6 +27,7 @@ use std::time::Instant;
 
 use anyhow::Result;
 use foresight_export::FloatModel;
+use foresight_host::data::keys::Feed;
 use foresight_host::data::{Dataset, hdf5};
 use foresight_host::policy::{CHUNK, LearnedPolicy, ModeRule};
 use foresight_host::robosuite::{BridgeSetup, SimServer};
@@ -151,12 +154,19 @@ fn robosuite(demos: usize, noise: f32, episodes: usize) -> Result<()> {
         hdf5::write(&cache, &data, &Default::default())?;
         data
     };
-    let model = train(&data)?;
+    // As the rounds do: flipping quaternions fed sign-free, unless RAW_QUATERNIONS=1.
+    let (feed, found) = if setting("RAW_QUATERNIONS", 0) == 1 {
+        (Feed::raw(&data.obs_keys), Vec::new())
+    } else {
+        Feed::sign_free(&data)
+    };
+    println!("sign-free quaternions: {found:?}");
+    let model = train(&feed.dataset(&data))?;
     let mut successes = 0;
     for i in 0..episodes {
         let s = episode_seed(i);
         let mut p = LearnedPolicy::new(&model, rule(), s);
-        let out = task.episode(s, &mut |o: &[f32]| p.act(o), Watch::Never)?;
+        let out = task.episode(s, &mut |o: &[f32]| p.act(&feed.obs(o)), Watch::Never)?;
         successes += usize::from(out.episode.success);
         println!(
             "episode {i}: success {} after {} steps",

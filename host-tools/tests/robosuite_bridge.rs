@@ -94,10 +94,20 @@ fn the_real_bridge_resets_steps_supervises_and_shuts_down() {
     assert!(server.step(Some(&[0.0; 3]), false).is_err());
     assert!(server.step(Some(&[f32::NAN; 7]), false).is_err());
 
-    // The expert's demonstration steps are demo steps.
+    // The expert's demonstration steps are demo steps; they carry the expert's command before
+    // the noise (the executed action differs from it by the noise in the six motion values).
     server.reset(1, Driver::Expert { noise: 0.0 }).unwrap();
     let r = server.step(None, false).unwrap();
     assert_eq!(r.mode, -1);
+    assert_eq!(r.intended.as_ref(), Some(&r.executed));
+    server.reset(1, Driver::Expert { noise: 0.1 }).unwrap();
+    let r = server.step(None, false).unwrap();
+    let intended = r.intended.expect("the expert's command");
+    assert!(intended[..6].iter().zip(&r.executed).any(|(i, e)| i != e), "{intended:?} {:?}", r.executed);
+    assert_eq!(intended[6], r.executed[6], "the gripper is not perturbed");
+    // A robot's step has no expert command.
+    server.reset(1, Driver::Robot).unwrap();
+    assert_eq!(server.step(Some(&[0.0; 7]), false).unwrap().intended, None);
     server.close().unwrap();
 
     // Through the task: a robot that drives its hand away from the nut and the peg is stopped by

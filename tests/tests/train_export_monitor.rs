@@ -3,8 +3,9 @@
 
 use foresight_core::monitor::Reason;
 use foresight_host::data::hdf5;
+use foresight_host::data::keys::Feed;
 use foresight_host::pipeline::{concat, export_from_dataset};
-use foresight_host::rounds::{self, Asker, BuiltinTask, Robot};
+use foresight_host::rounds::{self, Asker, BuiltinTask, Robot, Task};
 use foresight_host::shadow::{self, AlarmSource};
 use foresight_host::sim::{self, SupervisorRules};
 use foresight_host::train::{TrainConfig, train};
@@ -78,8 +79,9 @@ fn tiny_train_export_monitor_round_trip() {
     // sees every step, the supervisor intervenes only while watching, nobody asking leaves the
     // robot alone, asking always is full supervision, and a run is reproducible from its seed.
     let mut task = BuiltinTask::default();
+    let feed = Feed::raw(&task.obs_keys());
     let mut run =
-        |asker| rounds::deploy(&mut task, Robot::Scripted, Some(&bytes), asker, 3, 11, false).unwrap();
+        |asker| rounds::deploy(&mut task, Robot::Scripted, &feed, Some(&bytes), asker, 3, 11, false).unwrap();
     let ours = run(Asker::Monitor);
     assert_eq!(ours.data.episodes.len(), 3);
     // A watched step may be the one at which the supervisor takes over (then a human step).
@@ -96,9 +98,17 @@ fn tiny_train_export_monitor_round_trip() {
     assert_eq!(run(Asker::Always).data.episodes, full.episodes);
     assert!(always.takeovers > 0, "the robot needs help on some of these seeds");
     // The learned policy of the trained model deploys the same way (the rounds' robot).
-    let learned =
-        rounds::deploy(&mut task, Robot::Learned(&trained.model), Some(&bytes), Asker::Monitor, 2, 11, false)
-            .unwrap();
+    let learned = rounds::deploy(
+        &mut task,
+        Robot::Learned(&trained.model),
+        &feed,
+        Some(&bytes),
+        Asker::Monitor,
+        2,
+        11,
+        false,
+    )
+    .unwrap();
     assert_eq!(learned.data.episodes.len(), 2);
     assert!(learned.data.episodes.iter().all(|e| e.action_modes.iter().any(|&m| m == 0)));
 

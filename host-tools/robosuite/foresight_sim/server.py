@@ -15,11 +15,14 @@ Requests:
   concatenation order), ``action_dim``, ``horizon``, ``supervisor``.
 - ``{"cmd": "reset", "seed": int, "driver": "robot" | "expert", "noise": float}`` -> ``obs``.
   ``driver = "expert"`` records a demonstration: the scripted expert acts, with Gaussian noise of
-  standard deviation ``noise`` on its motion commands.
+  standard deviation ``noise`` on its motion commands (the executed action).
 - ``{"cmd": "step", "action": [7 floats] | null, "watch": bool}`` -> ``obs`` (after the step),
   ``executed`` (the action executed), ``mode`` (-1 demo, 0 robot, 1 human), ``took_over``
   (the supervisor stepped in on this step), ``reason`` (its rule, or null), ``handed_back``
-  (control returns to the robot from the next step), ``reward``, ``success``, ``done``.
+  (control returns to the robot from the next step), ``reward``, ``success``, ``done``,
+  and with the expert driving ``intended``: its command before the noise, the label a
+  demonstration records (as DART does: the policy learns the expert's corrections from the
+  perturbed states, not the noise).
   With the robot driving, ``action`` is the robot's proposal; the supervisor, if ``watch`` is
   true and it is not in control, decides by ``should_intervene`` whether to take over before it
   is executed; while in control it acts and decides after each step whether to hand back.
@@ -116,9 +119,10 @@ class Session:
         np = self.np
         if self.obs is None:
             raise ValueError("step before reset")
-        took_over, handed_back, reason = False, False, None
+        took_over, handed_back, reason, intended = False, False, None, None
         if self.driver == "expert":
             action = self.expert.act(self.env)
+            intended = [float(v) for v in np.clip(action, -1.0, 1.0)]
             action[:6] += self.rng.normal(0.0, self.noise, 6)
             mode = -1
         else:
@@ -145,7 +149,7 @@ class Session:
         success = bool(self.env._check_success())
         if mode == 1 and self.supervisor.hand_back(self.env, self.obs):
             self.in_control, handed_back = False, True
-        return {
+        reply = {
             "obs": self.flat(self.obs),
             "executed": [float(v) for v in action],
             "mode": mode,
@@ -156,6 +160,9 @@ class Session:
             "success": success,
             "done": success or self.steps >= self.horizon,
         }
+        if intended is not None:
+            reply["intended"] = intended
+        return reply
 
 
 def main():

@@ -109,6 +109,7 @@ pub fn bench_sim(a: BenchSimArgs) -> Result<()> {
     let mut plan = crate::rounds::RoundsPlan::robosuite(a.quick, a.seed);
     plan.episodes = a.episodes.unwrap_or(plan.episodes);
     plan.demos = a.demos.unwrap_or(plan.demos);
+    plan.raw_quaternions = a.raw_quaternions;
     let setup = crate::robosuite::BridgeSetup::default_paths(a.supervisor, 400);
     let server = crate::robosuite::SimServer::start(&setup)?;
     let mut task = crate::rounds::RobosuiteTask { server };

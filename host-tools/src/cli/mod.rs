@@ -122,6 +122,10 @@ pub struct BenchSimArgs {
     /// Demonstrations in round 0 (default: 24 with --quick, else 60).
     #[arg(long)]
     pub demos: Option<usize>,
+    /// Feed quaternions whose stored sign flips as stored (default: the policy and the monitor
+    /// read them sign-free, as a 6-D rotation).
+    #[arg(long)]
+    pub raw_quaternions: bool,
 }
 
 #[derive(Debug, Args)]

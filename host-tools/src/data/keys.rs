@@ -182,6 +182,77 @@ pub fn with_rot6(keys: &[String], found: &[FlippingQuaternion]) -> Vec<String> {
         .collect()
 }
 
+/// How a task's stored observation becomes a model's input, key by key: the deployment rounds
+/// record raw observations (as robomimic does) and feed the policy and the monitor, and train them
+/// on, the same observations with their flipping quaternions sign-free.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Feed {
+    /// Each stored key's spec and stored width, in the observation's order.
+    keys: Vec<(KeySpec, usize)>,
+}
+
+impl Feed {
+    /// The blocks of `data`'s raw keys that [`flipping_quaternions`] finds, fed sign-free; the
+    /// findings are returned to be reported.
+    pub fn sign_free(data: &Dataset) -> (Self, Vec<FlippingQuaternion>) {
+        let found = flipping_quaternions(data);
+        let keys = data
+            .obs_keys
+            .iter()
+            .enumerate()
+            .map(|(k, key)| {
+                let rot6 = found.iter().filter(|f| f.key == k).map(|f| f.offset).collect();
+                (KeySpec { name: key.name.clone(), rot6 }, key.width)
+            })
+            .collect();
+        (Self { keys }, found)
+    }
+
+    /// Every key of `keys` as stored.
+    pub fn raw(keys: &[foresight_export::float_model::ObsKey]) -> Self {
+        Self { keys: keys.iter().map(|k| (KeySpec::raw(&k.name), k.width)).collect() }
+    }
+
+    /// One stored observation as fed.
+    pub fn obs(&self, raw: &[f32]) -> Vec<f32> {
+        let mut out =
+            Vec::with_capacity(raw.len() + 2 * self.keys.iter().map(|k| k.0.rot6.len()).sum::<usize>());
+        let mut at = 0;
+        for (spec, width) in &self.keys {
+            spec.feed(&raw[at..at + width], &mut out);
+            at += width;
+        }
+        out
+    }
+
+    /// `data` (stored with this feed's keys) as fed: the keys named by their specs.
+    pub fn dataset(&self, data: &Dataset) -> Dataset {
+        let d = data.obs_dim();
+        let episodes = data
+            .episodes
+            .iter()
+            .map(|ep| {
+                let mut e = ep.clone();
+                e.obs = ep.obs.chunks_exact(d).flat_map(|row| self.obs(row)).collect();
+                e
+            })
+            .collect();
+        Dataset {
+            obs_keys: self
+                .keys
+                .iter()
+                .map(|(spec, width)| foresight_export::float_model::ObsKey {
+                    name: spec.to_string(),
+                    width: spec.width(*width).expect("a found block fits its key"),
+                })
+                .collect(),
+            action_dim: data.action_dim,
+            episodes,
+            env_args: data.env_args.clone(),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -240,5 +311,36 @@ mod tests {
         assert_eq!(found.len(), 1, "{found:?}");
         assert_eq!((found[0].key, found[0].offset), (1, 0));
         assert_eq!(with_rot6(&["a".into(), "b".into()], &found), ["a", "b@rot6:0"]);
+    }
+
+    #[test]
+    fn a_feed_turns_stored_episodes_and_live_steps_alike() {
+        use crate::data::Episode;
+        use foresight_export::float_model::ObsKey;
+        let mut ep = Episode::default();
+        for t in 0..60 {
+            let half = 1.3 + 0.01 * t as f32;
+            let (s, c) = half.sin_cos();
+            let q = if c < 0.0 { [0.0, 0.0, -s, -c] } else { [0.0, 0.0, s, c] };
+            ep.push(&[t as f32, q[0], q[1], q[2], q[3], 5.0], &[0.0], 0, 0.0);
+        }
+        let data = Dataset {
+            obs_keys: vec![ObsKey { name: "p".into(), width: 1 }, ObsKey { name: "q".into(), width: 5 }],
+            action_dim: 1,
+            episodes: vec![ep],
+            env_args: String::new(),
+        };
+        let (feed, found) = Feed::sign_free(&data);
+        assert_eq!(found.len(), 1, "{found:?}");
+        let fed = feed.dataset(&data);
+        let names: Vec<_> = fed.obs_keys.iter().map(|k| (k.name.as_str(), k.width)).collect();
+        assert_eq!(names, [("p", 1), ("q@rot6:0", 7)]);
+        assert_eq!(fed.episodes[0].obs.len(), 60 * 8);
+        let row = &data.episodes[0].obs[6 * 42..6 * 43];
+        assert_eq!(feed.obs(row), fed.episodes[0].obs[8 * 42..8 * 43]);
+        assert_eq!(&feed.obs(row)[..1], &[42.0]);
+        assert_eq!(feed.obs(row)[7], 5.0);
+        // No flip anywhere: the raw feed is the identity.
+        assert_eq!(Feed::raw(&data.obs_keys).dataset(&data), data);
     }
 }

@@ -9,6 +9,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::task::{RobotPolicy, Task, Watch};
+use crate::data::keys::Feed;
 use crate::data::{Dataset, action_mode};
 use crate::metrics::RoundStats;
 use crate::policy::{LearnedPolicy, ModeRule};
@@ -48,11 +49,15 @@ pub enum Robot<'m> {
 }
 
 impl<'m> Robot<'m> {
-    fn policy(self, task: &dyn Task, seed: u64) -> Result<RobotPolicy<'m>> {
+    /// The robot's policy for one episode; a learned one reads the observation through `feed`.
+    fn policy<'a>(self, task: &dyn Task, feed: &'a Feed, seed: u64) -> Result<RobotPolicy<'a>>
+    where
+        'm: 'a,
+    {
         match self {
             Robot::Learned(model) => {
                 let mut p = LearnedPolicy::new(model, ModeRule::MostLikely, seed);
-                Ok(Box::new(move |obs: &[f32]| p.act(obs)))
+                Ok(Box::new(move |obs: &[f32]| p.act(&feed.obs(obs))))
             }
             Robot::Scripted => {
                 task.scripted_robot(seed).ok_or_else(|| anyhow!("{} has no scripted robot", task.name()))
@@ -83,11 +88,15 @@ impl Deployment {
 /// Deploys `robot` on `n` episodes of `task` (seeds from `seed`, the same for every method),
 /// with `asker` deciding when the supervisor watches. The monitor (the int8 core on
 /// `bundle_bytes`, one tick per control step) runs only for the methods that read it; it sees
-/// every step, human ones included, so its history stays in step with the episode. With
-/// `progress`, a bar on stderr counts the episodes.
+/// every step, human ones included, so its history stays in step with the episode. The learned
+/// policy and the monitor read the task's observations through `feed` (the model's keys); the
+/// episodes are recorded as the task stores them. With `progress`, a bar on stderr counts the
+/// episodes.
+#[allow(clippy::too_many_arguments)]
 pub fn deploy(
     task: &mut dyn Task,
     robot: Robot<'_>,
+    feed: &Feed,
     bundle_bytes: Option<&[u8]>,
     asker: Asker,
     n: usize,
@@ -117,7 +126,7 @@ pub fn deploy(
         let mut ask = |obs: &[f32], act: &[f32], human: bool| {
             let asked = match asker {
                 Asker::Monitor | Asker::OodOnly => {
-                    let v = monitor.as_mut().expect("built above").step(obs, act);
+                    let v = monitor.as_mut().expect("built above").step(&feed.obs(obs), act);
                     if asker == Asker::Monitor { v.ask_for_help } else { v.ood }
                 }
                 Asker::Random { p } => coin.random_bool(p.clamp(0.0, 1.0)),
@@ -134,7 +143,7 @@ pub fn deploy(
             Asker::Nobody => Watch::Never,
             _ => Watch::OnRequest { steps: WATCH_STEPS, ask: &mut ask },
         };
-        let mut policy = robot.policy(task, s)?;
+        let mut policy = robot.policy(task, feed, s)?;
         let out = task.episode(s, &mut policy, watch)?;
         if matches!(asker, Asker::Always | Asker::Nobody) {
             // Nobody was asked: count the robot steps from the outcome.

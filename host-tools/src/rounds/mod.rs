@@ -37,6 +37,7 @@ pub use deploy::{Asker, Deployment, Robot, WATCH_STEPS, deploy, equal_attention_
 pub use task::{BuiltinTask, Outcome, RobosuiteTask, Task, Watch};
 
 use crate::data::Dataset;
+use crate::data::keys::Feed;
 use crate::metrics::RoundStats;
 use crate::pipeline::{
     concat, create_run_dirs, default_export_options, export_from_dataset, stage, write_run_data,
@@ -81,6 +82,8 @@ pub struct RoundsPlan {
     /// Demo bank size of each exported monitor.
     pub bank_size: usize,
     pub robot: RobotKind,
+    /// Feed flipping quaternions as stored (else sign-free, [`feed_of`]).
+    pub raw_quaternions: bool,
 }
 
 impl RoundsPlan {
@@ -112,6 +115,7 @@ impl RoundsPlan {
             train,
             bank_size: if quick { 1024 } else { foresight_export::ExportOptions::default().bank_size },
             robot: RobotKind::Learned,
+            raw_quaternions: false,
         }
         .with_world_model_batches(if quick { 500 } else { 2000 })
         .with_policy_epochs(if quick { 20 } else { 40 })
@@ -138,7 +142,10 @@ impl RoundsPlan {
     pub fn robosuite(quick: bool, seed: u64) -> Self {
         let mut plan = Self::new(quick, seed);
         plan.demos = if quick { 24 } else { 60 };
-        plan.demo_noise = 0.05;
+        // The demonstrations record the expert's command before the noise (DART), so the noise
+        // only widens the states they cover: at 0.1 the expert still solved 8 of 8 seeds (7 of 8
+        // at 0.05 and at 0.15), its episodes 120-360 steps instead of 115-140.
+        plan.demo_noise = 0.1;
         plan.episodes = if quick { 8 } else { 30 };
         // The quick run keeps the quick preset's 100 joint batches to stay within 20 minutes
         // (a robosuite episode costs seconds); its policy is then too weak to act alone.
@@ -211,6 +218,28 @@ fn train_round(
     Ok(train::train_with(data, &cfg, &opts)?.model)
 }
 
+/// How the policy and the monitor read the task's observations: as stored, or, unless
+/// `plan.raw_quaternions`, with the quaternions whose stored sign flips in the demonstrations fed
+/// sign-free (`data::keys`; robosuite's nut quaternion in `object-state`). Found blocks are
+/// printed.
+fn feed_of(demos: &Dataset, plan: &RoundsPlan) -> Feed {
+    if plan.raw_quaternions {
+        return Feed::raw(&demos.obs_keys);
+    }
+    let (feed, found) = Feed::sign_free(demos);
+    for f in &found {
+        println!(
+            "{}: values {}..{} are a unit quaternion whose stored sign flips on {:.1} % of the \
+             demonstrations' steps; the policy and the monitor read it sign-free (6-D rotation)",
+            demos.obs_keys[f.key].name,
+            f.offset,
+            f.offset + 4,
+            100.0 * f.flip_rate
+        );
+    }
+    feed
+}
+
 /// The int8 monitor of a trained model, as bundle bytes.
 fn export_monitor(
     model: &foresight_export::FloatModel,
@@ -237,11 +266,12 @@ pub fn run_rounds(task: &mut dyn Task, out: &Path, plan: &RoundsPlan) -> Result<
     stage(&format!("round 0: {} expert demonstrations on {}", plan.demos, task.name()));
     let demos = task.demos(plan.demos, plan.seed, plan.demo_noise)?;
     write("round0_demos.hdf5", &demos)?;
+    let feed = feed_of(&demos, plan);
     let mut union = demos;
     let mut model = None;
     if plan.robot == RobotKind::Learned {
         stage("round 0: training the policy on the demonstrations");
-        model = Some(train_round(&union, plan, false)?);
+        model = Some(train_round(&feed.dataset(&union), plan, false)?);
     }
     let mut rows = Vec::new();
     let mut bundle: Option<Vec<u8>> = None;
@@ -251,7 +281,8 @@ pub fn run_rounds(task: &mut dyn Task, out: &Path, plan: &RoundsPlan) -> Result<
             Some(m) => Robot::Learned(m),
             None => Robot::Scripted,
         };
-        let mut run = |asker: Asker| deploy(task, robot, bundle.as_deref(), asker, plan.episodes, seed, true);
+        let mut run =
+            |asker: Asker| deploy(task, robot, &feed, bundle.as_deref(), asker, plan.episodes, seed, true);
         let kept = if round == 1 {
             stage("round 1: deployment under full supervision (and the robot alone)");
             let supervised = run(Asker::Always)?;
@@ -279,8 +310,9 @@ pub fn run_rounds(task: &mut dyn Task, out: &Path, plan: &RoundsPlan) -> Result<
                 round + 1,
                 union.episodes.len()
             ));
-            let trained = train_round(&union, plan, true)?;
-            let bytes = export_monitor(&trained, &union, plan)?;
+            let fed = feed.dataset(&union);
+            let trained = train_round(&fed, plan, true)?;
+            let bytes = export_monitor(&trained, &fed, plan)?;
             std::fs::write(out.join(format!("monitor_round{}.fsb", round + 1)), &bytes)?;
             if plan.robot == RobotKind::Learned {
                 model = Some(trained);

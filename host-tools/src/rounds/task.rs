@@ -180,7 +180,9 @@ impl Task for RobosuiteTask {
         let mut ep = Episode::default();
         loop {
             let r = self.server.step(None, false)?;
-            ep.push(&obs, &r.executed, action_mode::DEMO, r.reward);
+            // The expert's command before the noise (DART, Laskey et al. 2017): the noise widens
+            // the states the policy learns from, the label stays the expert's correction there.
+            ep.push(&obs, r.intended.as_ref().unwrap_or(&r.executed), action_mode::DEMO, r.reward);
             obs = r.obs;
             if r.done {
                 ep.success = r.success;
