@@ -9,7 +9,8 @@
 //! TASK=robosuite cargo run --release -p foresight-host --example policy_probe
 //! ```
 //!
-//! Settings (environment): `DEMOS` (default 16), `NOISE` (demonstration action noise, 0.02),
+//! Settings (environment): `DEMOS` (default 16), `NOISE` (demonstration action noise, 0.02;
+//! the robosuite rounds use 0.1),
 //! `EPISODES` (16), `WM_BATCHES` (joint-stage batches, default the quick preset's 100),
 //! `POLICY_EPOCHS` (20), `MODE` (`likely` or `sampled`, see `foresight_host::policy::ModeRule`).
 //! robosuite's demonstrations are cached in `target/policy-probe/` (they cost seconds each).
@@ -144,7 +145,7 @@ fn robosuite(demos: usize, noise: f32, episodes: usize) -> Result<()> {
     let mut task = RobosuiteTask { server };
     let cache = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../target/policy-probe")
-        .join(format!("robosuite_demos_{demos}_{noise}.hdf5"));
+        .join(format!("robosuite_demos_{demos}_{noise}_intended.hdf5"));
     let data = if cache.exists() {
         let keys = task.obs_keys().into_iter().map(|k| k.name).collect();
         hdf5::read(&cache, &hdf5::ReadOptions { obs_keys: Some(keys), ..Default::default() })?

@@ -106,8 +106,9 @@ pub struct StepReply {
     pub obs: Vec<f32>,
     /// The action executed.
     pub executed: Vec<f32>,
-    /// With the expert driving: its command before the noise (what a demonstration records).
-    #[serde(default)]
+    /// With the expert driving: its command before the noise (what a demonstration records;
+    /// optional in the protocol, a server without it has its demonstrations labelled with the
+    /// executed action).
     pub intended: Option<Vec<f32>>,
     /// `action_modes` of the step: -1 demo, 0 robot, 1 human.
     pub mode: i8,
@@ -252,8 +253,8 @@ impl SimServer {
         let r = self.request(json!({"cmd": "step", "action": action, "watch": watch}))?;
         let reply: StepReply = serde_json::from_value(r).context("step reply")?;
         self.check_obs(&reply.obs)?;
-        let widths = std::iter::once(&reply.executed).chain(&reply.intended).map(Vec::len);
-        if let Some(w) = widths.into_iter().find(|&w| w != self.hello.action_dim) {
+        let mut widths = std::iter::once(&reply.executed).chain(&reply.intended).map(Vec::len);
+        if let Some(w) = widths.find(|&w| w != self.hello.action_dim) {
             bail!("robosuite bridge: step reply has {w} action values");
         }
         Ok(reply)

@@ -48,12 +48,8 @@ fn read_training(
     let names: Vec<String> = data.obs_keys.iter().map(|k| k.name.clone()).collect();
     for f in &found {
         println!(
-            "{}: values {}..{} are a unit quaternion whose stored sign flips on {:.1} % of steps; fed \
-             sign-free as a 6-D rotation (--raw-quaternions keeps them as stored)",
-            names[f.key],
-            f.offset,
-            f.offset + 4,
-            100.0 * f.flip_rate
+            "{}",
+            f.describe(&data, "fed sign-free as a 6-D rotation (--raw-quaternions keeps them as stored)")
         );
     }
     let keys = Some(keys::with_rot6(&names, &found));

@@ -20,6 +20,8 @@
 
 use std::fmt;
 
+use foresight_export::float_model::ObsKey;
+
 use super::Dataset;
 
 /// What follows a key name to mark its quaternions: `name@rot6:OFFSET[:OFFSET...]`.
@@ -171,6 +173,19 @@ pub fn flipping_quaternions(data: &Dataset) -> Vec<FlippingQuaternion> {
     found
 }
 
+impl FlippingQuaternion {
+    /// What was found, for a report: `what` says who reads the block sign-free from now on.
+    pub fn describe(&self, data: &Dataset, what: &str) -> String {
+        format!(
+            "{}: values {}..{} are a unit quaternion whose stored sign flips on {:.1} % of steps; {what}",
+            data.obs_keys[self.key].name,
+            self.offset,
+            self.offset + 4,
+            100.0 * self.flip_rate
+        )
+    }
+}
+
 /// `keys` (raw names, in `data`'s order) with every block of `found` marked `@rot6`.
 pub fn with_rot6(keys: &[String], found: &[FlippingQuaternion]) -> Vec<String> {
     keys.iter()
@@ -209,11 +224,23 @@ impl Feed {
     }
 
     /// Every key of `keys` as stored.
-    pub fn raw(keys: &[foresight_export::float_model::ObsKey]) -> Self {
+    pub fn raw(keys: &[ObsKey]) -> Self {
         Self { keys: keys.iter().map(|k| (KeySpec::raw(&k.name), k.width)).collect() }
     }
 
-    /// One stored observation as fed.
+    /// The keys as fed (the model's and the bundle's `obs_keys`).
+    pub fn keys(&self) -> Vec<ObsKey> {
+        self.keys
+            .iter()
+            .map(|(spec, width)| ObsKey {
+                name: spec.to_string(),
+                width: spec.width(*width).expect("a found block fits its key"),
+            })
+            .collect()
+    }
+
+    /// One stored observation as fed, in a new vector. `raw` must hold the stored keys' widths
+    /// (a shorter one panics: the rounds' tasks check every observation's width on arrival).
     pub fn obs(&self, raw: &[f32]) -> Vec<f32> {
         let mut out =
             Vec::with_capacity(raw.len() + 2 * self.keys.iter().map(|k| k.0.rot6.len()).sum::<usize>());
@@ -238,14 +265,7 @@ impl Feed {
             })
             .collect();
         Dataset {
-            obs_keys: self
-                .keys
-                .iter()
-                .map(|(spec, width)| foresight_export::float_model::ObsKey {
-                    name: spec.to_string(),
-                    width: spec.width(*width).expect("a found block fits its key"),
-                })
-                .collect(),
+            obs_keys: self.keys(),
             action_dim: data.action_dim,
             episodes,
             env_args: data.env_args.clone(),
@@ -340,7 +360,7 @@ mod tests {
         assert_eq!(feed.obs(row), fed.episodes[0].obs[8 * 42..8 * 43]);
         assert_eq!(&feed.obs(row)[..1], &[42.0]);
         assert_eq!(feed.obs(row)[7], 5.0);
-        // No flip anywhere: the raw feed is the identity.
+        // The raw feed is the identity, whatever the data holds.
         assert_eq!(Feed::raw(&data.obs_keys).dataset(&data), data);
     }
 }

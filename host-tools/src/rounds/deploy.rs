@@ -1,7 +1,7 @@
 //! One method's deployment in one round: the robot on `n` episodes, with the int8 monitor (or an
 //! ablation of it) deciding when the supervisor watches.
 
-use anyhow::{Result, anyhow};
+use anyhow::{Result, anyhow, bail};
 use foresight_core::bundle::Bundle;
 use foresight_core::monitor::Monitor;
 use foresight_export::{AlignedBytes, FloatModel};
@@ -103,6 +103,12 @@ pub fn deploy(
     seed: u64,
     progress: bool,
 ) -> Result<Deployment> {
+    let fed = feed.keys();
+    if let Robot::Learned(model) = robot {
+        if model.obs_keys != fed {
+            bail!("the policy reads {:?}, the feed gives {:?}", model.obs_keys, fed);
+        }
+    }
     let aligned;
     let bundle;
     let mut scratch;
@@ -111,6 +117,11 @@ pub fn deploy(
         let bytes = bundle_bytes.ok_or_else(|| anyhow!("{asker:?} needs a monitor bundle"))?;
         aligned = AlignedBytes::new(bytes);
         bundle = Bundle::load(aligned.as_slice()).map_err(|e| anyhow!("bundle does not load: {e:?}"))?;
+        let reads: Vec<(String, usize)> =
+            bundle.obs_keys().map(|(k, w)| (k.to_string(), w as usize)).collect();
+        if reads != fed.iter().map(|k| (k.name.clone(), k.width)).collect::<Vec<_>>() {
+            bail!("the monitor reads {reads:?}, the feed gives {fed:?}");
+        }
         scratch = vec![0u8; Monitor::scratch_bytes(&bundle)];
         monitor = Some(Monitor::new(&bundle, &mut scratch).map_err(|e| anyhow!("monitor: {e:?}"))?);
     }

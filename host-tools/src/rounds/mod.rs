@@ -3,9 +3,10 @@
 //! ([`task::RobosuiteTask`], `foresight bench-sim`): does the monitor let the supervisor step in
 //! when it matters, how much human effort does that cost, and does the robot learn from it?
 //!
-//! - Round 0: expert demonstrations (with action noise). The robot of the later rounds is the
-//!   BC-RNN policy trained on them ([`Robot::Learned`], the policy the monitor imagines with); the
-//!   built-in task can deploy its scripted robot instead ([`Robot::Scripted`], which never learns).
+//! - Round 0: expert demonstrations (with action noise; [`Task::demo`] says which action each
+//!   task records). The robot of the later rounds is the BC-RNN policy trained on them
+//!   ([`Robot::Learned`], the policy the monitor imagines with); the built-in task can deploy its
+//!   scripted robot instead ([`Robot::Scripted`], which never learns).
 //! - Round 1: the policy under full supervision (the supervisor's rules decide every takeover).
 //!   Its episodes give the classifier its labels.
 //! - Rounds 2 and 3: the monitor decides when the supervisor *watches* (the paper's protocol): a
@@ -74,7 +75,7 @@ pub enum RobotKind {
 pub struct RoundsPlan {
     pub seed: u64,
     pub demos: usize,
-    /// Action noise of the expert's demonstrations.
+    /// Action noise of the expert's demonstrations (what they record: [`Task::demo`]).
     pub demo_noise: f32,
     /// Episodes deployed per round (per method in rounds 2 and 3).
     pub episodes: usize,
@@ -228,14 +229,7 @@ fn feed_of(demos: &Dataset, plan: &RoundsPlan) -> Feed {
     }
     let (feed, found) = Feed::sign_free(demos);
     for f in &found {
-        println!(
-            "{}: values {}..{} are a unit quaternion whose stored sign flips on {:.1} % of the \
-             demonstrations' steps; the policy and the monitor read it sign-free (6-D rotation)",
-            demos.obs_keys[f.key].name,
-            f.offset,
-            f.offset + 4,
-            100.0 * f.flip_rate
-        );
+        println!("{}", f.describe(demos, "the policy and the monitor read it sign-free (6-D rotation)"));
     }
     feed
 }

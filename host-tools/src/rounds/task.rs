@@ -44,7 +44,9 @@ pub trait Task {
     fn action_dim(&self) -> usize;
     /// `data.env_args` of the task's datasets.
     fn env_args(&self, kind: &str, seed: u64) -> String;
-    /// One expert demonstration with action noise `noise`; `None` if the expert failed.
+    /// One expert demonstration with action noise `noise`; `None` if the expert failed. Its
+    /// actions are the task's demonstration labels: the built-in task records the executed
+    /// (noisy) action, robosuite the expert's command before the noise (DART).
     fn demo(&mut self, seed: u64, noise: f32) -> Result<Option<Episode>>;
     /// One episode of `robot` under `watch`.
     fn episode(
