@@ -12,7 +12,8 @@
 //! Settings (environment): `DEMOS` (default 16), `NOISE` (demonstration action noise, 0.02;
 //! the robosuite rounds use 0.1),
 //! `EPISODES` (16), `WM_BATCHES` (joint-stage batches, default the quick preset's 100),
-//! `POLICY_EPOCHS` (20), `MODE` (`likely` or `sampled`, see `foresight_host::policy::ModeRule`).
+//! `POLICY_EPOCHS` (20), `POLICY_SELECT` (`last` keeps the policy stage's last epoch, else the best
+//! validation NLL), `MODE` (`likely` or `sampled`, see `foresight_host::policy::ModeRule`).
 //! robosuite's demonstrations are cached in `target/policy-probe/` (they cost seconds each).
 //!
 //! Retraining as the rounds do: `DATA=a.hdf5,b.hdf5` trains on those files (e.g. a rounds run's
@@ -60,6 +61,9 @@ fn train(data: &Dataset) -> Result<FloatModel> {
     }
     if !full || std::env::var("POLICY_EPOCHS").is_ok() {
         plan = plan.with_policy_epochs(setting("POLICY_EPOCHS", 20));
+    }
+    if std::env::var("POLICY_SELECT").as_deref() == Ok("last") {
+        plan.train.policy.select = train::PolicySelect::Last;
     }
     plan.train.classifier.epochs = 0;
     let w = &mut plan.train.sample_weights;

@@ -60,6 +60,7 @@ pub use config::{
 pub use init::random_model;
 pub use latents::{LatentStats, encode_demo_frames, encode_frames, encode_latents};
 pub use nets::ResidualMlpWeights;
+pub use policy_stage::PolicySelect;
 pub use samples::{Split, obs_normalization, split_episodes};
 pub use stage::{BestEpoch, EpochState, Progress, StageHooks};
 pub(crate) use stage::{Selection, adam, best_of_rows, normals, optimizer_bytes, stage_rng, with_state};

@@ -7,8 +7,10 @@
 //! episode). This stage continues only the policy's LSTM and head, on latents computed once by
 //! the trained encoder (so the latent space the dynamics and the bank live in does not move),
 //! over chunks of `policy_chunk` steps from a zero state as in stage 1, with the same
-//! Sirius-style sample weights. The epoch with the lowest validation NLL is kept (early stopping
-//! after `patience` epochs without improvement).
+//! Sirius-style sample weights. By default the epoch with the lowest validation NLL is kept
+//! (early stopping after `patience` epochs without improvement); `select = "last"` keeps the last
+//! epoch and runs them all (robomimic's experience: a policy's rollouts go on improving after its
+//! validation loss has stopped falling).
 //!
 //! Cost: one encoder pass over the data, then per batch one LSTM pass over `batch_size` chunks
 //! (about 20-40 ms at controller sizes on one core).
@@ -40,9 +42,23 @@ pub struct PolicySchedule {
     pub learning_rate: f64,
     /// Cap on batches per epoch (None: every chunk once per epoch).
     pub max_batches_per_epoch: Option<usize>,
-    /// Epochs without a better validation NLL before stopping.
+    /// Epochs without a better validation NLL before stopping (under [`PolicySelect::ValNll`]).
     pub patience: usize,
     pub grad_clip_norm: Option<f32>,
+    /// Which epoch to keep.
+    #[serde(default)]
+    pub select: PolicySelect,
+}
+
+/// Which policy-stage epoch to keep.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PolicySelect {
+    /// The lowest validation NLL, with early stopping.
+    #[default]
+    ValNll,
+    /// The last epoch; every epoch runs.
+    Last,
 }
 
 impl Default for PolicySchedule {
@@ -54,6 +70,7 @@ impl Default for PolicySchedule {
             max_batches_per_epoch: Some(200),
             patience: 3,
             grad_clip_norm: Some(10.0),
+            select: PolicySelect::ValNll,
         }
     }
 }
@@ -189,7 +206,7 @@ pub fn train_policy(
         );
         let score = val_nll.unwrap_or(row.train_nll);
         rows.push(row);
-        if best.as_ref().is_none_or(|(b, _)| score < *b) {
+        if s.select == PolicySelect::Last || best.as_ref().is_none_or(|(b, _)| score < *b) {
             let mut m = model.clone();
             m.policy.lstm = valid.lstm.iter().map(LstmCell::to_float).collect();
             m.policy.head = linear_to_float(&valid.head);
@@ -206,4 +223,58 @@ pub fn train_policy(
         *model = m;
     }
     Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+    use crate::train::synthetic::{SyntheticSpec, dataset};
+    use crate::train::{random_model, split_episodes};
+
+    #[test]
+    fn last_runs_every_epoch_and_keeps_the_last_one() {
+        let data = dataset(&SyntheticSpec::SMALL);
+        let mut cfg = TrainConfig::tiny();
+        cfg.policy = PolicySchedule {
+            epochs: 4,
+            max_batches_per_epoch: Some(2),
+            batch_size: 16,
+            ..Default::default()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let (start, _) = random_model(&cfg.sizes, &data.obs_keys, data.action_dim, &mut rng);
+        let split = split_episodes(&data, 0.25, &mut rng);
+        let run = |select, patience| {
+            let mut c = cfg.clone();
+            c.policy.select = select;
+            c.policy.patience = patience;
+            let mut m = start.clone();
+            let rows = train_policy(&data, &split, &mut m, &c, false).unwrap();
+            (m, rows)
+        };
+        let (last, rows) = run(PolicySelect::Last, 1);
+        assert_eq!(rows.len(), 4, "no early stop under Last");
+        // Keeping the last epoch is keeping what four epochs trained: a rerun of three epochs
+        // (same batches for the first three) gives other weights.
+        let mut three = cfg.clone();
+        three.policy.epochs = 3;
+        three.policy.select = PolicySelect::Last;
+        let mut m3 = start.clone();
+        train_policy(&data, &split, &mut m3, &three, false).unwrap();
+        assert_ne!(last.policy, m3.policy);
+        assert_ne!(last.policy, start.policy);
+        // Under ValNll the same epochs run (the selection does not change the training) and the
+        // kept one is the lowest validation NLL: the last epoch's weights exactly when the last
+        // epoch is that one. The encoder never moves.
+        let (best, val_rows) = run(PolicySelect::ValNll, 4);
+        let key = |r: &PolicyEpoch| (r.epoch, r.batches, r.train_nll, r.val_nll);
+        assert_eq!(val_rows.iter().map(key).collect::<Vec<_>>(), rows.iter().map(key).collect::<Vec<_>>());
+        assert_eq!(best.encoder, start.encoder);
+        let nll: Vec<f64> = val_rows.iter().map(|r| r.val_nll.expect("a validation split")).collect();
+        let last_is_best = nll.iter().all(|&v| nll[3] <= v);
+        assert_eq!(best.policy == last.policy, last_is_best, "{nll:?}");
+    }
 }
