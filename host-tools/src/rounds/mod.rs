@@ -151,6 +151,12 @@ impl RoundsPlan {
         // The quick run keeps the quick preset's 100 joint batches to stay within 20 minutes
         // (a robosuite episode costs seconds); its policy is then too weak to act alone.
         let batches = if quick { 100 } else { 2000 };
+        // The policy stage runs all its epochs and keeps the last: on the full plan's round-0
+        // model (60 demonstrations, seed 7) the policy alone solved 1 of round 1's 30 episodes
+        // with the epoch of lowest validation NLL (epoch 2 of 5, early-stopped) and 8 of 30 with
+        // the 80th, whose validation NLL had risen from -17 to +961: closed-loop success did not
+        // follow the validation NLL (`examples/policy_probe.rs`, `POLICY_SELECT=last`).
+        plan.train.policy.select = crate::train::PolicySelect::Last;
         plan.with_world_model_batches(batches).with_policy_epochs(if quick { 40 } else { 80 })
     }
 }
