@@ -186,15 +186,14 @@ impl FlippingQuaternion {
     }
 }
 
+/// Raw key `name`, the `k`-th of its data, with the blocks of `found` in it marked `@rot6`.
+fn marked(k: usize, name: &str, found: &[FlippingQuaternion]) -> KeySpec {
+    KeySpec { name: name.into(), rot6: found.iter().filter(|f| f.key == k).map(|f| f.offset).collect() }
+}
+
 /// `keys` (raw names, in `data`'s order) with every block of `found` marked `@rot6`.
 pub fn with_rot6(keys: &[String], found: &[FlippingQuaternion]) -> Vec<String> {
-    keys.iter()
-        .enumerate()
-        .map(|(k, name)| {
-            let rot6: Vec<usize> = found.iter().filter(|f| f.key == k).map(|f| f.offset).collect();
-            KeySpec { name: name.clone(), rot6 }.to_string()
-        })
-        .collect()
+    keys.iter().enumerate().map(|(k, name)| marked(k, name, found).to_string()).collect()
 }
 
 /// How a task's stored observation becomes a model's input, key by key: the deployment rounds
@@ -215,10 +214,7 @@ impl Feed {
             .obs_keys
             .iter()
             .enumerate()
-            .map(|(k, key)| {
-                let rot6 = found.iter().filter(|f| f.key == k).map(|f| f.offset).collect();
-                (KeySpec { name: key.name.clone(), rot6 }, key.width)
-            })
+            .map(|(k, key)| (marked(k, &key.name, &found), key.width))
             .collect();
         (Self { keys }, found)
     }

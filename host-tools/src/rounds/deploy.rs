@@ -104,10 +104,10 @@ pub fn deploy(
     progress: bool,
 ) -> Result<Deployment> {
     let fed = feed.keys();
-    if let Robot::Learned(model) = robot {
-        if model.obs_keys != fed {
-            bail!("the policy reads {:?}, the feed gives {:?}", model.obs_keys, fed);
-        }
+    if let Robot::Learned(model) = robot
+        && model.obs_keys != fed
+    {
+        bail!("the policy reads {:?}, the feed gives {:?}", model.obs_keys, fed);
     }
     let aligned;
     let bundle;

@@ -22,6 +22,7 @@ use burn::module::Module;
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor, TensorData};
 use foresight_export::FloatModel;
+use foresight_export::float_model::Policy;
 use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
 
@@ -157,7 +158,8 @@ pub fn train_policy(
         let all = train.len().div_ceil(s.batch_size);
         s.max_batches_per_epoch.map_or(all, |m| all.min(m))
     };
-    let mut best: Option<(f64, FloatModel)> = None;
+    // Only the policy changes in this stage: the best epoch's policy is kept, not a model copy.
+    let mut best: Option<(f64, Policy)> = None;
     let mut since_best = 0;
     let mut rows = Vec::new();
     for epoch in 0..s.epochs {
@@ -207,10 +209,10 @@ pub fn train_policy(
         let score = val_nll.unwrap_or(row.train_nll);
         rows.push(row);
         if s.select == PolicySelect::Last || best.as_ref().is_none_or(|(b, _)| score < *b) {
-            let mut m = model.clone();
-            m.policy.lstm = valid.lstm.iter().map(LstmCell::to_float).collect();
-            m.policy.head = linear_to_float(&valid.head);
-            best = Some((score, m));
+            let mut p = model.policy.clone();
+            p.lstm = valid.lstm.iter().map(LstmCell::to_float).collect();
+            p.head = linear_to_float(&valid.head);
+            best = Some((score, p));
             since_best = 0;
         } else {
             since_best += 1;
@@ -219,8 +221,8 @@ pub fn train_policy(
             }
         }
     }
-    if let Some((_, m)) = best {
-        *model = m;
+    if let Some((_, p)) = best {
+        model.policy = p;
     }
     Ok(rows)
 }
