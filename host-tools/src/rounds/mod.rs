@@ -157,6 +157,13 @@ impl RoundsPlan {
         // the 80th, whose validation NLL had risen from -17 to +961: closed-loop success did not
         // follow the validation NLL (`examples/policy_probe.rs`, `POLICY_SELECT=last`).
         plan.train.policy.select = crate::train::PolicySelect::Last;
+        // At most 80 batches of 128 chunks per policy epoch, so that a round's policy stage does
+        // not grow with the union: 60 demonstrations give 64-66 batches (seeds 7 and 8), so
+        // round 0 keeps every chunk, and each later round takes at most a quarter more steps than
+        // round 0's. At the preset's 200, the full run's round-2 policy stage (on 90 episodes)
+        // took 33 minutes against round 0's 11, and its round-3 stage would take longer still,
+        // past the full run's two hours.
+        plan.train.policy.max_batches_per_epoch = Some(80);
         plan.with_world_model_batches(batches).with_policy_epochs(if quick { 40 } else { 80 })
     }
 }
