@@ -106,7 +106,7 @@ pub struct BenchSimArgs {
     /// Output directory (data per round, bundles, report, Markdown, plots).
     #[arg(long, default_value = "out/bench-sim")]
     pub out: PathBuf,
-    /// Fewer demonstrations and episodes and a short training schedule (under 20 minutes on 2
+    /// Fewer demonstrations and episodes and a short training schedule (about 50 minutes on 2
     /// cores).
     #[arg(long)]
     pub quick: bool,

@@ -148,8 +148,9 @@ impl RoundsPlan {
         // at 0.05 and at 0.15), its episodes 120-360 steps instead of 115-140.
         plan.demo_noise = 0.1;
         plan.episodes = if quick { 8 } else { 30 };
-        // The quick run keeps the quick preset's 100 joint batches to stay within 20 minutes
-        // (a robosuite episode costs seconds); its policy is then too weak to act alone.
+        // The quick run keeps the quick preset's 100 joint batches to stay short (a robosuite
+        // episode costs seconds); its policy is then too weak to act alone. It took 51 minutes
+        // at noise 0.1 with all 40 policy epochs (under 20 before them).
         let batches = if quick { 100 } else { 2000 };
         // The policy stage runs all its epochs and keeps the last: on the full plan's round-0
         // model (60 demonstrations, seed 7) the policy alone solved 1 of round 1's 30 episodes
