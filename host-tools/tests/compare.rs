@@ -25,9 +25,15 @@ fn the_monitor_keeps_the_rule_with_both_tests_and_its_bundle_carries_the_choice(
         progress: false,
     };
     let (text, c) = run_compare(&opts).expect("compare runs");
-    for method in
-        ["Foresight int8", "window classifier", "ThriftyDAgger", "PATO", "MoMaRT", "alarm on every step"]
-    {
+    for method in [
+        "Foresight int8",
+        "window classifier",
+        "lag trees",
+        "ThriftyDAgger",
+        "PATO",
+        "MoMaRT",
+        "alarm on every step",
+    ] {
         assert!(c.by_rule.iter().any(|r| r.method.starts_with(method)), "{method} missing:\n{text}");
     }
     let g = c.gate;

@@ -63,27 +63,34 @@ pub fn action_at(data: &Dataset, step: Step) -> &[f32] {
     &data.episodes[step.episode].actions[step.t * a..(step.t + 1) * a]
 }
 
+/// A one-episode dataset of one observation and one action per step, robot steps labelled
+/// normal (the baselines' feature tests).
+#[cfg(test)]
+pub(crate) fn scalar_episode(obs: Vec<f32>, actions: Vec<f32>) -> Dataset {
+    let n = obs.len();
+    let ep = crate::data::Episode {
+        name: "e".into(),
+        obs,
+        actions,
+        action_modes: vec![0; n],
+        classes: vec![crate::data::StepClass::Normal; n],
+        ..Default::default()
+    };
+    Dataset {
+        obs_keys: vec![foresight_export::float_model::ObsKey { name: "x".into(), width: 1 }],
+        action_dim: 1,
+        episodes: vec![ep],
+        env_args: String::new(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::Episode;
 
     #[test]
     fn the_window_repeats_the_first_step_before_the_start() {
-        let ep = Episode {
-            name: "e".into(),
-            obs: vec![0.0, 1.0, 2.0],
-            actions: vec![10.0, 11.0, 12.0],
-            action_modes: vec![0; 3],
-            classes: vec![crate::data::StepClass::Normal; 3],
-            ..Default::default()
-        };
-        let data = Dataset {
-            obs_keys: vec![foresight_export::float_model::ObsKey { name: "x".into(), width: 1 }],
-            action_dim: 1,
-            episodes: vec![ep],
-            env_args: String::new(),
-        };
+        let data = scalar_episode(vec![0.0, 1.0, 2.0], vec![10.0, 11.0, 12.0]);
         let obs = vec![data.episodes[0].obs.clone()];
         let mut row = Vec::new();
         push_window(&data, &obs, Step { episode: 0, t: 1 }, 3, &mut row);

@@ -6,7 +6,9 @@
 //! - the monitor, int8 core and float reference, its verdict and its two ablations (the OOD test
 //!   alone, the gated failure test alone), with beta and K-of-P calibrated on the validation
 //!   episodes; and the int8 monitor at the paper's fixed beta 0.6 and 5 of 10, for reference;
-//! - a plain learned classifier on the same 10-step window, without imagination ([`window`]);
+//! - two plain learned classifiers on the same 10-step window, without imagination: an MLP on the
+//!   stacked window ([`window`]) and gradient-boosted trees on the present and its changes at
+//!   lags 1, 3, 5 and 10 ([`lags`]);
 //! - ThriftyDAgger ([`thrifty`]), PATO and MoMaRT ([`cvae`], [`pato_scores`], [`momart_scores`]);
 //! - alarming on every step.
 //!
@@ -19,6 +21,8 @@
 mod calibrate;
 pub mod cvae;
 pub mod features;
+pub mod gbt;
+pub mod lags;
 pub mod nets;
 mod report;
 pub mod thresholds;
@@ -326,6 +330,15 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
             name: "window classifier (no imagination)".into(),
             val: vec![w.scores(&val_data, &obs_val)],
             test: vec![w.scores(test, &obs_test)],
+        });
+    }
+    {
+        stage("training the lag trees", t0);
+        let trees = lags::LagTrees::train(&set, &gbt::GbtParams::default());
+        baselines.push(Baseline {
+            name: "lag trees (no imagination)".into(),
+            val: vec![trees.scores(&val_data, &obs_val)],
+            test: vec![trees.scores(test, &obs_test)],
         });
     }
     let thrifty = thrifty::Thrifty::train(&set, seed ^ 0x71);
