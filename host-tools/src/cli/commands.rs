@@ -106,6 +106,17 @@ pub fn bench_sim(a: BenchSimArgs) -> Result<()> {
     plan.episodes = a.episodes.unwrap_or(plan.episodes);
     plan.demos = a.demos.unwrap_or(plan.demos);
     plan.raw_quaternions = a.raw_quaternions;
+    plan.policy_trials = a.policy_trials.unwrap_or(plan.policy_trials);
+    if plan.policy_trials > 0 && plan.train.policy.snapshot_every.is_none() {
+        // Trials need candidates: snapshots at each quarter of the policy stage.
+        plan.train.policy.snapshot_every = Some(plan.train.policy.epochs.div_ceil(4).max(1));
+        if let Some(r) = plan.retrain.as_mut() {
+            r.snapshot_every = Some(r.policy_epochs.div_ceil(3).max(1));
+        }
+    }
+    if a.from_scratch {
+        plan.retrain = None;
+    }
     let setup = crate::robosuite::BridgeSetup::default_paths(a.supervisor, 400);
     let server = crate::robosuite::SimServer::start(&setup)?;
     let mut task = crate::rounds::RobosuiteTask { server };

@@ -42,9 +42,10 @@ pub enum Command {
     /// The deployment rounds on robosuite's NutAssemblySquare through the simulator bridge
     /// (install it with host-tools/robosuite/install.sh).
     BenchSim(BenchSimArgs),
-    /// Table III on labelled HDF5 data: the monitor (int8, float, ablations) against a plain
-    /// window classifier, ThriftyDAgger, PATO and MoMaRT, thresholds by one rule on the training
-    /// file's validation episodes; IOU and DCI on the test file.
+    /// Table III on labelled HDF5 data: the monitor (int8, float, ablations) against two plain
+    /// classifiers without imagination (an MLP window classifier, lag trees), ThriftyDAgger, PATO
+    /// and MoMaRT, thresholds by one rule on the training file's validation episodes; IOU and DCI
+    /// on the test file.
     Compare(CompareArgs),
 }
 
@@ -116,16 +117,23 @@ pub struct BenchSimArgs {
     /// Seed of the whole run.
     #[arg(long, default_value_t = 7)]
     pub seed: u64,
-    /// Episodes per round and method (default: 8 with --quick, else 30).
+    /// Episodes per round and method (default: 6 with --quick, else 30).
     #[arg(long)]
     pub episodes: Option<usize>,
-    /// Demonstrations in round 0 (default: 24 with --quick, else 60).
+    /// Demonstrations in round 0 (default: 20 with --quick, else 60).
     #[arg(long)]
     pub demos: Option<usize>,
     /// Feed quaternions whose stored sign flips as stored (default: the policy and the monitor
     /// read them sign-free, as a 6-D rotation).
     #[arg(long)]
     pub raw_quaternions: bool,
+    /// Validation episodes per candidate policy snapshot (default: 12, none with --quick; 0
+    /// deploys each training's last epoch).
+    #[arg(long)]
+    pub policy_trials: Option<usize>,
+    /// Retrain from fresh weights after every round instead of fine-tuning the previous model.
+    #[arg(long)]
+    pub from_scratch: bool,
 }
 
 #[derive(Debug, Args)]

@@ -15,7 +15,10 @@
 //!   int8, one tick per control step.
 //! - After every round the policy and the monitor are retrained on the union of all data so far,
 //!   the policy with Sirius-style weights ([`ROUNDS_SAMPLE_WEIGHTS`]: human intervention steps
-//!   up, the robot's own steps out).
+//!   up, the robot's own steps out): from fresh weights, or ([`RoundsPlan::retrain`]) fine-tuned
+//!   from the previous round's model. With [`RoundsPlan::policy_trials`], the policy deployed is
+//!   the policy-stage snapshot that succeeds most often alone on validation episodes whose seeds
+//!   no round deploys on (robomimic's rollout-based checkpoint selection).
 //!
 //! Compared in rounds 2 and 3 on the same episodes (same seeds) and the same round's model: the
 //! full monitor, its OOD test alone, random requests that make the supervisor watch as many steps
@@ -85,6 +88,26 @@ pub struct RoundsPlan {
     pub robot: RobotKind,
     /// Feed flipping quaternions as stored (else sign-free, [`feed_of`]).
     pub raw_quaternions: bool,
+    /// Fine-tune instead of retraining from scratch after rounds 1 and 2 (None: every round
+    /// trains fresh weights on the union).
+    pub retrain: Option<Retrain>,
+    /// Validation episodes per candidate policy (0: no selection). Each policy-stage snapshot
+    /// (`train.policy.snapshot_every`, [`Retrain::snapshot_every`]) is deployed alone on the same
+    /// episodes, on seeds no round deploys on, and the one with most successes is kept (the later
+    /// epoch on a tie), as robomimic keeps its checkpoints by rollout success. The monitor is
+    /// exported with the kept policy.
+    pub policy_trials: usize,
+}
+
+/// How rounds 2 and 3 fine-tune the previous round's model on the union (the world model, the
+/// policy stage and the classifier continue from its weights and its observation normalisation).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Retrain {
+    /// Joint-stage batches (about; whole epochs of the preset's batch cap).
+    pub world_model_batches: usize,
+    pub policy_epochs: usize,
+    /// Policy snapshots for [`RoundsPlan::policy_trials`] every this many epochs.
+    pub snapshot_every: Option<usize>,
 }
 
 impl RoundsPlan {
@@ -117,6 +140,8 @@ impl RoundsPlan {
             bank_size: if quick { 1024 } else { foresight_export::ExportOptions::default().bank_size },
             robot: RobotKind::Learned,
             raw_quaternions: false,
+            retrain: None,
+            policy_trials: 0,
         }
         .with_world_model_batches(if quick { 500 } else { 2000 })
         .with_policy_epochs(if quick { 20 } else { 40 })
@@ -125,9 +150,7 @@ impl RoundsPlan {
     /// The plan with about `batches` batches of the joint stage (`train::world_model`), as
     /// epochs of the preset's `max_batches_per_epoch`.
     pub fn with_world_model_batches(mut self, batches: usize) -> Self {
-        let w = &mut self.train.world_model;
-        let per_epoch = w.max_batches_per_epoch.unwrap_or(100).max(1);
-        w.epochs = batches.div_ceil(per_epoch);
+        set_world_model_batches(&mut self.train, batches);
         self
     }
 
@@ -142,15 +165,17 @@ impl RoundsPlan {
     /// task's (about 50-120 simulator steps per second on one core, up to 400 steps each).
     pub fn robosuite(quick: bool, seed: u64) -> Self {
         let mut plan = Self::new(quick, seed);
-        plan.demos = if quick { 24 } else { 60 };
+        plan.demos = if quick { 20 } else { 60 };
         // The demonstrations record the expert's command before the noise (DART), so the noise
         // only widens the states they cover: at 0.1 the expert still solved 8 of 8 seeds (7 of 8
         // at 0.05 and at 0.15), its episodes 120-360 steps instead of 115-140.
         plan.demo_noise = 0.1;
-        plan.episodes = if quick { 8 } else { 30 };
-        // The quick run keeps the quick preset's 100 joint batches to stay short (a robosuite
-        // episode costs seconds); its policy is then too weak to act alone. It took 51 minutes
-        // at noise 0.1 with all 40 policy epochs (under 20 before them).
+        // A robosuite episode of 400 steps costs about 6 s alone and 12 s with the monitor
+        // ticking, so a monitored round of 4 methods costs about 37 s per episode index.
+        plan.episodes = if quick { 6 } else { 30 };
+        // The quick run keeps the quick preset's 100 joint batches and 20 policy epochs to stay
+        // short; its policy is then too weak to act alone. With 24 demonstrations, 8 episodes
+        // and 40 policy epochs in each of its three trainings it took 51 minutes.
         let batches = if quick { 100 } else { 2000 };
         // The policy stage runs all its epochs and keeps the last: on the full plan's round-0
         // model (60 demonstrations, seed 7) the policy alone solved 1 of round 1's 30 episodes
@@ -165,8 +190,29 @@ impl RoundsPlan {
         // took 33 minutes against round 0's 11, and its round-3 stage would take longer still,
         // past the full run's two hours.
         plan.train.policy.max_batches_per_epoch = Some(80);
-        plan.with_world_model_batches(batches).with_policy_epochs(if quick { 40 } else { 80 })
+        // Retrained from scratch on the union, the policy got worse from round to round: alone
+        // 7/30 after round 0, 2/30 after round 1 (seed 8; 3/30 then 0/30 in an earlier run),
+        // and a round's training took 46 minutes. Rounds 2 and 3 therefore fine-tune the previous
+        // round's model on the union, at about a third of round 0's cost, and every training
+        // keeps the policy snapshot that succeeds most often alone on 12 validation episodes
+        // (the full run only: the quick run's policy is too weak for the trials to tell apart).
+        plan.retrain = Some(Retrain {
+            world_model_batches: if quick { 50 } else { 600 },
+            policy_epochs: if quick { 10 } else { 30 },
+            snapshot_every: (!quick).then_some(10),
+        });
+        if !quick {
+            plan.policy_trials = 12;
+            plan.train.policy.snapshot_every = Some(20);
+        }
+        plan.with_world_model_batches(batches).with_policy_epochs(if quick { 20 } else { 80 })
     }
+}
+
+fn set_world_model_batches(cfg: &mut TrainConfig, batches: usize) {
+    let w = &mut cfg.world_model;
+    let per_epoch = w.max_batches_per_epoch.unwrap_or(100).max(1);
+    w.epochs = batches.div_ceil(per_epoch);
 }
 
 /// One row of the rounds table.
@@ -219,18 +265,81 @@ impl RoundRow {
 pub const METHODS: [&str; 4] = ["foresight int8", "OOD test alone", "random, same attention", "robot alone"];
 
 /// Trains the four networks on `data` (round 0, without failure labels: the classifier stage is
-/// skipped, only the policy is deployed from it).
+/// skipped, only the policy is deployed from it); from `start` with [`RoundsPlan::retrain`]'s
+/// schedule when given.
 fn train_round(
     data: &Dataset,
     plan: &RoundsPlan,
     with_classifier: bool,
-) -> Result<foresight_export::FloatModel> {
+    start: Option<train::Start>,
+) -> Result<train::TrainOutput> {
     let mut cfg = plan.train.clone();
     if !with_classifier {
         cfg.classifier.epochs = 0;
     }
+    if let (Some(r), Some(_)) = (plan.retrain, &start) {
+        set_world_model_batches(&mut cfg, r.world_model_batches);
+        cfg.policy.epochs = r.policy_epochs;
+        cfg.policy.snapshot_every = r.snapshot_every;
+    }
     let opts = TrainOptions { progress: true, ..Default::default() };
-    Ok(train::train_with(data, &cfg, &opts)?.model)
+    train::train_from(data, &cfg, &opts, start)
+}
+
+/// The seeds of the episodes that choose the policy deployed in `round` (none of them is a
+/// deployment's: those come from `plan.seed ^ round * 0x100`).
+fn trial_seed(plan: &RoundsPlan, round: usize) -> u64 {
+    plan.seed ^ 0x5E1E_C7ED_0000 ^ round as u64
+}
+
+/// [`RoundsPlan::policy_trials`]: deploys each of `out`'s policy snapshots alone on the same
+/// validation episodes and writes the most successful into `out.model` (the last on a tie).
+/// Returns a line for the report, or None when there is nothing to choose from.
+fn choose_policy(
+    task: &mut dyn Task,
+    out: &mut train::TrainOutput,
+    feed: &Feed,
+    plan: &RoundsPlan,
+    round: usize,
+) -> Result<Option<String>> {
+    if plan.policy_trials == 0 || out.policy_snapshots.is_empty() {
+        return Ok(None);
+    }
+    let seed = trial_seed(plan, round);
+    let mut scores = Vec::new();
+    let mut best: Option<(usize, usize)> = None;
+    for (i, snap) in out.policy_snapshots.iter().enumerate() {
+        let mut candidate = out.model.clone();
+        candidate.policy = snap.policy.clone();
+        let d = deploy(
+            task,
+            Robot::Learned(&candidate),
+            feed,
+            None,
+            Asker::Nobody,
+            plan.policy_trials,
+            seed,
+            false,
+        )?;
+        let wins = d.data.episodes.iter().filter(|e| e.success).count();
+        eprintln!(
+            "round {round}: policy after epoch {}: {wins}/{} validation episodes alone",
+            snap.epoch, plan.policy_trials
+        );
+        scores.push(format!("{}: {wins}", snap.epoch));
+        if best.is_none_or(|(_, b)| wins >= b) {
+            best = Some((i, wins));
+        }
+    }
+    let (i, wins) = best.expect("at least one snapshot");
+    let snap = &out.policy_snapshots[i];
+    out.model.policy = snap.policy.clone();
+    Ok(Some(format!(
+        "round {round}: the policy after epoch {} ({wins}/{} validation episodes alone; by epoch {})",
+        snap.epoch,
+        plan.policy_trials,
+        scores.join(", ")
+    )))
 }
 
 /// How the policy and the monitor read the task's observations: as stored, or, unless
@@ -277,9 +386,15 @@ pub fn run_rounds(task: &mut dyn Task, out: &Path, plan: &RoundsPlan) -> Result<
     let feed = feed_of(&demos, plan);
     let mut union = demos;
     let mut model = None;
+    // The last training's output: where a fine-tuning round starts.
+    let mut last: Option<train::TrainOutput> = None;
+    let mut choices = Vec::new();
     if plan.robot == RobotKind::Learned {
         stage("round 0: training the policy on the demonstrations");
-        model = Some(train_round(&feed.dataset(&union), plan, false)?);
+        let mut out = train_round(&feed.dataset(&union), plan, false, None)?;
+        choices.extend(choose_policy(task, &mut out, &feed, plan, 1)?);
+        model = Some(out.model.clone());
+        last = Some(out);
     }
     let mut rows = Vec::new();
     let mut bundle: Option<Vec<u8>> = None;
@@ -319,18 +434,26 @@ pub fn run_rounds(task: &mut dyn Task, out: &Path, plan: &RoundsPlan) -> Result<
                 union.episodes.len()
             ));
             let fed = feed.dataset(&union);
-            let trained = train_round(&fed, plan, true)?;
-            let bytes = export_monitor(&trained, &fed, plan)?;
+            let start = plan
+                .retrain
+                .and(last.take())
+                .map(|o| train::Start { model: o.model, posterior: o.posterior });
+            let mut trained = train_round(&fed, plan, true, start)?;
+            if plan.robot == RobotKind::Learned {
+                choices.extend(choose_policy(task, &mut trained, &feed, plan, round + 1)?);
+            }
+            let bytes = export_monitor(&trained.model, &fed, plan)?;
             std::fs::write(out.join(format!("monitor_round{}.fsb", round + 1)), &bytes)?;
             if plan.robot == RobotKind::Learned {
-                model = Some(trained);
+                model = Some(trained.model.clone());
             }
+            last = Some(trained);
             bundle = Some(bytes);
         }
     }
 
     stage("report and plots");
-    let report = report(&task.name(), plan, &rows);
+    let report = report(&task.name(), plan, &rows, &choices);
     let series = |metric: fn(&RoundStats) -> f64| -> Vec<RoundSeries> {
         METHODS
             .iter()
@@ -359,7 +482,7 @@ pub fn run_rounds(task: &mut dyn Task, out: &Path, plan: &RoundsPlan) -> Result<
         &series(RoundStats::normalized_rohe),
     )?;
     crate::shadow::write_text(&out.join("rounds.txt"), &report)?;
-    crate::shadow::write_text(&out.join("rounds.md"), &markdown(&task.name(), plan, &rows))?;
+    crate::shadow::write_text(&out.join("rounds.md"), &markdown(&task.name(), plan, &rows, &choices))?;
     Ok(format!(
         "{report}\nplots: {}, {}\ntotal time {:.1} s\n",
         out.join("plots/success.png").display(),
@@ -378,8 +501,8 @@ fn robot_name(plan: &RoundsPlan) -> &'static str {
     }
 }
 
-/// The rounds table.
-pub fn report(task: &str, plan: &RoundsPlan, rows: &[RoundRow]) -> String {
+/// The rounds table; `choices` are [`RoundsPlan::policy_trials`]'s lines.
+pub fn report(task: &str, plan: &RoundsPlan, rows: &[RoundRow], choices: &[String]) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
@@ -409,11 +532,34 @@ pub fn report(task: &str, plan: &RoundsPlan, rows: &[RoundRow]) -> String {
         s,
         "Round 1: the supervisor watches every step. Rounds 2-3: a request makes it watch {WATCH_STEPS} steps and its rules decide; the same episodes for every method; only the full monitor's episodes enter the next round's training data. 'robot alone' is the round's policy without help."
     );
+    let _ = writeln!(s, "{}", training_line(plan));
+    for c in choices {
+        let _ = writeln!(s, "{c}");
+    }
+    s
+}
+
+/// How the policy was trained between rounds (and chosen, with [`RoundsPlan::policy_trials`]).
+fn training_line(plan: &RoundsPlan) -> String {
+    let mut s = match plan.retrain {
+        Some(r) => format!(
+            "Training: round 0 from scratch; after rounds 1 and 2, fine-tuned from the previous round's model on the union ({} joint batches, {} policy epochs).",
+            r.world_model_batches, r.policy_epochs
+        ),
+        None => "Training: from scratch on the union after every round.".to_string(),
+    };
+    if plan.policy_trials > 0 {
+        let _ = write!(
+            s,
+            " The deployed policy is the policy-stage snapshot that succeeded most often alone on {} validation episodes (seeds no round deploys on).",
+            plan.policy_trials
+        );
+    }
     s
 }
 
 /// The rounds table as Markdown.
-pub fn markdown(task: &str, plan: &RoundsPlan, rows: &[RoundRow]) -> String {
+pub fn markdown(task: &str, plan: &RoundsPlan, rows: &[RoundRow], choices: &[String]) -> String {
     let mut s = format!(
         "# Foresight rounds: {task}\n\n{}, seed {}, {} demonstrations, {} episodes per round and method.\n\n",
         robot_name(plan),
@@ -426,12 +572,89 @@ pub fn markdown(task: &str, plan: &RoundsPlan, rows: &[RoundRow]) -> String {
     for r in rows {
         let _ = writeln!(s, "| {} |", r.cells().join(" | "));
     }
+    let _ = writeln!(s, "\n{}", training_line(plan));
+    if !choices.is_empty() {
+        s.push('\n');
+    }
+    for c in choices {
+        let _ = writeln!(s, "- {c}");
+    }
     s
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A tiny plan on the built-in task whose policy stage hands back two snapshots.
+    fn tiny_plan() -> RoundsPlan {
+        let mut plan = RoundsPlan::new(true, 5);
+        plan.train = TrainConfig { seed: 5, sample_weights: ROUNDS_SAMPLE_WEIGHTS, ..TrainConfig::tiny() };
+        plan.train.classifier.epochs = 0;
+        plan.train.policy.epochs = 2;
+        plan.train.policy.batch_size = 16;
+        plan.train.policy.max_batches_per_epoch = Some(2);
+        plan.train.policy.select = train::PolicySelect::Last;
+        plan.train.policy.snapshot_every = Some(1);
+        plan.retrain = Some(Retrain { world_model_batches: 8, policy_epochs: 1, snapshot_every: None });
+        plan.policy_trials = 3;
+        plan
+    }
+
+    #[test]
+    fn the_trials_keep_the_snapshot_that_succeeds_most_and_fine_tuning_starts_from_the_model() {
+        let mut task = BuiltinTask::default();
+        let plan = tiny_plan();
+        let demos = task.demos(6, 5, 0.02).unwrap();
+        let feed = Feed::raw(&demos.obs_keys);
+        let mut out = train_round(&demos, &plan, false, None).unwrap();
+        assert_eq!(out.policy_snapshots.iter().map(|s| s.epoch).collect::<Vec<_>>(), [1, 2]);
+        assert_eq!(out.policy_snapshots[1].policy, out.model.policy, "the last snapshot is the kept epoch");
+        // Each snapshot's successes on the trial seeds, deployed the same way.
+        let wins: Vec<usize> = out
+            .policy_snapshots
+            .iter()
+            .map(|snap| {
+                let mut m = out.model.clone();
+                m.policy = snap.policy.clone();
+                let d = deploy(
+                    &mut task,
+                    Robot::Learned(&m),
+                    &feed,
+                    None,
+                    Asker::Nobody,
+                    3,
+                    trial_seed(&plan, 1),
+                    false,
+                )
+                .unwrap();
+                d.data.episodes.iter().filter(|e| e.success).count()
+            })
+            .collect();
+        let line = choose_policy(&mut task, &mut out, &feed, &plan, 1).unwrap().expect("two candidates");
+        let kept = if wins[0] > wins[1] { 0 } else { 1 };
+        assert_eq!(out.model.policy, out.policy_snapshots[kept].policy, "{wins:?}");
+        assert!(line.contains(&format!("epoch {}", kept + 1)) && line.contains("/3 validation"), "{line}");
+        // No trials, or nothing to choose from: the model stays as trained.
+        let before = out.model.clone();
+        let none = RoundsPlan { policy_trials: 0, ..plan.clone() };
+        assert!(choose_policy(&mut task, &mut out, &feed, &none, 1).unwrap().is_none());
+        assert_eq!(out.model, before);
+
+        // Fine-tuning starts from the model: its observation normalisation is kept (the encoder
+        // was trained on it), its weights move, and its schedule is the retrain one.
+        let start = train::Start { model: out.model.clone(), posterior: out.posterior.clone() };
+        let tuned = train_round(&demos, &plan, false, Some(start.clone())).unwrap();
+        assert_eq!(tuned.model.obs_norm, out.model.obs_norm);
+        assert_ne!(tuned.model.encoder, out.model.encoder);
+        assert_eq!(tuned.report.policy.len(), 1);
+        assert!(tuned.policy_snapshots.is_empty());
+        // A start of other sizes is refused with a clear error.
+        let mut other = plan.clone();
+        other.train.sizes.latent_dim += 1;
+        let err = train_round(&demos, &other, false, Some(start)).unwrap_err();
+        assert!(err.to_string().contains("sizes differ"), "{err}");
+    }
 
     #[test]
     fn the_text_and_markdown_tables_carry_the_same_cells() {
@@ -447,8 +670,8 @@ mod tests {
             robot_steps: 80,
         };
         let plan = RoundsPlan::new(true, 3);
-        let text = report("task", &plan, std::slice::from_ref(&row));
-        let md = markdown("task", &plan, std::slice::from_ref(&row));
+        let text = report("task", &plan, std::slice::from_ref(&row), &[]);
+        let md = markdown("task", &plan, std::slice::from_ref(&row), &[]);
         let text_row = text.lines().nth(2).unwrap();
         let cells: Vec<&str> = text_row.split_whitespace().collect();
         assert_eq!(cells, ["2", "foresight", "int8", "0.750", "2", "40", "10", "90", "0.100", "0.675"]);

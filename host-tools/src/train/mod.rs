@@ -60,7 +60,7 @@ pub use config::{
 pub use init::random_model;
 pub use latents::{LatentStats, encode_demo_frames, encode_frames, encode_latents};
 pub use nets::ResidualMlpWeights;
-pub use policy_stage::PolicySelect;
+pub use policy_stage::{PolicySelect, PolicySnapshot};
 pub use samples::{Split, obs_normalization, split_episodes};
 pub use stage::{BestEpoch, EpochState, Progress, StageHooks};
 pub(crate) use stage::{Selection, adam, best_of_rows, normals, optimizer_bytes, stage_rng, with_state};
@@ -122,7 +122,22 @@ pub struct TrainReport {
 #[derive(Clone, Debug, PartialEq)]
 pub struct TrainOutput {
     pub model: FloatModel,
+    /// The training-only posterior network (with `model`, the start of a warm-started run:
+    /// [`Start`]).
+    pub posterior: ResidualMlpWeights,
     pub report: TrainReport,
+    /// The policy stage's snapshots (`PolicySchedule::snapshot_every`); empty when the stage ran
+    /// in an earlier call (a resumed run).
+    pub policy_snapshots: Vec<PolicySnapshot>,
+}
+
+/// Where a warm-started run begins: a trained model and its posterior (a [`TrainOutput`]'s),
+/// instead of fresh weights. The model keeps its observation normalisation (its encoder was
+/// trained on it); the episode split is drawn anew over the new data.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Start {
+    pub model: FloatModel,
+    pub posterior: ResidualMlpWeights,
 }
 
 /// Trains both stages with fresh weights, without progress output or checkpoints.
@@ -152,6 +167,17 @@ fn check_dataset(data: &Dataset) -> Result<()> {
 
 /// [`train`] with progress bars and checkpoints as `opts` says.
 pub fn train_with(data: &Dataset, cfg: &TrainConfig, opts: &TrainOptions) -> Result<TrainOutput> {
+    train_from(data, cfg, opts, None)
+}
+
+/// [`train_with`], from `start`'s weights when given (fine-tuning; see [`Start`]) instead of
+/// fresh ones. A checkpoint to resume from takes precedence over `start`.
+pub fn train_from(
+    data: &Dataset,
+    cfg: &TrainConfig,
+    opts: &TrainOptions,
+    start: Option<Start>,
+) -> Result<TrainOutput> {
     cfg.validate()?;
     check_dataset(data)?;
     let resumed = match (&opts.checkpoint_dir, opts.resume) {
@@ -174,9 +200,28 @@ pub fn train_with(data: &Dataset, cfg: &TrainConfig, opts: &TrainOptions) -> Res
             if split.train.is_empty() {
                 bail!("no training episodes");
             }
-            let (mut model, posterior) =
-                init::random_model(&cfg.sizes, &data.obs_keys, data.action_dim, &mut rng);
-            model.obs_norm = obs_normalization(data, &split.train);
+            let (mut model, posterior) = match start {
+                Some(Start { model, posterior }) => {
+                    if model.obs_keys != data.obs_keys || model.action_dim != data.action_dim {
+                        bail!("the start model's observation keys or action width differ from the dataset's");
+                    }
+                    let z = &cfg.sizes;
+                    let policy_hidden = model.policy.lstm.first().map(|l| l.hidden);
+                    if (model.latent_dim, model.policy.modes, model.policy.lstm.len(), policy_hidden)
+                        != (z.latent_dim, z.policy_modes, z.policy_layers, Some(z.policy_hidden))
+                        || model.classifier.window != z.classifier_window
+                    {
+                        bail!("the start model's sizes differ from the training configuration's");
+                    }
+                    (model, posterior)
+                }
+                None => {
+                    let (mut m, p) =
+                        init::random_model(&cfg.sizes, &data.obs_keys, data.action_dim, &mut rng);
+                    m.obs_norm = obs_normalization(data, &split.train);
+                    (m, p)
+                }
+            };
             model.config.classifier_lookahead =
                 u16::try_from(cfg.classifier.lookahead).context("classifier.lookahead")?;
             model.check().context("initial model")?;
@@ -198,6 +243,7 @@ pub fn train_with(data: &Dataset, cfg: &TrainConfig, opts: &TrainOptions) -> Res
     let split = state.report.split.clone().context("checkpoint without a split")?;
     let dir = opts.checkpoint_dir.clone();
     let mut budget = opts.epoch_budget;
+    let mut policy_snapshots = Vec::new();
 
     if state.stage == Stage::WorldModel {
         let first_world = state.report.world_model.len();
@@ -242,7 +288,9 @@ pub fn train_with(data: &Dataset, cfg: &TrainConfig, opts: &TrainOptions) -> Res
         state.report.world_model_best_epoch = out.best_epoch;
         model = out.model;
         posterior = out.posterior;
-        state.report.policy = policy_stage::train_policy(data, &split, &mut model, cfg, opts.progress)?;
+        let run = policy_stage::train_policy(data, &split, &mut model, cfg, opts.progress)?;
+        state.report.policy = run.epochs;
+        policy_snapshots = run.snapshots;
         state.stage = Stage::Classifier;
         if let Some(dir) = &dir {
             checkpoint::clear_best(dir);
@@ -306,5 +354,5 @@ pub fn train_with(data: &Dataset, cfg: &TrainConfig, opts: &TrainOptions) -> Res
     if let Some(dir) = &dir {
         checkpoint::save(dir, &state, &model, &posterior, None)?;
     }
-    Ok(TrainOutput { model, report: state.report })
+    Ok(TrainOutput { model, posterior, report: state.report, policy_snapshots })
 }

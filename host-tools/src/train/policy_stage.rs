@@ -49,6 +49,11 @@ pub struct PolicySchedule {
     /// Which epoch to keep.
     #[serde(default)]
     pub select: PolicySelect,
+    /// Also hand back the policy of every `k`-th epoch (epochs `k`, `2k`, ...; counted from 1),
+    /// for a selection the stage cannot make itself: the deployment rounds roll each one out on
+    /// validation seeds (`rounds::RoundsPlan::policy_trials`). None: no snapshots.
+    #[serde(default)]
+    pub snapshot_every: Option<usize>,
 }
 
 /// Which policy-stage epoch to keep.
@@ -72,6 +77,7 @@ impl Default for PolicySchedule {
             patience: 3,
             grad_clip_norm: Some(10.0),
             select: PolicySelect::ValNll,
+            snapshot_every: None,
         }
     }
 }
@@ -131,17 +137,32 @@ fn batch_nll(
     (log_p * w).sum().div_scalar(sum).neg()
 }
 
-/// Runs the policy stage on `model` (whose encoder is frozen) and writes the best policy into it.
+/// The policy of one policy-stage epoch ([`PolicySchedule::snapshot_every`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolicySnapshot {
+    /// Counted from 1: the policy after this many epochs.
+    pub epoch: usize,
+    pub policy: Policy,
+}
+
+/// What the policy stage ran and the snapshots it was asked for.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PolicyRun {
+    pub epochs: Vec<PolicyEpoch>,
+    pub snapshots: Vec<PolicySnapshot>,
+}
+
+/// Runs the policy stage on `model` (whose encoder is frozen) and writes the kept policy into it.
 pub fn train_policy(
     data: &Dataset,
     split: &Split,
     model: &mut FloatModel,
     cfg: &TrainConfig,
     progress: bool,
-) -> Result<Vec<PolicyEpoch>> {
+) -> Result<PolicyRun> {
     let s = &cfg.policy;
     if s.epochs == 0 {
-        return Ok(Vec::new());
+        return Ok(PolicyRun::default());
     }
     let len = cfg.world_model.policy_chunk;
     let latents = encode_latents(model, data);
@@ -162,6 +183,7 @@ pub fn train_policy(
     let mut best: Option<(f64, Policy)> = None;
     let mut since_best = 0;
     let mut rows = Vec::new();
+    let mut snapshots = Vec::new();
     for epoch in 0..s.epochs {
         let started = Instant::now();
         let mut rng = stage_rng(cfg.seed, 4, epoch);
@@ -208,11 +230,17 @@ pub fn train_policy(
         );
         let score = val_nll.unwrap_or(row.train_nll);
         rows.push(row);
-        if s.select == PolicySelect::Last || best.as_ref().is_none_or(|(b, _)| score < *b) {
+        let policy = || {
             let mut p = model.policy.clone();
             p.lstm = valid.lstm.iter().map(LstmCell::to_float).collect();
             p.head = linear_to_float(&valid.head);
-            best = Some((score, p));
+            p
+        };
+        if s.snapshot_every.is_some_and(|k| k > 0 && (epoch + 1).is_multiple_of(k)) {
+            snapshots.push(PolicySnapshot { epoch: epoch + 1, policy: policy() });
+        }
+        if s.select == PolicySelect::Last || best.as_ref().is_none_or(|(b, _)| score < *b) {
+            best = Some((score, policy()));
             since_best = 0;
         } else {
             since_best += 1;
@@ -224,7 +252,7 @@ pub fn train_policy(
     if let Some((_, p)) = best {
         model.policy = p;
     }
-    Ok(rows)
+    Ok(PolicyRun { epochs: rows, snapshots })
 }
 
 #[cfg(test)]
@@ -254,7 +282,7 @@ mod tests {
             c.policy.select = select;
             c.policy.patience = patience;
             let mut m = start.clone();
-            let rows = train_policy(&data, &split, &mut m, &c, false).unwrap();
+            let rows = train_policy(&data, &split, &mut m, &c, false).unwrap().epochs;
             (m, rows)
         };
         let (last, rows) = run(PolicySelect::Last, 1);
