@@ -292,6 +292,21 @@ fn trial_seed(plan: &RoundsPlan, round: usize) -> u64 {
     plan.seed ^ 0x5E1E_C7ED_0000 ^ round as u64
 }
 
+/// Successes of `model` with `policy` deployed alone on `n` episodes from `seed`.
+fn successes_alone(
+    task: &mut dyn Task,
+    model: &foresight_export::FloatModel,
+    policy: &foresight_export::float_model::Policy,
+    feed: &Feed,
+    n: usize,
+    seed: u64,
+) -> Result<usize> {
+    let mut candidate = model.clone();
+    candidate.policy = policy.clone();
+    let d = deploy(task, Robot::Learned(&candidate), feed, None, Asker::Nobody, n, seed, false)?;
+    Ok(d.stats().successes)
+}
+
 /// [`RoundsPlan::policy_trials`]: deploys each of `out`'s policy snapshots alone on the same
 /// validation episodes and writes the most successful into `out.model` (the last on a tie).
 /// Returns a line for the report, or None when there is nothing to choose from.
@@ -309,19 +324,7 @@ fn choose_policy(
     let mut scores = Vec::new();
     let mut best: Option<(usize, usize)> = None;
     for (i, snap) in out.policy_snapshots.iter().enumerate() {
-        let mut candidate = out.model.clone();
-        candidate.policy = snap.policy.clone();
-        let d = deploy(
-            task,
-            Robot::Learned(&candidate),
-            feed,
-            None,
-            Asker::Nobody,
-            plan.policy_trials,
-            seed,
-            false,
-        )?;
-        let wins = d.data.episodes.iter().filter(|e| e.success).count();
+        let wins = successes_alone(task, &out.model, &snap.policy, feed, plan.policy_trials, seed)?;
         eprintln!(
             "round {round}: policy after epoch {}: {wins}/{} validation episodes alone",
             snap.epoch, plan.policy_trials
@@ -385,24 +388,23 @@ pub fn run_rounds(task: &mut dyn Task, out: &Path, plan: &RoundsPlan) -> Result<
     write("round0_demos.hdf5", &demos)?;
     let feed = feed_of(&demos, plan);
     let mut union = demos;
-    let mut model = None;
-    // The last training's output: where a fine-tuning round starts.
+    // The last training's output: the learned robot of the next round, and where a fine-tuning
+    // round starts.
     let mut last: Option<train::TrainOutput> = None;
     let mut choices = Vec::new();
     if plan.robot == RobotKind::Learned {
         stage("round 0: training the policy on the demonstrations");
         let mut out = train_round(&feed.dataset(&union), plan, false, None)?;
         choices.extend(choose_policy(task, &mut out, &feed, plan, 1)?);
-        model = Some(out.model.clone());
         last = Some(out);
     }
     let mut rows = Vec::new();
     let mut bundle: Option<Vec<u8>> = None;
     for round in 1..=3 {
         let seed = seed_of(round);
-        let robot = match &model {
-            Some(m) => Robot::Learned(m),
-            None => Robot::Scripted,
+        let robot = match &last {
+            Some(o) if plan.robot == RobotKind::Learned => Robot::Learned(&o.model),
+            _ => Robot::Scripted,
         };
         let mut run =
             |asker: Asker| deploy(task, robot, &feed, bundle.as_deref(), asker, plan.episodes, seed, true);
@@ -444,9 +446,6 @@ pub fn run_rounds(task: &mut dyn Task, out: &Path, plan: &RoundsPlan) -> Result<
             }
             let bytes = export_monitor(&trained.model, &fed, plan)?;
             std::fs::write(out.join(format!("monitor_round{}.fsb", round + 1)), &bytes)?;
-            if plan.robot == RobotKind::Learned {
-                model = Some(trained.model.clone());
-            }
             last = Some(trained);
             bundle = Some(bytes);
         }
@@ -615,20 +614,7 @@ mod tests {
             .policy_snapshots
             .iter()
             .map(|snap| {
-                let mut m = out.model.clone();
-                m.policy = snap.policy.clone();
-                let d = deploy(
-                    &mut task,
-                    Robot::Learned(&m),
-                    &feed,
-                    None,
-                    Asker::Nobody,
-                    3,
-                    trial_seed(&plan, 1),
-                    false,
-                )
-                .unwrap();
-                d.data.episodes.iter().filter(|e| e.success).count()
+                successes_alone(&mut task, &out.model, &snap.policy, &feed, 3, trial_seed(&plan, 1)).unwrap()
             })
             .collect();
         let line = choose_policy(&mut task, &mut out, &feed, &plan, 1).unwrap().expect("two candidates");

@@ -230,17 +230,20 @@ pub fn train_policy(
         );
         let score = val_nll.unwrap_or(row.train_nll);
         rows.push(row);
-        let policy = || {
+        let snapshot = s.snapshot_every.is_some_and(|k| k > 0 && (epoch + 1).is_multiple_of(k));
+        let keep = s.select == PolicySelect::Last || best.as_ref().is_none_or(|(b, _)| score < *b);
+        // The float copy of this epoch's policy, made once for both uses.
+        let policy = (snapshot || keep).then(|| {
             let mut p = model.policy.clone();
             p.lstm = valid.lstm.iter().map(LstmCell::to_float).collect();
             p.head = linear_to_float(&valid.head);
             p
-        };
-        if s.snapshot_every.is_some_and(|k| k > 0 && (epoch + 1).is_multiple_of(k)) {
-            snapshots.push(PolicySnapshot { epoch: epoch + 1, policy: policy() });
+        });
+        if snapshot && let Some(p) = &policy {
+            snapshots.push(PolicySnapshot { epoch: epoch + 1, policy: p.clone() });
         }
-        if s.select == PolicySelect::Last || best.as_ref().is_none_or(|(b, _)| score < *b) {
-            best = Some((score, policy()));
+        if keep && let Some(p) = policy {
+            best = Some((score, p));
             since_best = 0;
         } else {
             since_best += 1;
