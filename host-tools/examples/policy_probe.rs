@@ -17,11 +17,16 @@
 //! robosuite's demonstrations are cached in `target/policy-probe/` (they cost seconds each).
 //!
 //! Retraining as the rounds do: `DATA=a.hdf5,b.hdf5` trains on those files (e.g. a rounds run's
-//! `data/round0_demos.hdf5,data/round1.hdf5`) instead of fresh demonstrations, `FULL=1` uses the
-//! full rounds plan's training (else the quick one), and `W_DEMO`, `W_ROBOT`, `W_INTV`, `W_PRE`
-//! override the policy's sample weights (`train::SampleWeights`). On robosuite, flipping
-//! quaternions are fed sign-free as in the rounds (`data::keys::Feed`); `RAW_QUATERNIONS=1` keeps
-//! them as stored.
+//! `data/round0_demos.hdf5,data/round1.hdf5`; the first must be the demonstrations) instead of
+//! fresh demonstrations, `FULL=1` uses the full rounds plan's training (else the quick one;
+//! robosuite's plan on robosuite), and `W_DEMO`, `W_ROBOT`, `W_INTV`, `W_PRE` override the
+//! policy's sample weights (`train::SampleWeights`). `START=DIR` fine-tunes from a rounds run's
+//! `models/roundR/` on the plan's fine-tuning schedule (`rounds::Retrain`), as rounds 2 and 3 do;
+//! with `EVAL_ONLY=1` it deploys that model as it is.
+//! The episodes are round `ROUND`'s (default 1) of a rounds run with seed `SEED` (default 7), and
+//! the training uses that seed too (or `TRAIN_SEED`). On
+//! robosuite, flipping quaternions are fed sign-free as in the rounds (`data::keys::Feed`, found
+//! in the demonstrations); `RAW_QUATERNIONS=1` keeps them as stored.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -48,14 +53,49 @@ fn rule() -> ModeRule {
     }
 }
 
-/// The episode seeds (those of round 1 in `foresight rounds`).
+/// The episode seeds: those of round `ROUND` (1) in a rounds run with seed `SEED` (7); with
+/// `ROUND=1,2` the `EPISODES` of each round in turn.
 fn episode_seed(i: usize) -> u64 {
-    sim::episode_seed(7 ^ 0x100, i)
+    let rounds: Vec<u64> = std::env::var("ROUND")
+        .unwrap_or_else(|_| "1".into())
+        .split(',')
+        .filter_map(|r| r.parse().ok())
+        .collect();
+    let per = setting("EPISODES", 16usize).max(1);
+    let round = rounds.get(i / per).copied().unwrap_or(1);
+    sim::episode_seed(setting::<u64>("SEED", 7) ^ (round * 0x100), i % per)
 }
 
-fn train(data: &Dataset) -> Result<FloatModel> {
+/// Episodes deployed: `EPISODES` for each round of `ROUND`.
+fn episode_count(per: usize) -> usize {
+    per * std::env::var("ROUND").map_or(1, |r| r.split(',').count())
+}
+
+/// Reads `DATA`'s files with `keys`, concatenated; None when `DATA` is unset.
+fn read_data(keys: Vec<String>) -> Result<Option<Dataset>> {
+    let Ok(files) = std::env::var("DATA") else { return Ok(None) };
+    let opts = hdf5::ReadOptions { obs_keys: Some(keys), ..Default::default() };
+    let read = |f: &str| -> Result<Dataset> { Ok(hdf5::read(&PathBuf::from(f), &opts)?) };
+    let parts = files.split(',').map(read).collect::<Result<Vec<_>>>()?;
+    Ok(Some(foresight_host::pipeline::concat(&parts.iter().collect::<Vec<_>>())?))
+}
+
+fn train(data: &Dataset, robosuite: bool) -> Result<FloatModel> {
     let full = setting("FULL", 0) == 1;
-    let mut plan = RoundsPlan::new(!full, 7);
+    let seed = setting("TRAIN_SEED", setting("SEED", 7));
+    let mut plan = if robosuite { RoundsPlan::robosuite(!full, seed) } else { RoundsPlan::new(!full, seed) };
+    let start = match std::env::var("START") {
+        Ok(dir) => Some(train::checkpoint::load_start(&PathBuf::from(dir))?),
+        Err(_) => None,
+    };
+    if let (Some(s), true) = (&start, setting("EVAL_ONLY", 0) == 1) {
+        println!("no training: deploying START's model as it is");
+        return Ok(s.model.clone());
+    }
+    if let (Some(r), Some(_)) = (plan.retrain, &start) {
+        plan = plan.with_world_model_batches(r.world_model_batches).with_policy_epochs(r.policy_epochs);
+    }
+    plan.train.policy.snapshot_every = None;
     if !full || std::env::var("WM_BATCHES").is_ok() {
         plan = plan.with_world_model_batches(setting("WM_BATCHES", 100));
     }
@@ -73,8 +113,14 @@ fn train(data: &Dataset) -> Result<FloatModel> {
     w.pre_intervention = setting("W_PRE", w.pre_intervention);
     println!("sample weights {w:?}");
     let t0 = Instant::now();
-    let model = train::train_with(data, &plan.train, &TrainOptions::default())?.model;
-    println!("trained on {} demonstrations in {:.1} s", data.episodes.len(), t0.elapsed().as_secs_f64());
+    println!(
+        "{} joint epochs, {} policy epochs{}",
+        plan.train.world_model.epochs,
+        plan.train.policy.epochs,
+        if start.is_some() { ", fine-tuned" } else { "" }
+    );
+    let model = train::train_from(data, &plan.train, &TrainOptions::default(), start)?.model;
+    println!("trained on {} episodes in {:.1} s", data.episodes.len(), t0.elapsed().as_secs_f64());
     Ok(model)
 }
 
@@ -86,19 +132,13 @@ fn main() -> Result<()> {
         return robosuite(demos, noise, episodes);
     }
     let mut task = BuiltinTask::default();
-    let data = match std::env::var("DATA") {
-        Ok(files) => {
-            let keys: Vec<String> = task.obs_keys().into_iter().map(|k| k.name).collect();
-            let opts = hdf5::ReadOptions { obs_keys: Some(keys), ..Default::default() };
-            let read = |f: &str| -> Result<Dataset> { Ok(hdf5::read(&PathBuf::from(f), &opts)?) };
-            let parts = files.split(',').map(read).collect::<Result<Vec<_>>>()?;
-            foresight_host::pipeline::concat(&parts.iter().collect::<Vec<_>>())?
-        }
-        Err(_) => task.demos(demos, 7, noise)?,
+    let data = match read_data(task.obs_keys().into_iter().map(|k| k.name).collect())? {
+        Some(data) => data,
+        None => task.demos(demos, 7, noise)?,
     };
-    let model = train(&data)?;
+    let model = train(&data, false)?;
     let mut outcomes: BTreeMap<String, usize> = BTreeMap::new();
-    for i in 0..episodes {
+    for i in 0..episode_count(episodes) {
         let s = episode_seed(i);
         let mut p = LearnedPolicy::new(&model, rule(), s);
         let r = sim::run_episode(s, &mut |o: &[f32]| p.act(o), Supervision::None, task.horizon);
@@ -150,9 +190,16 @@ fn robosuite(demos: usize, noise: f32, episodes: usize) -> Result<()> {
     let cache = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../target/policy-probe")
         .join(format!("robosuite_demos_{demos}_{noise}_intended.hdf5"));
-    let data = if cache.exists() {
-        let keys = task.obs_keys().into_iter().map(|k| k.name).collect();
-        hdf5::read(&cache, &hdf5::ReadOptions { obs_keys: Some(keys), ..Default::default() })?
+    let keys: Vec<String> = task.obs_keys().into_iter().map(|k| k.name).collect();
+    let opts = hdf5::ReadOptions { obs_keys: Some(keys.clone()), ..Default::default() };
+    let given = read_data(keys)?;
+    // The demonstrations, where the feed's flipping quaternions are found (as the rounds do):
+    // `DATA`'s first file, else fresh ones (cached).
+    let demos = if given.is_some() {
+        let files = std::env::var("DATA").unwrap_or_default();
+        hdf5::read(&PathBuf::from(files.split(',').next().unwrap_or_default()), &opts)?
+    } else if cache.exists() {
+        hdf5::read(&cache, &opts)?
     } else {
         let data = task.demos(demos, 7, noise)?;
         std::fs::create_dir_all(cache.parent().expect("has a parent"))?;
@@ -161,24 +208,49 @@ fn robosuite(demos: usize, noise: f32, episodes: usize) -> Result<()> {
     };
     // As the rounds do: flipping quaternions fed sign-free, unless RAW_QUATERNIONS=1.
     let (feed, found) = if setting("RAW_QUATERNIONS", 0) == 1 {
-        (Feed::raw(&data.obs_keys), Vec::new())
+        (Feed::raw(&demos.obs_keys), Vec::new())
     } else {
-        Feed::sign_free(&data)
+        Feed::sign_free(&demos)
     };
     println!("sign-free quaternions: {found:?}");
-    let model = train(&feed.dataset(&data))?;
+    let model = train(&feed.dataset(given.as_ref().unwrap_or(&demos)), true)?;
+    // Where the nut ends on a success: the demonstrations' last nut positions (the bridge's
+    // observation opens with `object-state`, whose values 7..10 are the nut's position; 0..7 are
+    // its pose relative to the hand).
+    let d = demos.obs_dim();
+    let nut_at = |o: &[f32]| -> [f32; 3] { [o[7], o[8], o[9]] };
+    let last_nut = |e: &foresight_host::data::Episode| nut_at(&e.obs[e.obs.len() - d..]);
+    let ends: Vec<[f32; 3]> = demos.episodes.iter().map(last_nut).collect();
+    let peg = [0, 1].map(|k| ends.iter().map(|p| p[k]).sum::<f32>() / ends.len().max(1) as f32);
     let mut successes = 0;
-    for i in 0..episodes {
+    let mut stages: BTreeMap<&str, usize> = BTreeMap::new();
+    for i in 0..episode_count(episodes) {
         let s = episode_seed(i);
         let mut p = LearnedPolicy::new(&model, rule(), s);
         let out = task.episode(s, &mut |o: &[f32]| p.act(&feed.obs(o)), Watch::Never)?;
-        successes += usize::from(out.episode.success);
+        let e = &out.episode;
+        successes += usize::from(e.success);
+        // How far it got: the nut lifted 5 cm above its start, then carried within 2 cm of the
+        // peg's axis while lifted.
+        let nut: Vec<[f32; 3]> = e.obs.chunks_exact(d).map(nut_at).collect();
+        let z0 = nut.first().map_or(0.0, |p| p[2]);
+        let lifted = nut.iter().any(|p| p[2] > z0 + 0.05);
+        let over = nut.iter().any(|p| p[2] > z0 + 0.05 && (p[0] - peg[0]).hypot(p[1] - peg[1]) < 0.02);
+        let stage = match (e.success, over, lifted) {
+            (true, _, _) => "success",
+            (false, true, _) => "over the peg, not down",
+            (false, false, true) => "lifted, not over the peg",
+            _ => "never lifted",
+        };
+        *stages.entry(stage).or_default() += 1;
+        let end = nut.last().copied().unwrap_or_default();
         println!(
-            "episode {i}: success {} after {} steps",
-            out.episode.success,
-            out.episode.action_modes.len()
+            "episode {i}: {stage} after {} steps; nut ends {:.0} mm from the peg's axis, {:.0} mm above its start",
+            e.action_modes.len(),
+            (end[0] - peg[0]).hypot(end[1] - peg[1]) * 1e3,
+            (end[2] - z0) * 1e3
         );
     }
-    println!("policy alone: {successes}/{episodes} succeeded");
+    println!("policy alone: {successes}/{} succeeded; {stages:?}", episode_count(episodes));
     task.server.close()
 }

@@ -7,7 +7,7 @@ use foresight_export::{ExportOptions, FloatModel, OodThreshold};
 
 use super::{
     BenchSimArgs, CompareArgs, DemoArgs, EpisodeKind, EvalArgs, ExportArgs, GenerateArgs, MonitorArgs,
-    RobotArg, RoundsArgs, TrainArgs,
+    PolicyModeArg, RobotArg, RoundsArgs, TrainArgs,
 };
 use crate::data::{Dataset, StepClass, action_mode, hdf5, keys};
 use crate::pipeline::{self, DemoPlan};
@@ -95,10 +95,18 @@ pub fn rounds(a: RoundsArgs) -> Result<()> {
         RobotArg::Learned => crate::rounds::RobotKind::Learned,
         RobotArg::Scripted => crate::rounds::RobotKind::Scripted,
     };
+    plan.mode_rule = a.policy_mode.map_or(plan.mode_rule, mode_rule);
     let mut task = crate::rounds::BuiltinTask::default();
     let report = crate::rounds::run_rounds(&mut task, &a.out, &plan)?;
     println!("{report}");
     Ok(())
+}
+
+fn mode_rule(m: PolicyModeArg) -> crate::policy::ModeRule {
+    match m {
+        PolicyModeArg::Likely => crate::policy::ModeRule::MostLikely,
+        PolicyModeArg::Sampled => crate::policy::ModeRule::Sampled,
+    }
 }
 
 pub fn bench_sim(a: BenchSimArgs) -> Result<()> {
@@ -117,6 +125,7 @@ pub fn bench_sim(a: BenchSimArgs) -> Result<()> {
     if a.from_scratch {
         plan.retrain = None;
     }
+    plan.mode_rule = a.policy_mode.map_or(plan.mode_rule, mode_rule);
     let setup = crate::robosuite::BridgeSetup::default_paths(a.supervisor, 400);
     let server = crate::robosuite::SimServer::start(&setup)?;
     let mut task = crate::rounds::RobosuiteTask { server };

@@ -102,6 +102,16 @@ pub enum RobotArg {
     Scripted,
 }
 
+/// How the deployed learned policy picks its mixture mode each step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PolicyModeArg {
+    /// The mode with the largest weight (no randomness).
+    Likely,
+    /// A draw from the mixture weights, as the monitor imagines the policy (and robomimic rolls
+    /// out its GMM policies).
+    Sampled,
+}
+
 #[derive(Debug, Args)]
 pub struct BenchSimArgs {
     /// Output directory (data per round, bundles, report, Markdown, plots).
@@ -134,6 +144,9 @@ pub struct BenchSimArgs {
     /// Retrain from fresh weights after every round instead of fine-tuning the previous model.
     #[arg(long)]
     pub from_scratch: bool,
+    /// How the deployed policy picks its mixture mode (default: sampled).
+    #[arg(long, value_enum)]
+    pub policy_mode: Option<PolicyModeArg>,
 }
 
 #[derive(Debug, Args)]
@@ -150,6 +163,9 @@ pub struct RoundsArgs {
     /// The robot deployed.
     #[arg(long, value_enum, default_value = "learned")]
     pub robot: RobotArg,
+    /// How the deployed learned policy picks its mixture mode (default: likely).
+    #[arg(long, value_enum)]
+    pub policy_mode: Option<PolicyModeArg>,
 }
 
 #[derive(Debug, Args)]

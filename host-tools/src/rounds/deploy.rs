@@ -42,8 +42,9 @@ impl Asker {
 /// The robot deployed.
 #[derive(Clone, Copy)]
 pub enum Robot<'m> {
-    /// The learned BC-RNN policy of a trained model ([`LearnedPolicy`], most likely mode).
-    Learned(&'m FloatModel),
+    /// The learned BC-RNN policy of a trained model ([`LearnedPolicy`]), picking its mixture mode
+    /// by the rule (mode draws seeded by the episode's seed).
+    Learned(&'m FloatModel, ModeRule),
     /// The task's scripted robot (the built-in task has one).
     Scripted,
 }
@@ -55,8 +56,8 @@ impl<'m> Robot<'m> {
         'm: 'a,
     {
         match self {
-            Robot::Learned(model) => {
-                let mut p = LearnedPolicy::new(model, ModeRule::MostLikely, seed);
+            Robot::Learned(model, rule) => {
+                let mut p = LearnedPolicy::new(model, rule, seed);
                 Ok(Box::new(move |obs: &[f32]| p.act(&feed.obs(obs))))
             }
             Robot::Scripted => {
@@ -104,7 +105,7 @@ pub fn deploy(
     progress: bool,
 ) -> Result<Deployment> {
     let fed = feed.keys();
-    if let Robot::Learned(model) = robot
+    if let Robot::Learned(model, _) = robot
         && model.obs_keys != fed
     {
         bail!("the policy reads {:?}, the feed gives {:?}", model.obs_keys, fed);

@@ -47,6 +47,7 @@ use crate::pipeline::{
     concat, create_run_dirs, default_export_options, export_from_dataset, stage, write_run_data,
 };
 use crate::plot::{RoundSeries, plot_rounds};
+use crate::policy::ModeRule;
 use crate::train::{self, ClassifierSelect, SampleWeights, TrainConfig, TrainOptions, WorldSelect};
 
 /// The policy's loss weights in the rounds: demonstrations 1, human interventions 2 (Sirius's
@@ -86,6 +87,11 @@ pub struct RoundsPlan {
     /// Demo bank size of each exported monitor.
     pub bank_size: usize,
     pub robot: RobotKind,
+    /// How the deployed learned policy picks its mixture mode each step. The monitor's
+    /// imagination always draws it from the mixture weights (SPEC.md, "Policy pi"), as robomimic's
+    /// GMM policies do in their rollouts; [`ModeRule::Sampled`] deploys the policy the monitor
+    /// imagines.
+    pub mode_rule: ModeRule,
     /// Feed flipping quaternions as stored (else sign-free, [`feed_of`]).
     pub raw_quaternions: bool,
     /// Fine-tune instead of retraining from scratch after rounds 1 and 2 (None: every round
@@ -139,6 +145,8 @@ impl RoundsPlan {
             train,
             bank_size: if quick { 1024 } else { foresight_export::ExportOptions::default().bank_size },
             robot: RobotKind::Learned,
+            // The built-in task's published rounds were measured with the most likely mode.
+            mode_rule: ModeRule::MostLikely,
             raw_quaternions: false,
             retrain: None,
             policy_trials: 0,
@@ -183,6 +191,12 @@ impl RoundsPlan {
         // the 80th, whose validation NLL had risen from -17 to +961: closed-loop success did not
         // follow the validation NLL (`examples/policy_probe.rs`, `POLICY_SELECT=last`).
         plan.train.policy.select = crate::train::PolicySelect::Last;
+        // The deployed policy draws its mixture mode as the monitor imagines it: on the seed-8
+        // round-0 model (the 80th epoch), alone on the 60 episodes of rounds 1 and 2, it solved 13
+        // with drawn modes against 3 with the most likely one (7 and 6 of 30 against 1 and 2;
+        // `examples/policy_probe.rs` with `EVAL_ONLY=1`, `MODE=sampled|likely`). With the most
+        // likely mode it mostly never lifted the nut (23 of round 2's 30).
+        plan.mode_rule = ModeRule::Sampled;
         // At most 80 batches of 128 chunks per policy epoch, so that a round's policy stage does
         // not grow with the union: 60 demonstrations give 64-66 batches (seeds 7 and 8), so
         // round 0 keeps every chunk, and each later round takes at most a quarter more steps than
@@ -292,18 +306,20 @@ fn trial_seed(plan: &RoundsPlan, round: usize) -> u64 {
     plan.seed ^ 0x5E1E_C7ED_0000 ^ round as u64
 }
 
-/// Successes of `model` with `policy` deployed alone on `n` episodes from `seed`.
+/// Successes of `model` with `policy` deployed alone (by `plan.mode_rule`) on
+/// `plan.policy_trials` episodes from `seed`.
 fn successes_alone(
     task: &mut dyn Task,
     model: &foresight_export::FloatModel,
     policy: &foresight_export::float_model::Policy,
     feed: &Feed,
-    n: usize,
+    plan: &RoundsPlan,
     seed: u64,
 ) -> Result<usize> {
     let mut candidate = model.clone();
     candidate.policy = policy.clone();
-    let d = deploy(task, Robot::Learned(&candidate), feed, None, Asker::Nobody, n, seed, false)?;
+    let robot = Robot::Learned(&candidate, plan.mode_rule);
+    let d = deploy(task, robot, feed, None, Asker::Nobody, plan.policy_trials, seed, false)?;
     Ok(d.stats().successes)
 }
 
@@ -324,7 +340,7 @@ fn choose_policy(
     let mut scores = Vec::new();
     let mut best: Option<(usize, usize)> = None;
     for (i, snap) in out.policy_snapshots.iter().enumerate() {
-        let wins = successes_alone(task, &out.model, &snap.policy, feed, plan.policy_trials, seed)?;
+        let wins = successes_alone(task, &out.model, &snap.policy, feed, plan, seed)?;
         eprintln!(
             "round {round}: policy after epoch {}: {wins}/{} validation episodes alone",
             snap.epoch, plan.policy_trials
@@ -358,6 +374,14 @@ fn feed_of(demos: &Dataset, plan: &RoundsPlan) -> Feed {
         println!("{}", f.describe(demos, "the policy and the monitor read it sign-free (6-D rotation)"));
     }
     feed
+}
+
+/// Writes the model deployed in `round` (with the kept policy) and its posterior into
+/// `out/models/round{round}/`, so that a later run can fine-tune from it
+/// (`train::checkpoint::load_start`) or export it again.
+fn save_model(out: &Path, round: usize, trained: &train::TrainOutput) -> Result<()> {
+    let dir = out.join("models").join(format!("round{round}"));
+    train::checkpoint::save_trained(&dir, &trained.model, &trained.posterior)
 }
 
 /// The int8 monitor of a trained model, as bundle bytes.
@@ -394,16 +418,17 @@ pub fn run_rounds(task: &mut dyn Task, out: &Path, plan: &RoundsPlan) -> Result<
     let mut choices = Vec::new();
     if plan.robot == RobotKind::Learned {
         stage("round 0: training the policy on the demonstrations");
-        let mut out = train_round(&feed.dataset(&union), plan, false, None)?;
-        choices.extend(choose_policy(task, &mut out, &feed, plan, 1)?);
-        last = Some(out);
+        let mut trained = train_round(&feed.dataset(&union), plan, false, None)?;
+        choices.extend(choose_policy(task, &mut trained, &feed, plan, 1)?);
+        save_model(out, 1, &trained)?;
+        last = Some(trained);
     }
     let mut rows = Vec::new();
     let mut bundle: Option<Vec<u8>> = None;
     for round in 1..=3 {
         let seed = seed_of(round);
         let robot = match &last {
-            Some(o) if plan.robot == RobotKind::Learned => Robot::Learned(&o.model),
+            Some(o) if plan.robot == RobotKind::Learned => Robot::Learned(&o.model, plan.mode_rule),
             _ => Robot::Scripted,
         };
         let mut run =
@@ -414,6 +439,7 @@ pub fn run_rounds(task: &mut dyn Task, out: &Path, plan: &RoundsPlan) -> Result<
             let alone = run(Asker::Nobody)?;
             rows.push(RoundRow::of(1, FULL_SUPERVISION, &supervised));
             rows.push(RoundRow::of(1, METHODS[3], &alone));
+            write("round1_alone.hdf5", &alone.data)?;
             supervised
         } else {
             stage(&format!("round {round}: deploying with the monitor deciding (and the ablations)"));
@@ -424,6 +450,9 @@ pub fn run_rounds(task: &mut dyn Task, out: &Path, plan: &RoundsPlan) -> Result<
             let alone = run(Asker::Nobody)?;
             for (m, d) in METHODS.iter().zip([&ours, &ood, &random, &alone]) {
                 rows.push(RoundRow::of(round, m, d));
+            }
+            for (name, d) in [("ood", &ood), ("random", &random), ("alone", &alone)] {
+                write(&format!("round{round}_{name}.hdf5"), &d.data)?;
             }
             ours
         };
@@ -444,6 +473,7 @@ pub fn run_rounds(task: &mut dyn Task, out: &Path, plan: &RoundsPlan) -> Result<
             if plan.robot == RobotKind::Learned {
                 choices.extend(choose_policy(task, &mut trained, &feed, plan, round + 1)?);
             }
+            save_model(out, round + 1, &trained)?;
             let bytes = export_monitor(&trained.model, &fed, plan)?;
             std::fs::write(out.join(format!("monitor_round{}.fsb", round + 1)), &bytes)?;
             last = Some(trained);
@@ -494,9 +524,14 @@ pub fn run_rounds(task: &mut dyn Task, out: &Path, plan: &RoundsPlan) -> Result<
 pub const FULL_SUPERVISION: &str = "full supervision (rules)";
 
 fn robot_name(plan: &RoundsPlan) -> &'static str {
-    match plan.robot {
-        RobotKind::Learned => "learned BC-RNN policy, retrained each round",
-        RobotKind::Scripted => "scripted robot",
+    match (plan.robot, plan.mode_rule) {
+        (RobotKind::Learned, ModeRule::Sampled) => {
+            "learned BC-RNN policy (mode drawn from its mixture), retrained each round"
+        }
+        (RobotKind::Learned, ModeRule::MostLikely) => {
+            "learned BC-RNN policy (most likely mode), retrained each round"
+        }
+        (RobotKind::Scripted, _) => "scripted robot",
     }
 }
 
@@ -614,7 +649,8 @@ mod tests {
             .policy_snapshots
             .iter()
             .map(|snap| {
-                successes_alone(&mut task, &out.model, &snap.policy, &feed, 3, trial_seed(&plan, 1)).unwrap()
+                successes_alone(&mut task, &out.model, &snap.policy, &feed, &plan, trial_seed(&plan, 1))
+                    .unwrap()
             })
             .collect();
         let line = choose_policy(&mut task, &mut out, &feed, &plan, 1).unwrap().expect("two candidates");
@@ -630,6 +666,11 @@ mod tests {
         // Fine-tuning starts from the model: its observation normalisation is kept (the encoder
         // was trained on it), its weights move, and its schedule is the retrain one.
         let start = train::Start { model: out.model.clone(), posterior: out.posterior.clone() };
+        // The rounds write each round's model where a later run can start from it.
+        let dir = std::env::temp_dir().join(format!("foresight-rounds-models-{}", std::process::id()));
+        save_model(&dir, 1, &out).unwrap();
+        assert_eq!(train::checkpoint::load_start(&dir.join("models/round1")).unwrap(), start);
+        let _ = std::fs::remove_dir_all(&dir);
         let tuned = train_round(&demos, &plan, false, Some(start.clone())).unwrap();
         assert_eq!(tuned.model.obs_norm, out.model.obs_norm);
         assert_ne!(tuned.model.encoder, out.model.encoder);
@@ -640,6 +681,27 @@ mod tests {
         other.train.sizes.latent_dim += 1;
         let err = train_round(&demos, &other, false, Some(start)).unwrap_err();
         assert!(err.to_string().contains("sizes differ"), "{err}");
+    }
+
+    #[test]
+    fn the_deployed_policy_picks_its_mode_by_the_plan_s_rule() {
+        let mut task = BuiltinTask::default();
+        let plan = tiny_plan();
+        let demos = task.demos(6, 5, 0.02).unwrap();
+        let feed = Feed::raw(&demos.obs_keys);
+        let out = train_round(&demos, &plan, false, None).unwrap();
+        let mut actions = |rule| {
+            let robot = Robot::Learned(&out.model, rule);
+            let d = deploy(&mut task, robot, &feed, None, Asker::Nobody, 2, 9, false).unwrap();
+            d.data.episodes.iter().flat_map(|e| e.actions.clone()).collect::<Vec<f32>>()
+        };
+        let likely = actions(ModeRule::MostLikely);
+        let sampled = actions(ModeRule::Sampled);
+        // Both rules are reproducible (the draws are seeded by the episode), and they differ.
+        assert_eq!(likely, actions(ModeRule::MostLikely));
+        assert_eq!(sampled, actions(ModeRule::Sampled));
+        assert_ne!(likely, sampled);
+        assert!(report("task", &plan, &[], &[]).contains("most likely mode"));
     }
 
     #[test]

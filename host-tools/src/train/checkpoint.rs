@@ -100,6 +100,20 @@ fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T> {
     serde_json::from_slice(&bytes).with_context(|| format!("parsing {}", path.display()))
 }
 
+/// Writes a finished training's model and posterior into `dir` (created if missing), where
+/// [`load_start`] reads them back to fine-tune from.
+pub fn save_trained(dir: &Path, model: &FloatModel, posterior: &ResidualMlpWeights) -> Result<()> {
+    fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    write_atomic(dir, MODEL_FILE, &serde_json::to_vec(model)?)?;
+    write_atomic(dir, POSTERIOR_FILE, &serde_json::to_vec(posterior)?)
+}
+
+/// The model and posterior [`save_trained`] (or a checkpoint) wrote into `dir`, as the start of a
+/// fine-tuning run.
+pub fn load_start(dir: &Path) -> Result<super::Start> {
+    Ok(super::Start { model: load_model(dir)?, posterior: read_json(&dir.join(POSTERIOR_FILE))? })
+}
+
 /// Reads the checkpoint in `dir`; `Ok(None)` if there is none (no `state.json`).
 pub fn load(dir: &Path) -> Result<Option<Checkpoint>> {
     if !dir.join(STATE_FILE).exists() {
