@@ -5,6 +5,7 @@ use foresight_core::monitor::Reason;
 use foresight_host::data::hdf5;
 use foresight_host::data::keys::Feed;
 use foresight_host::pipeline::{concat, export_from_dataset};
+use foresight_host::policy::ModeRule;
 use foresight_host::rounds::{self, Asker, BuiltinTask, Robot, Task};
 use foresight_host::shadow::{self, AlarmSource};
 use foresight_host::sim::{self, SupervisorRules};
@@ -100,7 +101,7 @@ fn tiny_train_export_monitor_round_trip() {
     // The learned policy of the trained model deploys the same way (the rounds' robot).
     let learned = rounds::deploy(
         &mut task,
-        Robot::Learned(&trained.model),
+        Robot::Learned(&trained.model, ModeRule::Sampled),
         &feed,
         Some(&bytes),
         Asker::Monitor,
