@@ -183,7 +183,8 @@ impl RoundsPlan {
         plan.episodes = if quick { 6 } else { 30 };
         // The quick run keeps the quick preset's 100 joint batches and 20 policy epochs to stay
         // short; its policy is then too weak to act alone. With 24 demonstrations, 8 episodes
-        // and 40 policy epochs in each of its three trainings it took 51 minutes.
+        // and 40 policy epochs in each of its three trainings it took 51 minutes; with these
+        // settings, 15 (901 s alone on 2 cores).
         let batches = if quick { 100 } else { 2000 };
         // The policy stage runs all its epochs and keeps the last: on the full plan's round-0
         // model (60 demonstrations, seed 7) the policy alone solved 1 of round 1's 30 episodes
