@@ -57,23 +57,24 @@ fn rule() -> ModeRule {
 /// The episode seeds: those of round `ROUND` (1) in a rounds run with seed `SEED` (7); with
 /// `ROUND=1,2` the `EPISODES` of each round in turn.
 fn episode_seed(i: usize) -> u64 {
-    let rounds: Vec<u64> = std::env::var("ROUND")
-        .unwrap_or_else(|_| "1".into())
-        .split(',')
-        .filter_map(|r| r.parse().ok())
-        .collect();
     let per = setting("EPISODES", 16usize).max(1);
-    let round = rounds.get(i / per).copied().unwrap_or(1);
+    let round = rounds().get(i / per).copied().unwrap_or(1);
     sim::episode_seed(setting::<u64>("SEED", 7) ^ (round * 0x100), i % per)
+}
+
+/// The rounds of `ROUND` (default 1).
+fn rounds() -> Vec<u64> {
+    std::env::var("ROUND").unwrap_or_else(|_| "1".into()).split(',').filter_map(|r| r.parse().ok()).collect()
 }
 
 /// Episodes deployed: `EPISODES` for each round of `ROUND`.
 fn episode_count(per: usize) -> usize {
-    per * std::env::var("ROUND").map_or(1, |r| r.split(',').count())
+    per * rounds().len()
 }
 
-/// Reads `DATA`'s files with `keys`, concatenated; None when `DATA` is unset.
-fn read_data(keys: Vec<String>) -> Result<Option<Dataset>> {
+/// `DATA`'s files read with `keys`: the first file (the demonstrations) and all of them
+/// concatenated (with `ONSET` applied); None when `DATA` is unset.
+fn read_data(keys: Vec<String>) -> Result<Option<(Dataset, Dataset)>> {
     let Ok(files) = std::env::var("DATA") else { return Ok(None) };
     let opts = hdf5::ReadOptions { obs_keys: Some(keys), ..Default::default() };
     let read = |f: &str| -> Result<Dataset> { Ok(hdf5::read(&PathBuf::from(f), &opts)?) };
@@ -84,7 +85,8 @@ fn read_data(keys: Vec<String>) -> Result<Option<Dataset>> {
         let dropped = drop_takeover_onsets(&mut data, onset);
         println!("ONSET={onset}: {dropped} human steps at the start of takeovers count as the robot's");
     }
-    Ok(Some(data))
+    let first = parts.into_iter().next().expect("split yields at least one file");
+    Ok(Some((first, data)))
 }
 
 /// Marks the first `k` human steps of every takeover as robot steps (weight `W_ROBOT`, 0 in the
@@ -160,7 +162,7 @@ fn main() -> Result<()> {
     }
     let mut task = BuiltinTask::default();
     let data = match read_data(task.obs_keys().into_iter().map(|k| k.name).collect())? {
-        Some(data) => data,
+        Some((_, data)) => data,
         None => task.demos(demos, 7, noise)?,
     };
     let model = train(&data, false)?;
@@ -219,12 +221,11 @@ fn robosuite(demos: usize, noise: f32, episodes: usize) -> Result<()> {
         .join(format!("robosuite_demos_{demos}_{noise}_intended.hdf5"));
     let keys: Vec<String> = task.obs_keys().into_iter().map(|k| k.name).collect();
     let opts = hdf5::ReadOptions { obs_keys: Some(keys.clone()), ..Default::default() };
-    let given = read_data(keys)?;
+    let (given_demos, given) = read_data(keys)?.unzip();
     // The demonstrations, where the feed's flipping quaternions are found (as the rounds do):
     // `DATA`'s first file, else fresh ones (cached).
-    let demos = if given.is_some() {
-        let files = std::env::var("DATA").unwrap_or_default();
-        hdf5::read(&PathBuf::from(files.split(',').next().unwrap_or_default()), &opts)?
+    let demos = if let Some(demos) = given_demos {
+        demos
     } else if cache.exists() {
         hdf5::read(&cache, &opts)?
     } else {

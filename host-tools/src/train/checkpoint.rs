@@ -83,9 +83,7 @@ pub fn save(
     posterior: &ResidualMlpWeights,
     optimizer: Option<&[u8]>,
 ) -> Result<()> {
-    fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    write_atomic(dir, MODEL_FILE, &serde_json::to_vec(model)?)?;
-    write_atomic(dir, POSTERIOR_FILE, &serde_json::to_vec(posterior)?)?;
+    save_trained(dir, model, posterior)?;
     match optimizer {
         Some(bytes) => write_atomic(dir, OPTIMIZER_FILE, bytes)?,
         None => {
@@ -120,8 +118,7 @@ pub fn load(dir: &Path) -> Result<Option<Checkpoint>> {
         return Ok(None);
     }
     let state: CheckpointState = read_json(&dir.join(STATE_FILE))?;
-    let model = load_model(dir)?;
-    let posterior = read_json(&dir.join(POSTERIOR_FILE))?;
+    let super::Start { model, posterior } = load_start(dir)?;
     let optimizer = match fs::read(dir.join(OPTIMIZER_FILE)) {
         Ok(bytes) => Some(bytes),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
