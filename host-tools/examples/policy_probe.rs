@@ -22,8 +22,8 @@
 //! robosuite's plan on robosuite), and `W_DEMO`, `W_ROBOT`, `W_INTV`, `W_PRE` override the
 //! policy's sample weights (`train::SampleWeights`). `START=DIR` fine-tunes from a rounds run's
 //! `models/roundR/` on the plan's fine-tuning schedule (`rounds::Retrain`), as rounds 2 and 3 do;
-//! with `EVAL_ONLY=1` it deploys that model as it is. `ONSET=k` counts the first `k` human steps
-//! of every takeover in `DATA` as the robot's (weight `W_ROBOT`).
+//! with `EVAL_ONLY=1` it deploys that model as it is. `ONSET=k` weighs the first `k` steps of
+//! every takeover 0 (`SampleWeights::takeover_onset`; the plan's own value otherwise).
 //! The episodes are round `ROUND`'s (default 1) of a rounds run with seed `SEED` (default 7), and
 //! the training uses that seed too (or `TRAIN_SEED`). On
 //! robosuite, flipping quaternions are fed sign-free as in the rounds (`data::keys::Feed`, found
@@ -73,40 +73,15 @@ fn episode_count(per: usize) -> usize {
 }
 
 /// `DATA`'s files read with `keys`: the first file (the demonstrations) and all of them
-/// concatenated (with `ONSET` applied); None when `DATA` is unset.
+/// concatenated; None when `DATA` is unset.
 fn read_data(keys: Vec<String>) -> Result<Option<(Dataset, Dataset)>> {
     let Ok(files) = std::env::var("DATA") else { return Ok(None) };
     let opts = hdf5::ReadOptions { obs_keys: Some(keys), ..Default::default() };
     let read = |f: &str| -> Result<Dataset> { Ok(hdf5::read(&PathBuf::from(f), &opts)?) };
     let parts = files.split(',').map(read).collect::<Result<Vec<_>>>()?;
-    let mut data = foresight_host::pipeline::concat(&parts.iter().collect::<Vec<_>>())?;
-    let onset: usize = setting("ONSET", 0);
-    if onset > 0 {
-        let dropped = drop_takeover_onsets(&mut data, onset);
-        println!("ONSET={onset}: {dropped} human steps at the start of takeovers count as the robot's");
-    }
+    let data = foresight_host::pipeline::concat(&parts.iter().collect::<Vec<_>>())?;
     let first = parts.into_iter().next().expect("split yields at least one file");
     Ok(Some((first, data)))
-}
-
-/// Marks the first `k` human steps of every takeover as robot steps (weight `W_ROBOT`, 0 in the
-/// rounds), so that the policy does not learn from the supervisor's first moves after it steps
-/// in; the labels are derived again. Returns how many steps changed.
-fn drop_takeover_onsets(data: &mut Dataset, k: usize) -> usize {
-    use foresight_host::data::action_mode;
-    let mut changed = 0;
-    for e in &mut data.episodes {
-        let mut run = 0usize;
-        for m in e.action_modes.iter_mut() {
-            run = if *m == action_mode::HUMAN { run + 1 } else { 0 };
-            if run > 0 && run <= k {
-                *m = action_mode::ROBOT;
-                changed += 1;
-            }
-        }
-        e.classes = foresight_host::labels::classes_from_action_modes(&e.action_modes);
-    }
-    changed
 }
 
 fn train(data: &Dataset, robosuite: bool) -> Result<FloatModel> {
@@ -140,6 +115,7 @@ fn train(data: &Dataset, robosuite: bool) -> Result<FloatModel> {
     w.robot = setting("W_ROBOT", w.robot);
     w.intervention = setting("W_INTV", w.intervention);
     w.pre_intervention = setting("W_PRE", w.pre_intervention);
+    w.takeover_onset = setting("ONSET", w.takeover_onset);
     println!("sample weights {w:?}");
     let t0 = Instant::now();
     println!(

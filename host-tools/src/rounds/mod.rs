@@ -63,7 +63,7 @@ use crate::train::{self, ClassifierSelect, SampleWeights, TrainConfig, TrainOpti
 /// 0 and 2,000 joint batches ([`RoundsPlan::new`]) it solved 26 of 40: the interventions help
 /// once the encoder has trained enough to tell a jammed peg from an approach.
 pub const ROUNDS_SAMPLE_WEIGHTS: SampleWeights =
-    SampleWeights { demo: 1.0, robot: 0.0, intervention: 2.0, pre_intervention: 0.0 };
+    SampleWeights { demo: 1.0, robot: 0.0, intervention: 2.0, pre_intervention: 0.0, takeover_onset: 0 };
 
 /// Which robot the rounds deploy.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -211,6 +211,14 @@ impl RoundsPlan {
         // round's model on the union, at about a third of round 0's cost, and every training
         // keeps the policy snapshot that succeeds most often alone on 12 validation episodes
         // (the full run only: the quick run's policy is too weak for the trials to tell apart).
+        // The first 10 steps of each takeover leave the policy loss: the scripted supervisor,
+        // stepping in where the robot was descending, first backs off upwards (the hand rose by
+        // more than 0.1 of full scale on 58 % of those steps in seed 8's round 1, against 29 % of
+        // the demonstrations' steps). Fine-tuning round 0's model on the demonstrations and round
+        // 1 that way, the policy alone solved 18 and 20 of 60 episodes (training seeds 8 and 9)
+        // against 10 and 12 with every takeover step, and 22 and 27 on the demonstrations alone
+        // (`examples/policy_probe.rs`, `ONSET`; README, the control experiment).
+        plan.train.sample_weights.takeover_onset = 10;
         plan.retrain = Some(Retrain {
             world_model_batches: if quick { 50 } else { 600 },
             policy_epochs: if quick { 10 } else { 30 },

@@ -140,7 +140,7 @@ pub(crate) fn step_weights(
         .iter()
         .flat_map(|w| {
             let ep = &data.episodes[w.episode];
-            (w.start..w.start + len).map(move |t| weights.of(ep.action_modes[t], ep.classes[t]) as f32)
+            (w.start..w.start + len).map(move |t| weights.at(&ep.action_modes, &ep.classes, t) as f32)
         })
         .collect()
 }

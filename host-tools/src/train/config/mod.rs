@@ -324,12 +324,25 @@ mod tests {
         assert_eq!(w.of(action_mode::ROBOT, StepClass::Normal), 1.0);
         assert_eq!(w.of(action_mode::HUMAN, StepClass::Intervention), 2.0);
         assert_eq!(w.of(action_mode::ROBOT, StepClass::PreIntervention), 0.1);
+        // With an onset of 2 the first two steps of each takeover weigh 0, the third counts.
+        use StepClass::{Intervention as I, Normal as N, PreIntervention as P};
+        let (r, h) = (action_mode::ROBOT, action_mode::HUMAN);
+        let modes = [r, r, h, h, h, r, h, h, h];
+        let classes = [N, P, I, I, I, N, I, I, I];
+        let onset = SampleWeights { takeover_onset: 2, ..w };
+        let at = |w: &SampleWeights| (0..9).map(|t| w.at(&modes, &classes, t)).collect::<Vec<_>>();
+        assert_eq!(at(&onset), [1.0, 0.1, 0.0, 0.0, 2.0, 1.0, 0.0, 0.0, 2.0]);
+        assert_eq!(at(&w), [1.0, 0.1, 2.0, 2.0, 2.0, 1.0, 2.0, 2.0, 2.0]);
+        // A takeover from the episode's first step counts from there.
+        assert_eq!(onset.at(&[h, h, h], &[I, I, I], 1), 0.0);
+        assert_eq!(onset.at(&[h, h, h], &[I, I, I], 2), 2.0);
         // Older configuration files without the table get the defaults; bad values are refused.
         let c = TrainConfig::from_toml_str(
             "[sample_weights]\ndemo = 1.0\nrobot = 0.5\nintervention = 3.0\npre_intervention = 0.0\n",
         )
         .unwrap();
         assert_eq!(c.sample_weights.robot, 0.5);
+        assert_eq!(c.sample_weights.takeover_onset, 0);
         assert!(
             TrainConfig::from_toml_str(
                 "[sample_weights]\ndemo = -1.0\nrobot = 1.0\nintervention = 1.0\npre_intervention = 0.0\n"
