@@ -29,6 +29,8 @@ fn the_monitor_keeps_the_rule_with_both_tests_and_its_bundle_carries_the_choice(
         "Foresight int8",
         "window classifier",
         "lag trees",
+        "tree head, imagined futures",
+        "tree head, no imagination",
         "ThriftyDAgger",
         "PATO",
         "MoMaRT",

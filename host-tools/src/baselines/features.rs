@@ -33,6 +33,18 @@ pub fn steps(data: &Dataset, episodes: &[usize]) -> Vec<Step> {
     episodes.iter().flat_map(|&e| (0..data.episodes[e].len()).map(move |t| Step { episode: e, t })).collect()
 }
 
+/// Class weights (normal, pre-intervention, intervention) inverse to each class's share of the
+/// steps of `episodes`, so that the few pre-intervention steps count as much as the many normal
+/// ones (0 for a class with no step).
+pub fn class_weights(data: &Dataset, episodes: &[usize]) -> [f64; 3] {
+    let mut counts = [0usize; 3];
+    for s in steps(data, episodes) {
+        counts[data.episodes[s.episode].classes[s.t] as usize] += 1;
+    }
+    let total: usize = counts.iter().sum();
+    counts.map(|n| if n == 0 { 0.0 } else { total as f64 / (3.0 * n as f64) })
+}
+
 /// Appends the stacked window of the `w` pairs (normalised observation, action) ending at
 /// `step` to `out`, oldest first; steps before the episode's start repeat its first step (at the
 /// start of an episode the robot has been standing still).

@@ -11,7 +11,7 @@
 //! much as the many normal ones, and stops on the validation episodes' weighted log loss. Its
 //! score is the trees' probability of the pre-intervention class.
 
-use super::features::{Step, TrainingSet, steps};
+use super::features::{Step, TrainingSet, class_weights, steps};
 use super::gbt::{self, Gbt, GbtParams, Rows};
 use super::thresholds::Scores;
 use crate::data::Dataset;
@@ -61,12 +61,7 @@ impl LagTrees {
     /// Trains on the steps of the training episodes, stops early on those of the validation ones.
     pub fn train(set: &TrainingSet<'_>, params: &GbtParams) -> Self {
         let TrainingSet { data, obs, train, val, progress, .. } = *set;
-        let mut counts = [0usize; 3];
-        for s in steps(data, train) {
-            counts[data.episodes[s.episode].classes[s.t] as usize] += 1;
-        }
-        let total: usize = counts.iter().sum();
-        let weights = counts.map(|n| if n == 0 { 0.0 } else { total as f64 / (3.0 * n as f64) });
+        let weights = class_weights(data, train);
         let started = std::time::Instant::now();
         let gbt = gbt::fit(&rows(data, obs, train, &weights), &rows(data, obs, val, &weights), params);
         if progress {

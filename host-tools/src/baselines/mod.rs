@@ -9,6 +9,8 @@
 //! - two plain learned classifiers on the same 10-step window, without imagination: an MLP on the
 //!   stacked window ([`window`]) and gradient-boosted trees on the present and its changes at
 //!   lags 1, 3, 5 and 10 ([`lags`]);
+//! - the same trees on the monitor's own latents and imagined futures (float), and on its
+//!   latents without the imagination ([`imagined_trees`]): what imagining adds, head for head;
 //! - ThriftyDAgger ([`thrifty`]), PATO and MoMaRT ([`cvae`], [`pato_scores`], [`momart_scores`]);
 //! - alarming on every step.
 //!
@@ -22,6 +24,7 @@ mod calibrate;
 pub mod cvae;
 pub mod features;
 pub mod gbt;
+pub mod imagined_trees;
 pub mod lags;
 pub mod nets;
 mod report;
@@ -340,6 +343,26 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
             val: vec![trees.scores(&val_data, &obs_val)],
             test: vec![trees.scores(test, &obs_test)],
         });
+    }
+    {
+        stage("walking the episodes through the monitor's imagination (float) for the tree head", t0);
+        use imagined_trees::{Features, ImaginedTrees, walk_all};
+        let futures = imagined_trees::FUTURES;
+        let walks = walk_all(&model, &o.train_data, futures);
+        let val_walks: Vec<_> = split.val.iter().map(|&e| walks[e].clone()).collect();
+        let test_walks = walk_all(&model, test, futures);
+        for (features, name) in [
+            (Features::Imagined, "tree head, imagined futures (float)"),
+            (Features::Lags, "tree head, no imagination (float)"),
+        ] {
+            let trees =
+                ImaginedTrees::train(&set, &model, &walks, features, futures, &gbt::GbtParams::default());
+            baselines.push(Baseline {
+                name: name.into(),
+                val: vec![trees.scores(&val_data, &val_walks)],
+                test: vec![trees.scores(test, &test_walks)],
+            });
+        }
     }
     let thrifty = thrifty::Thrifty::train(&set, seed ^ 0x71);
     {

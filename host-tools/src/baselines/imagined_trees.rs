@@ -1,0 +1,265 @@
+//! The monitor's imagination read by boosted trees: a failure head for the monitor's own latents
+//! and imagined futures, fitted with the lag trees' booster ([`super::gbt`]) instead of the
+//! BiLSTM classifier, and the same trees without the imagination (the ablation that says what
+//! imagining adds).
+//!
+//! Every step of an episode is walked through export's float reference monitor (the trained
+//! encoder, dynamics and policy; the draws of a tick, as [`crate::train`]'s imagined windows).
+//! Features of step `t` (real latents `e`, recorded actions `a`; steps before the episode's
+//! start repeat its first):
+//! - `e_t`, `a_t`, and for each lag `L` in [`LAGS`] the change `e_t - e_{t-L}` and `a_{t-L}`
+//!   (the lag trees' features, in the latent space; `L` up to 9 keeps them inside the core's
+//!   10-step real history);
+//! - with imagination, for each imagined step `k` in [`AHEAD`] of one future, the change
+//!   `e^_{t+k} - e_t` and the imagined action `a^_{t+k}`: one row per future, and the step's
+//!   score is the mean probability over the futures.
+//!
+//! Every feature is a latent or action cell of the monitor's history and imagined window, or the
+//! difference of two of them, so the core can compute each from its int8 state. The question,
+//! the class weights and the stopping are the lag trees' ([`super::lags`]).
+
+use std::thread;
+
+use foresight_export::FloatModel;
+use foresight_export::float_monitor::{FloatMonitor, FloatMonitorConfig, NoRecord};
+
+use super::features::{Step, TrainingSet, class_weights, steps};
+use super::gbt::{self, Gbt, GbtParams, Rows};
+use super::thresholds::Scores;
+use crate::data::{Dataset, StepClass};
+
+/// Lags of the real latents and actions, in steps.
+pub const LAGS: [usize; 4] = [1, 3, 5, 9];
+/// Imagined steps read from each future (within the classifier's look-ahead).
+pub const AHEAD: [usize; 3] = [1, 3, 5];
+/// Futures imagined per step.
+pub const FUTURES: usize = 4;
+
+/// One episode walked through the monitor: the real latent of every step, and where the monitor
+/// ticks the imagined pairs [`AHEAD`] of each future.
+#[derive(Clone, Debug, Default)]
+pub struct Walk {
+    /// `[steps x E]`.
+    latents: Vec<f32>,
+    /// Per step: `[futures x AHEAD x (E + A)]`, or None while the monitor warms up.
+    imagined: Vec<Option<Vec<f32>>>,
+}
+
+/// Walks every episode of `data` (split over the machine's cores; the result does not depend
+/// on how many).
+pub fn walk_all(model: &FloatModel, data: &Dataset, futures: usize) -> Vec<Walk> {
+    let n = data.episodes.len();
+    let threads = thread::available_parallelism().map_or(1, |t| t.get()).min(n).max(1);
+    let chunk = n.div_ceil(threads).max(1);
+    let idx: Vec<usize> = (0..n).collect();
+    thread::scope(|scope| {
+        let handles: Vec<_> = idx
+            .chunks(chunk)
+            .map(|eps| {
+                scope.spawn(move || eps.iter().map(|&e| walk(model, data, e, futures)).collect::<Vec<_>>())
+            })
+            .collect();
+        handles.into_iter().flat_map(|h| h.join().expect("walking thread")).collect()
+    })
+}
+
+/// The imagined step `k` (1-based) of future `f` in a tick's classifier windows.
+fn imagined_pair<'w>(windows: &'w [Vec<f32>], model: &FloatModel, f: usize, k: usize) -> &'w [f32] {
+    let pair = model.latent_dim + model.action_dim;
+    let look = usize::from(model.config.classifier_lookahead);
+    let step = &windows[model.classifier.window - look + k - 1];
+    &step[f * pair..(f + 1) * pair]
+}
+
+fn walk(model: &FloatModel, data: &Dataset, e: usize, futures: usize) -> Walk {
+    let ep = &data.episodes[e];
+    let (d, a) = (data.obs_dim(), data.action_dim);
+    let mut monitor = model.config;
+    // Other draws in every episode (the PRNG counter restarts with the tick count).
+    monitor.seed ^= (e as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    let config = FloatMonitorConfig { monitor, bank: Vec::new(), trusted: None };
+    let mut walker = FloatMonitor::new(model, config);
+    let mut out = Walk { latents: Vec::with_capacity(ep.len() * model.latent_dim), imagined: Vec::new() };
+    for t in 0..ep.len() {
+        let (o, act) = (&ep.obs[t * d..(t + 1) * d], &ep.actions[t * a..(t + 1) * a]);
+        out.latents.extend(walker.nets().encode(o, &mut NoRecord));
+        let windows = if walker.push_only(o, act, &mut NoRecord) {
+            walker.future_windows(futures, &mut NoRecord)
+        } else {
+            None
+        };
+        out.imagined.push(windows.map(|w| {
+            let mut pairs = Vec::new();
+            for f in 0..futures {
+                for k in AHEAD {
+                    pairs.extend_from_slice(imagined_pair(&w, model, f, k));
+                }
+            }
+            pairs
+        }));
+    }
+    out
+}
+
+/// Which features the trees see.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Features {
+    /// The real latents' lags only (no imagination).
+    Lags,
+    /// The lags and one future's imagined steps.
+    Imagined,
+}
+
+impl Features {
+    /// Width of a row for latent width `e` and action width `a`.
+    pub fn width(self, e: usize, a: usize) -> usize {
+        let imagined = if self == Features::Imagined { AHEAD.len() } else { 0 };
+        (e + a) * (1 + LAGS.len() + imagined)
+    }
+}
+
+/// Appends step `s`'s row (future `f`'s imagined steps with [`Features::Imagined`]) to `out`.
+fn push(data: &Dataset, walks: &[Walk], s: Step, features: Features, f: usize, e: usize, out: &mut Vec<f32>) {
+    let a = data.action_dim;
+    let w = &walks[s.episode];
+    let act = &data.episodes[s.episode].actions;
+    let lat = |t: usize| &w.latents[t * e..(t + 1) * e];
+    out.extend_from_slice(lat(s.t));
+    out.extend_from_slice(&act[s.t * a..(s.t + 1) * a]);
+    for lag in LAGS {
+        let u = s.t.saturating_sub(lag);
+        out.extend(lat(s.t).iter().zip(lat(u)).map(|(x, y)| x - y));
+        out.extend_from_slice(&act[u * a..(u + 1) * a]);
+    }
+    if features == Features::Imagined
+        && let Some(im) = &w.imagined[s.t]
+    {
+        let per_future = AHEAD.len() * (e + a);
+        for p in im[f * per_future..(f + 1) * per_future].chunks_exact(e + a) {
+            out.extend(p[..e].iter().zip(lat(s.t)).map(|(x, y)| x - y));
+            out.extend_from_slice(&p[e..]);
+        }
+    }
+}
+
+/// The rows of one step: one per future with imagination, else one; none while warming up.
+fn rows_of(features: Features, futures: usize) -> usize {
+    if features == Features::Imagined { futures } else { 1 }
+}
+
+/// The trained trees and what they read.
+pub struct ImaginedTrees {
+    gbt: Gbt,
+    features: Features,
+    futures: usize,
+    latent: usize,
+}
+
+impl ImaginedTrees {
+    /// Trains on the ticked steps of the training episodes, stops early on the validation ones'.
+    /// `walks` are [`walk_all`]'s over `set.data`.
+    pub fn train(
+        set: &TrainingSet<'_>,
+        model: &FloatModel,
+        walks: &[Walk],
+        features: Features,
+        futures: usize,
+        params: &GbtParams,
+    ) -> Self {
+        let TrainingSet { data, train, val, progress, .. } = *set;
+        let e = model.latent_dim;
+        let weights = class_weights(data, train);
+        let rows = |episodes: &[usize]| {
+            let mut r = Rows { width: features.width(e, data.action_dim), ..Default::default() };
+            for s in steps(data, episodes) {
+                if walks[s.episode].imagined[s.t].is_none() {
+                    continue;
+                }
+                let c = data.episodes[s.episode].classes[s.t];
+                for f in 0..rows_of(features, futures) {
+                    push(data, walks, s, features, f, e, &mut r.x);
+                    r.y.push(c == StepClass::PreIntervention);
+                    r.w.push(weights[c as usize]);
+                }
+            }
+            r
+        };
+        let started = std::time::Instant::now();
+        let gbt = gbt::fit(&rows(train), &rows(val), params);
+        if progress {
+            eprintln!(
+                "trees on the monitor's latents ({features:?}): {} trees on {} features, {:.1} s",
+                gbt.trees.len(),
+                gbt.width,
+                started.elapsed().as_secs_f64()
+            );
+        }
+        Self { gbt, features, futures, latent: e }
+    }
+
+    /// The probability of class 1 at every step of `data` (NaN while the monitor warms up),
+    /// averaged over the futures. `walks` are [`walk_all`]'s over `data`.
+    pub fn scores(&self, data: &Dataset, walks: &[Walk]) -> Scores {
+        let mut x = Vec::with_capacity(self.gbt.width);
+        let n = rows_of(self.features, self.futures);
+        data.episodes
+            .iter()
+            .enumerate()
+            .map(|(episode, ep)| {
+                (0..ep.len())
+                    .map(|t| {
+                        if walks[episode].imagined[t].is_none() {
+                            return f32::NAN;
+                        }
+                        let s = Step { episode, t };
+                        let sum: f32 = (0..n)
+                            .map(|f| {
+                                x.clear();
+                                push(data, walks, s, self.features, f, self.latent, &mut x);
+                                1.0 / (1.0 + (-self.gbt.logit(&x)).exp())
+                            })
+                            .sum();
+                        sum / n as f32
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_row_is_the_lags_then_each_imagined_step_against_the_present() {
+        // One scalar latent and action: e_t = t^2, a_t = 100 + t; one future imagines
+        // e^_{t+k} = e_t + 10 k with action -k.
+        let data = super::super::features::scalar_episode(
+            (0..12).map(|t| (t * t) as f32).collect(),
+            (0..12).map(|t| 100.0 + t as f32).collect(),
+        );
+        let latents: Vec<f32> = (0..12).map(|t| (t * t) as f32).collect();
+        let imagined = (0..12)
+            .map(|t| {
+                let e = (t * t) as f32;
+                Some(AHEAD.iter().flat_map(|&k| [e + 10.0 * k as f32, -(k as f32)]).collect())
+            })
+            .collect();
+        let walks = vec![Walk { latents, imagined }];
+        let mut row = Vec::new();
+        push(&data, &walks, Step { episode: 0, t: 4 }, Features::Imagined, 0, 1, &mut row);
+        // e_4 = 16, a_4 = 104; lags 1, 3: 16 - 9, a_3; 16 - 1, a_1; lags 5 and 9 see step 0;
+        // imagined k = 1, 3, 5: +10, -1; +30, -3; +50, -5.
+        let expected = [
+            16.0, 104.0, 7.0, 103.0, 15.0, 101.0, 16.0, 100.0, 16.0, 100.0, 10.0, -1.0, 30.0, -3.0, 50.0,
+            -5.0,
+        ];
+        assert_eq!(row, expected);
+        assert_eq!(row.len(), Features::Imagined.width(1, 1));
+        row.clear();
+        push(&data, &walks, Step { episode: 0, t: 4 }, Features::Lags, 0, 1, &mut row);
+        assert_eq!(row, expected[..10]);
+        assert_eq!(row.len(), Features::Lags.width(1, 1));
+    }
+}
