@@ -51,6 +51,11 @@ impl<'m> FloatMonitor<'m> {
         &self.nets
     }
 
+    /// The latent of the last input taken into the history (None before the first).
+    pub fn latest_latent(&self) -> Option<&[f32]> {
+        self.history.back().map(|(e, _)| e.as_slice())
+    }
+
     /// Forget the history, the OOD smoothing window and the gate (a new episode).
     pub fn reset(&mut self) {
         self.history.clear();

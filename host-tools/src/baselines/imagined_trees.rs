@@ -18,15 +18,14 @@
 //! difference of two of them, so the core can compute each from its int8 state. The question,
 //! the class weights and the stopping are the lag trees' ([`super::lags`]).
 
-use std::thread;
-
 use foresight_export::FloatModel;
-use foresight_export::float_monitor::{FloatMonitor, FloatMonitorConfig, NoRecord};
+use foresight_export::float_monitor::NoRecord;
 
 use super::features::{Step, TrainingSet, class_weights, steps};
 use super::gbt::{self, Gbt, GbtParams, Rows};
 use super::thresholds::Scores;
 use crate::data::{Dataset, StepClass};
+use crate::train::imagined::{episode_walker, over_episodes};
 
 /// Lags of the real latents and actions, in steps.
 pub const LAGS: [usize; 4] = [1, 3, 5, 9];
@@ -48,19 +47,8 @@ pub struct Walk {
 /// Walks every episode of `data` (split over the machine's cores; the result does not depend
 /// on how many).
 pub fn walk_all(model: &FloatModel, data: &Dataset, futures: usize) -> Vec<Walk> {
-    let n = data.episodes.len();
-    let threads = thread::available_parallelism().map_or(1, |t| t.get()).min(n).max(1);
-    let chunk = n.div_ceil(threads).max(1);
-    let idx: Vec<usize> = (0..n).collect();
-    thread::scope(|scope| {
-        let handles: Vec<_> = idx
-            .chunks(chunk)
-            .map(|eps| {
-                scope.spawn(move || eps.iter().map(|&e| walk(model, data, e, futures)).collect::<Vec<_>>())
-            })
-            .collect();
-        handles.into_iter().flat_map(|h| h.join().expect("walking thread")).collect()
-    })
+    let episodes: Vec<usize> = (0..data.episodes.len()).collect();
+    over_episodes(&episodes, |e| walk(model, data, e, futures))
 }
 
 /// The imagined step `k` (1-based) of future `f` in a tick's classifier windows.
@@ -74,18 +62,17 @@ fn imagined_pair<'w>(windows: &'w [Vec<f32>], model: &FloatModel, f: usize, k: u
 fn walk(model: &FloatModel, data: &Dataset, e: usize, futures: usize) -> Walk {
     let ep = &data.episodes[e];
     let (d, a) = (data.obs_dim(), data.action_dim);
-    let mut monitor = model.config;
-    // Other draws in every episode (the PRNG counter restarts with the tick count).
-    monitor.seed ^= (e as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    let config = FloatMonitorConfig { monitor, bank: Vec::new(), trusted: None };
-    let mut walker = FloatMonitor::new(model, config);
+    let mut walker = episode_walker(model, model.config.seed, e);
     let mut out = Walk { latents: Vec::with_capacity(ep.len() * model.latent_dim), imagined: Vec::new() };
     for t in 0..ep.len() {
         let (o, act) = (&ep.obs[t * d..(t + 1) * d], &ep.actions[t * a..(t + 1) * a]);
-        out.latents.extend(walker.nets().encode(o, &mut NoRecord));
+        // A trusted input's latent is the one the monitor took into its history; an untrusted
+        // one (never kept) is encoded here so that every step has its latent.
         let windows = if walker.push_only(o, act, &mut NoRecord) {
+            out.latents.extend_from_slice(walker.latest_latent().unwrap_or_default());
             walker.future_windows(futures, &mut NoRecord)
         } else {
+            out.latents.extend(walker.nets().encode(o, &mut NoRecord));
             None
         };
         out.imagined.push(windows.map(|w| {

@@ -53,28 +53,35 @@ pub(super) fn imagined_windows(
     seed: u64,
 ) -> ImaginedWindows {
     let width = model.classifier.window * (model.latent_dim + model.action_dim);
-    let threads = thread::available_parallelism().map_or(1, |n| n.get()).min(episodes.len()).max(1);
-    let chunk = episodes.len().div_ceil(threads).max(1);
-    let parts: Vec<ImaginedWindows> = thread::scope(|scope| {
-        let handles: Vec<_> = episodes
-            .chunks(chunk)
-            .map(|eps| {
-                scope.spawn(move || {
-                    let mut out = ImaginedWindows { width, ..Default::default() };
-                    for &e in eps {
-                        out.append(episode_windows(data, e, model, shift, futures, seed, width));
-                    }
-                    out
-                })
-            })
-            .collect();
-        handles.into_iter().map(|h| h.join().expect("imagination thread")).collect()
-    });
     let mut all = ImaginedWindows { width, ..Default::default() };
-    for part in parts {
+    for part in over_episodes(episodes, |e| episode_windows(data, e, model, shift, futures, seed, width)) {
         all.append(part);
     }
     all
+}
+
+/// `f` of every episode of `episodes`, in their order; the episodes are split over the machine's
+/// cores (the result does not depend on how many).
+pub(crate) fn over_episodes<T: Send>(episodes: &[usize], f: impl Fn(usize) -> T + Sync) -> Vec<T> {
+    let threads = thread::available_parallelism().map_or(1, |n| n.get()).min(episodes.len()).max(1);
+    let chunk = episodes.len().div_ceil(threads).max(1);
+    let f = &f;
+    thread::scope(|scope| {
+        let handles: Vec<_> = episodes
+            .chunks(chunk)
+            .map(|eps| scope.spawn(move || eps.iter().map(|&e| f(e)).collect::<Vec<_>>()))
+            .collect();
+        handles.into_iter().flat_map(|h| h.join().expect("imagination thread")).collect()
+    })
+}
+
+/// The float reference monitor that walks episode `e`, with its own draws (the PRNG counter
+/// restarts with the tick count, so every episode gets `seed` mixed with its index), no bank
+/// and no trusted ranges.
+pub(crate) fn episode_walker(model: &FloatModel, seed: u64, e: usize) -> FloatMonitor<'_> {
+    let mut monitor = model.config;
+    monitor.seed = seed ^ (e as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    FloatMonitor::new(model, FloatMonitorConfig { monitor, bank: Vec::new(), trusted: None })
 }
 
 fn episode_windows(
@@ -88,11 +95,7 @@ fn episode_windows(
 ) -> ImaginedWindows {
     let ep = &data.episodes[e];
     let (d, a) = (data.obs_dim(), data.action_dim);
-    let mut monitor = model.config;
-    // Other draws in every episode (the PRNG counter restarts with the tick count).
-    monitor.seed = seed ^ (e as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    let config = FloatMonitorConfig { monitor, bank: Vec::new(), trusted: None };
-    let mut walker = FloatMonitor::new(model, config);
+    let mut walker = episode_walker(model, seed, e);
     let look = usize::from(model.config.classifier_lookahead);
     let pair = model.latent_dim + a;
     let mut out = ImaginedWindows { width, ..Default::default() };

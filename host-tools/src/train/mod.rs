@@ -34,7 +34,7 @@ pub mod checkpoint;
 pub mod classifier;
 pub mod config;
 pub mod float_forward;
-mod imagined;
+pub(crate) mod imagined;
 mod init;
 mod latents;
 pub(crate) mod losses;
