@@ -43,7 +43,7 @@ use crate::config::MonitorConfig;
 /// The first four bytes of every bundle.
 pub const MAGIC: [u8; 4] = *b"FSGT";
 /// The format version this build reads and writes. Bump on any change to [`Header`] or [`Model`].
-pub const FORMAT_VERSION: u16 = 1;
+pub const FORMAT_VERSION: u16 = 2;
 /// Alignment of the payload inside the file, and the alignment the whole file must be loaded at.
 pub const PAYLOAD_ALIGN: usize = 16;
 /// Upper bound on the encoded header length (the real header is well under 100 bytes).
@@ -54,6 +54,15 @@ pub const MODE_TABLE_LEN: usize = 256;
 pub const CLASSES: usize = 3;
 /// The classifier class whose argmax counts as a failure vote.
 pub const FAILURE_CLASS: usize = 1;
+/// Deepest tree of a [`FailureTrees`] head.
+pub const MAX_TREE_DEPTH: u32 = 10;
+/// Most trees of a [`FailureTrees`] head.
+pub const MAX_TREES: u32 = 4096;
+/// Largest `|leaf|` and `|bias|` of a [`FailureTrees`] head (Q16): with [`MAX_TREES`] trees the
+/// sum stays far inside `i64`, and inside `i32` for any head of up to 64 trees.
+pub const MAX_TREE_VALUE: i32 = 1 << 24;
+/// A split's second cell when its value is the first cell alone.
+pub const NO_CELL: u32 = u32::MAX;
 
 /// Network sizes recorded in the header (and checked against the payload at load).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -347,6 +356,37 @@ pub struct Bank<'a> {
     pub inv_norm: &'a [u32],
 }
 
+/// The failure head as boosted trees over the classifier's window (when `count > 0` it votes in
+/// place of the BiLSTM [`Classifier`], which stays in the payload unused).
+///
+/// A future's window is the classifier's: `W - C` real pairs then its imagined pairs `1..=C`, each
+/// `E + A` int8 cells (latent, then action); cell `j (E + A) + c` is column `c` of pair `j`. Every
+/// tree is complete, of depth [`FailureTrees::depth`] `D`: `2^D - 1` splits in heap order (the
+/// children of split `i` are `2 i + 1` and `2 i + 2`), then `2^D` leaves. A split's value is
+/// `cell[a] - cell[b]` (or `cell[a]` when `b` is [`NO_CELL`]), an exact integer in `[-255, 255]`;
+/// the walk goes right iff the value is above the split's threshold. A future votes failure iff
+/// `bias + sum of its leaves > 0` (Q16 logit). The walk is branch-free and always `D` splits deep,
+/// so every tick compares the same number of cells. Padding splits compare a cell with itself
+/// (value 0) against threshold 0 and always go left; the exporter fills both subtrees' leaves.
+#[derive(Archive, RkyvSerialize, Clone, Copy, Debug)]
+pub struct FailureTrees<'a> {
+    /// Trees (0: no tree head).
+    pub count: u32,
+    /// `D`, `1..=MAX_TREE_DEPTH` when `count > 0`.
+    pub depth: u32,
+    /// `[count x (2^D - 1) x 2]` the cells `a, b` of each split.
+    #[rkyv(with = InlineAsBox)]
+    pub cells: &'a [u32],
+    /// `[count x (2^D - 1)]` thresholds.
+    #[rkyv(with = InlineAsBox)]
+    pub thresholds: &'a [i32],
+    /// `[count x 2^D]` leaf values, Q16 logit.
+    #[rkyv(with = InlineAsBox)]
+    pub leaves: &'a [i32],
+    /// The ensemble's base logit (Q16), the calibration's offset included.
+    pub bias: i32,
+}
+
 /// The bundle payload: every weight, quantization parameter, trusted range and the demo bank.
 #[derive(Archive, RkyvSerialize, Clone, Copy, Debug)]
 pub struct Model<'a> {
@@ -365,4 +405,6 @@ pub struct Model<'a> {
     pub policy: Policy<'a>,
     pub classifier: Classifier<'a>,
     pub bank: Bank<'a>,
+    /// The tree head (`count == 0`: the [`Classifier`] votes).
+    pub failure_trees: FailureTrees<'a>,
 }

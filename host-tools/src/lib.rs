@@ -14,3 +14,4 @@ pub mod rounds;
 pub mod shadow;
 pub mod sim;
 pub mod train;
+pub mod tree_head;

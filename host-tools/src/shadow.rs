@@ -111,26 +111,29 @@ impl AlarmSource {
     }
 }
 
-/// Runs the int8 core over every episode. The bundle is validated once.
+/// Runs the int8 core over every episode. The bundle is validated once; the episodes are split
+/// over the machine's cores, a monitor each (every episode starts from a reset monitor, so the
+/// verdicts do not depend on how many).
 pub fn run_int8(bundle_bytes: &[u8], data: &Dataset) -> Result<Vec<EpisodeVerdicts>> {
     let aligned = AlignedBytes::new(bundle_bytes);
     let bundle = Bundle::load(aligned.as_slice()).map_err(|e| anyhow!("bundle does not load: {e:?}"))?;
     check_widths(&bundle, data)?;
-    let mut scratch = vec![0u8; Monitor::scratch_bytes(&bundle)];
-    let mut monitor = Monitor::new(&bundle, &mut scratch).map_err(|e| anyhow!("monitor: {e:?}"))?;
     let (d, a) = (data.obs_dim(), data.action_dim);
-    let mut out = Vec::with_capacity(data.episodes.len());
-    for ep in &data.episodes {
-        monitor.reset();
+    let episodes: Vec<usize> = (0..data.episodes.len()).collect();
+    crate::train::imagined::over_episodes(&episodes, |e| {
+        let mut scratch = vec![0u8; Monitor::scratch_bytes(&bundle)];
+        let mut monitor = Monitor::new(&bundle, &mut scratch).map_err(|e| anyhow!("monitor: {e:?}"))?;
+        let ep = &data.episodes[e];
         let steps = ep
             .obs
             .chunks_exact(d)
             .zip(ep.actions.chunks_exact(a))
             .map(|(o, act)| StepVerdict::of_core(&monitor.step(o, act)))
             .collect();
-        out.push(EpisodeVerdicts { name: ep.name.clone(), steps });
-    }
-    Ok(out)
+        Ok(EpisodeVerdicts { name: ep.name.clone(), steps })
+    })
+    .into_iter()
+    .collect()
 }
 
 fn check_widths(bundle: &Bundle<'_>, data: &Dataset) -> Result<()> {

@@ -1,6 +1,7 @@
 //! `foresight compare` end to end on a small synthetic set: every method is scored, and the
 //! monitor's thresholds follow the one rule (alpha, the failure logit's offset, beta and K of P,
-//! all from validation episodes) and are the ones its saved bundle carries.
+//! all from validation episodes) and are the ones its saved bundle carries; the tree head's
+//! bundle carries its trees.
 
 use foresight_host::baselines::thresholds::{FAILURE_LOGIT_OFFSETS, FIRST_TEST_SHARES};
 use foresight_host::baselines::{CompareOptions, nets::Fit, run_compare};
@@ -27,6 +28,9 @@ fn the_monitor_keeps_the_rule_with_both_tests_and_its_bundle_carries_the_choice(
     let (text, c) = run_compare(&opts).expect("compare runs");
     for method in [
         "Foresight int8",
+        "Foresight int8, tree head",
+        "Foresight int8, tree head, failure only",
+        "Foresight int8, tree head without imagination",
         "window classifier",
         "lag trees",
         "tree head, imagined futures",
@@ -56,5 +60,10 @@ fn the_monitor_keeps_the_rule_with_both_tests_and_its_bundle_carries_the_choice(
         (cfg.ood_threshold, cfg.failure_threshold, cfg.gate_count, cfg.gate_window),
         (c.ood_threshold, g.beta, g.k, g.p)
     );
+    // The tree head's bundle votes with its trees, as deep as they were grown.
+    let bytes = std::fs::read(out.join("monitor_trees.fsb")).unwrap();
+    let aligned = foresight_export::AlignedBytes::new(&bytes);
+    let trees = foresight_core::bundle::Bundle::load(aligned.as_slice()).expect("the tree bundle loads");
+    assert!(trees.shape().trees > 0 && trees.shape().tree_depth == 6, "{:?}", trees.shape());
     let _ = std::fs::remove_dir_all(&out);
 }

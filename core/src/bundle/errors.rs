@@ -50,6 +50,8 @@ pub enum Part {
     ClassifierBackward,
     ClassifierHead,
     Bank,
+    /// The tree head ([`crate::format::FailureTrees`]).
+    FailureTrees,
     /// The scratch memory the configuration needs.
     Scratch,
 }
@@ -100,6 +102,12 @@ pub enum Tensor {
     Table,
     Entries,
     InvNorm,
+    /// A tree head's split cells.
+    Cells,
+    /// A tree head's split thresholds.
+    Thresholds,
+    /// A tree head's leaf values.
+    Leaves,
 }
 
 /// Why [`super::Bundle::load`] rejected the bytes.

@@ -39,4 +39,4 @@ pub use errors::{LoadError, Part, Problem, Tensor};
 pub use layout::AlignedBundle;
 pub use load::{Bundle, Limits};
 pub use shapes::Shape;
-pub(crate) use views::{dense, knn_bank, layer_norm, lstm, mode_table, native_i32};
+pub(crate) use views::{dense, knn_bank, layer_norm, lstm, mode_table, native_i32, native_u32};

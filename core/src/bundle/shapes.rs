@@ -55,4 +55,8 @@ pub struct Shape {
     pub lstm_scratch: usize,
     /// Real history capacity `max(H, W - C)`.
     pub history_capacity: usize,
+    /// Trees of the tree head (0: the BiLSTM classifier votes).
+    pub trees: usize,
+    /// Depth of every tree (0 without a tree head).
+    pub tree_depth: usize,
 }

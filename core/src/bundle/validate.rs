@@ -4,7 +4,8 @@
 //! caller's [`Limits`] and the fixed capacities of the gate and the OOD smoothing.
 
 use crate::format::{
-    ArchivedDense, ArchivedInputQuant, ArchivedLstm, ArchivedModel, CLASSES, Header, MODE_TABLE_LEN,
+    ArchivedDense, ArchivedFailureTrees, ArchivedInputQuant, ArchivedLstm, ArchivedModel, CLASSES, Header,
+    MAX_TREE_DEPTH, MAX_TREE_VALUE, MAX_TREES, MODE_TABLE_LEN, NO_CELL,
 };
 use crate::kernels::{
     GROUP_BYTES, K_GROUP, KNN_MAX_K, MAX_DRAWS, MULTIPLIER_MIN, PANEL_ROWS, SHIFT_MAX, SHIFT_MIN,
@@ -15,7 +16,7 @@ use crate::monitor::{GATE_CAPACITY, SMOOTHING_CAPACITY, ScratchLayout};
 use super::errors::{LoadError, Part, Problem, Tensor, invalid, u32s};
 use super::load::Limits;
 use super::shapes::Shape;
-use super::views::{dense, knn_bank, layer_norm, lstm, native_i32};
+use super::views::{dense, knn_bank, layer_norm, lstm, native_i32, native_u32};
 
 fn check_len(
     part: Part,
@@ -172,6 +173,50 @@ fn check_range(part: Part, value: usize, min: usize, max: usize) -> Result<(), L
         return Err(invalid(part, 0, Problem::TooLarge { value: u32s(value), max: u32s(max) }));
     }
     Ok(())
+}
+
+/// The tree head over windows of `cells` int8 cells: its slices' lengths for its count and depth,
+/// every split's cells inside the window, every leaf and the bias within [`MAX_TREE_VALUE`].
+/// Returns `(count, depth)`; a head of no trees must have empty slices.
+fn check_trees(t: &ArchivedFailureTrees<'_>, cells: usize) -> Result<(usize, usize), LoadError> {
+    let part = Part::FailureTrees;
+    let count = t.count.to_native() as usize;
+    check_range(part, count, 0, MAX_TREES as usize)?;
+    let depth = if count == 0 { 0 } else { t.depth.to_native() as usize };
+    if count > 0 {
+        check_range(part, depth, 1, MAX_TREE_DEPTH as usize)?;
+    }
+    let splits = if count == 0 { 0 } else { (1usize << depth) - 1 };
+    check_len(part, 0, Tensor::Cells, t.cells.len(), count * splits * 2)?;
+    check_len(part, 0, Tensor::Thresholds, t.thresholds.len(), count * splits)?;
+    check_len(part, 0, Tensor::Leaves, t.leaves.len(), count * (splits + 1))?;
+    let max = u32s(cells.saturating_sub(1));
+    for (i, pair) in native_u32(&t.cells).chunks_exact(2).enumerate() {
+        let Some(&a) = pair.first() else { continue };
+        let b = pair.get(1).copied().unwrap_or(NO_CELL);
+        let bad = if a as usize >= cells {
+            Some(a)
+        } else {
+            Some(b).filter(|&b| b != NO_CELL && b as usize >= cells)
+        };
+        if let Some(value) = bad {
+            return Err(invalid(part, i, Problem::TooLarge { value, max }));
+        }
+    }
+    let bias = t.bias.to_native();
+    let too_large = |v: i32| v.unsigned_abs() > MAX_TREE_VALUE as u32;
+    if let Some(i) = native_i32(&t.leaves).iter().position(|&v| too_large(v)) {
+        let value = native_i32(&t.leaves).get(i).map_or(0, |v| v.unsigned_abs());
+        return Err(invalid(part, i, Problem::TooLarge { value, max: MAX_TREE_VALUE as u32 }));
+    }
+    if too_large(bias) {
+        return Err(invalid(
+            part,
+            0,
+            Problem::TooLarge { value: bias.unsigned_abs(), max: MAX_TREE_VALUE as u32 },
+        ));
+    }
+    Ok((count, depth))
 }
 
 /// Every semantic check, in the order of the payload; the [`Shape`] on success.
@@ -343,6 +388,7 @@ pub(super) fn validate(header: &Header, m: &ArchivedModel<'_>, limits: &Limits) 
     if !b.is_consistent() {
         return Err(invalid(Part::Bank, 0, Problem::WeightSums));
     }
+    let (trees, tree_depth) = check_trees(&m.failure_trees, window.saturating_mul(latent + action))?;
 
     let shape = Shape {
         obs,
@@ -371,6 +417,8 @@ pub(super) fn validate(header: &Header, m: &ArchivedModel<'_>, limits: &Limits) 
         feature,
         lstm_scratch: lstm_scr,
         history_capacity: history.max(window - lookahead),
+        trees,
+        tree_depth,
     };
     match ScratchLayout::new(&shape).map(|l| l.total) {
         Some(total) if total <= limits.max_scratch_bytes => Ok(shape),

@@ -101,6 +101,8 @@ pub struct Monitor<'a, 's> {
     /// This tick's sum of OOD distances (Q16) and failure votes so far.
     pub(crate) ood_acc: u64,
     pub(crate) votes: u32,
+    /// Whether the scratch holds the windows of a scored tick ([`Monitor::window`]).
+    scored: bool,
     /// The kernels the tick runs ([`Kernels::detect`] unless [`Monitor::set_kernels`] chose another).
     pub(crate) kernels: Kernels,
 }
@@ -143,6 +145,7 @@ impl<'a, 's> Monitor<'a, 's> {
             phase: Phase::Idle,
             ood_acc: 0,
             votes: 0,
+            scored: false,
             kernels: Kernels::detect(),
         })
     }
@@ -172,6 +175,24 @@ impl<'a, 's> Monitor<'a, 's> {
         self.gate.reset();
         self.smoothing.reset();
         self.phase = Phase::Idle;
+        self.scored = false;
+    }
+
+    /// Future `f`'s classifier window of the last scored tick (the tick that returned the latest
+    /// verdict with scores): its `W (E + A)` int8 cells, as `format::FailureTrees` numbers them,
+    /// into `out`. False, with `out` untouched, when no tick has been scored since the last
+    /// `begin` or `reset`, `f >= N`, or `out` is shorter. A host fits a tree head on these cells,
+    /// so that the head it exports sees exactly what it was trained on. O(W (E + A)).
+    pub fn window(&self, f: usize, out: &mut [i8]) -> bool {
+        let cells = self.sh.window * (self.sh.latent + self.sh.action);
+        let Some(out) = out.get_mut(..cells) else { return false };
+        if !self.scored || f >= self.sh.futures {
+            return false;
+        }
+        for (k, o) in out.iter_mut().enumerate() {
+            *o = self.window_cell(f, k as u32) as i8;
+        }
+        true
     }
 
     /// Work units of one full tick: `N * l + 2 N`.
@@ -195,7 +216,12 @@ impl<'a, 's> Monitor<'a, 's> {
         let ood = weights_len(self.sh.bank, self.sh.latent) as u64;
         let c = &m.classifier;
         let lstm = c.forward.iter().chain(c.backward.iter()).map(|l| macs(&l.gates)).sum::<u64>();
-        let classify = lstm * self.sh.window as u64 + c.head.iter().map(macs).sum::<u64>();
+        let classify = if self.sh.trees > 0 {
+            // One compare (two cell reads) per split walked.
+            (self.sh.trees * self.sh.tree_depth) as u64
+        } else {
+            lstm * self.sh.window as u64 + c.head.iter().map(macs).sum::<u64>()
+        };
         UnitMacs { imagine, ood, classify }
     }
 
@@ -233,6 +259,7 @@ impl<'a, 's> Monitor<'a, 's> {
         } else {
             Untrusted::None
         };
+        self.scored = false;
         if untrusted != Untrusted::None {
             self.phase = Phase::Ready(Verdict::quiet(Reason::UntrustedInput, self.next_tick, untrusted));
             return;
@@ -314,6 +341,7 @@ impl<'a, 's> Monitor<'a, 's> {
         let failure_tick = failure_score >= self.beta;
         self.gate.push(failure_tick);
         let gated = self.gate.gated();
+        self.scored = true;
         let reason = match (ood, gated) {
             (true, true) => Reason::Both,
             (true, false) => Reason::Ood,

@@ -1,9 +1,10 @@
 //! The two tests of a tick: the OOD distance of each future's last latent to the demo bank, and
-//! the failure classifier over each future's window of real and imagined pairs.
+//! the failure head (the BiLSTM classifier, or the tree head when the bundle has one) over each
+//! future's window of real and imagined pairs.
 
 use super::{Monitor, copy, rows, rows_mut};
-use crate::bundle::{dense, knn_bank, lstm};
-use crate::format::FAILURE_CLASS;
+use crate::bundle::{dense, knn_bank, lstm, native_i32, native_u32};
+use crate::format::{FAILURE_CLASS, NO_CELL};
 use crate::kernels::argmax_s8;
 
 impl Monitor<'_, '_> {
@@ -18,15 +19,70 @@ impl Monitor<'_, '_> {
         self.ood_acc = out.iter().fold(self.ood_acc, |s, &d| s.wrapping_add(d as u64));
     }
 
-    /// Runs the classifier on futures `f0 .. f0 + b` and adds their failure votes. The window of a
-    /// future is the last `W - C` real pairs followed by its imagined pairs `1..=C`. Layer 0's
-    /// forward pass over the real prefix is the same for every future, so it runs once and is
-    /// broadcast (the kernels are exact per row, so this changes no bit). Cost: `b` units.
+    /// Cell `k` of future `f`'s classifier window (see [`crate::format::FailureTrees`]), after
+    /// the tick's imagination; 0 for [`NO_CELL`] or a cell outside the window. Which branch runs
+    /// depends on `k` only (the bundle), never on the values. O(1).
+    pub(crate) fn window_cell(&self, f: usize, k: u32) -> i32 {
+        let sh = self.sh;
+        let (e, a, pair) = (sh.latent, sh.action, sh.latent + sh.action);
+        let wr = sh.window - sh.lookahead;
+        if k == NO_CELL || pair == 0 {
+            return 0;
+        }
+        let (j, c) = (k as usize / pair, k as usize % pair);
+        let v = if j < wr {
+            let slot = self.hist_slot(wr, j);
+            if c < e { self.s.hist_e.get(slot * e + c) } else { self.s.hist_a.get(slot * a + c - e) }
+        } else {
+            self.s.x_imag.get((j - wr) * sh.futures * pair + f * pair + c)
+        };
+        v.copied().map_or(0, i32::from)
+    }
+
+    /// The tree head's votes for futures `f0 .. f0 + b`: per future, every tree walked `D` splits
+    /// deep without a branch on the values (`i = 2 i + 1 + (value > threshold)`), and a vote when
+    /// the bias plus the leaves is above 0. Cost: `b` units of `trees x D` splits.
+    fn classify_trees(&mut self, f0: usize, b: usize) {
+        let (count, depth) = (self.sh.trees, self.sh.tree_depth);
+        let t = &self.bundle.model().failure_trees;
+        let (cells, thresholds, leaves) =
+            (native_u32(&t.cells), native_i32(&t.thresholds), native_i32(&t.leaves));
+        let bias = i64::from(t.bias.to_native());
+        let splits = (1usize << depth.min(31)) - 1;
+        let mut votes = 0u32;
+        for f in f0..f0 + b {
+            let mut sum = bias;
+            for tree in 0..count {
+                let base = tree * splits;
+                let mut i = 0usize;
+                for _ in 0..depth {
+                    let n = base + i;
+                    let cell = |k: usize| cells.get(k).copied().unwrap_or(NO_CELL);
+                    let v = self.window_cell(f, cell(2 * n)) - self.window_cell(f, cell(2 * n + 1));
+                    let th = thresholds.get(n).copied().unwrap_or(0);
+                    i = 2 * i + 1 + usize::from(v > th);
+                }
+                let leaf = leaves.get(tree * (splits + 1) + i - splits).copied().unwrap_or(0);
+                sum += i64::from(leaf);
+            }
+            votes += u32::from(sum > 0);
+        }
+        self.votes = self.votes.wrapping_add(votes);
+    }
+
+    /// Runs the failure head on futures `f0 .. f0 + b` and adds their failure votes: the tree
+    /// head when the bundle has one, else the BiLSTM classifier. The window of a future is the
+    /// last `W - C` real pairs followed by its imagined pairs `1..=C`. Layer 0's forward pass
+    /// over the real prefix is the same for every future, so it runs once and is broadcast (the
+    /// kernels are exact per row, so this changes no bit). Cost: `b` units.
     pub(crate) fn classify(&mut self, f0: usize, b: usize) {
         let sh = self.sh;
         let kx = self.kernels;
         if b == 0 {
             return;
+        }
+        if sh.trees > 0 {
+            return self.classify_trees(f0, b);
         }
         let (e, a, w) = (sh.latent, sh.action, sh.window);
         let pair = e + a;

@@ -300,6 +300,7 @@ pub fn random_model(d: &TestDims, config: MonitorConfig, seed: u64) -> QuantMode
         bank_vectors,
         bank_sums,
         bank_inv_norm: inv_norm,
+        failure_trees: Default::default(),
         header,
     }
 }

@@ -26,11 +26,13 @@
 //! - [`model`]: [`quantize`], every network of a [`FloatModel`](crate::FloatModel) at its scales, into a
 //!   [`QuantModel`].
 //! - [`serialize`]: [`QuantModel`] to the rkyv payload and the bundle file.
+//! - [`trees`]: the tree head, trained trees frozen into the core's fixed-depth form.
 
 pub mod layers;
 pub mod model;
 pub mod rule;
 pub mod serialize;
+pub mod trees;
 
 use foresight_core::format;
 
@@ -38,6 +40,7 @@ pub use crate::aligned::AlignedBytes;
 pub use layers::{QBlock, QDense, QLayerNorm, QLstm};
 pub use model::{QuantModel, quantize};
 pub use rule::{POLICY_MEAN_CAP, quantize_dense, requant_params};
+pub use trees::{QTrees, TreeNode, freeze_trees};
 
 /// Why quantization failed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -48,6 +48,8 @@ pub struct QuantModel {
     pub bank_vectors: Vec<i8>,
     pub bank_sums: Vec<i32>,
     pub bank_inv_norm: Vec<u32>,
+    /// The tree head (empty: the BiLSTM classifier votes).
+    pub failure_trees: super::QTrees,
     pub header: Header,
 }
 
@@ -284,6 +286,7 @@ pub fn quantize(model: &FloatModel, cal: &Calibration, bank: &DemoBank) -> Resul
         bank_vectors,
         bank_sums,
         bank_inv_norm,
+        failure_trees: super::QTrees::default(),
         header,
     })
 }
@@ -295,8 +298,19 @@ impl QuantModel {
     /// path stays bit-identical. The calibration's knob for how readily a future votes failure
     /// (`FloatModel::lower_class_logit` is the float reference's counterpart). Returns the bias
     /// steps applied; `None` (nothing changed) for a class the head does not have or a `delta`
-    /// that is not finite.
+    /// that is not finite. With a tree head, the failure class's logit is the trees' bias: it is
+    /// lowered by `round(delta 2^16)` (its Q16 steps).
     pub fn lower_class_logit(&mut self, class: usize, delta: f32) -> Option<i32> {
+        if !self.failure_trees.is_empty() {
+            if class != format::FAILURE_CLASS || !delta.is_finite() {
+                return None;
+            }
+            let limit = f64::from(format::MAX_TREE_VALUE);
+            let steps = (f64::from(delta) * 65536.0).round().clamp(-limit, limit) as i32;
+            let b = &mut self.failure_trees.bias;
+            *b = b.saturating_sub(steps).clamp(-format::MAX_TREE_VALUE, format::MAX_TREE_VALUE);
+            return Some(steps);
+        }
         let last = self.classifier_head.last_mut()?;
         if class >= last.out_dim || !delta.is_finite() {
             return None;

@@ -28,6 +28,9 @@ pub struct GbtParams {
     pub max_bins: usize,
     /// Rounds without a lower validation loss before stopping.
     pub patience: usize,
+    /// Levels of splits a tree may have (None: only `max_leaves` bounds it), so that its trees
+    /// fit the core's fixed-depth tree head.
+    pub max_depth: Option<usize>,
 }
 
 impl Default for GbtParams {
@@ -41,6 +44,7 @@ impl Default for GbtParams {
             l2: 0.0,
             max_bins: 255,
             patience: 10,
+            max_depth: None,
         }
     }
 }
@@ -153,6 +157,8 @@ struct Leaf {
     /// Best split: gain, feature, bin.
     split: Option<(f64, usize, usize)>,
     node: usize,
+    /// Levels of splits above it.
+    depth: usize,
 }
 
 struct Grower<'a> {
@@ -210,11 +216,15 @@ impl Grower<'_> {
         best
     }
 
-    fn leaf(&self, rows: Vec<u32>, hist: Vec<Vec<Cell>>, node: usize) -> Leaf {
+    fn leaf(&self, rows: Vec<u32>, hist: Vec<Vec<Cell>>, node: usize, depth: usize) -> Leaf {
         let (g, h) =
             rows.iter().fold((0.0, 0.0), |(g, h), &r| (g + self.grad[r as usize], h + self.hess[r as usize]));
-        let split = self.best_split(&hist, g, h, rows.len());
-        Leaf { rows, hist, g, h, split, node }
+        let split = if self.p.max_depth.is_some_and(|d| depth >= d) {
+            None
+        } else {
+            self.best_split(&hist, g, h, rows.len())
+        };
+        Leaf { rows, hist, g, h, split, node, depth }
     }
 
     fn value(&self, g: f64, h: f64) -> f32 {
@@ -226,7 +236,7 @@ impl Grower<'_> {
         let all: Vec<u32> = (0..n as u32).collect();
         let hist = self.hist(&all);
         let mut nodes = vec![Node { feature: LEAF, threshold: 0.0, left: 0, right: 0, value: 0.0 }];
-        let mut leaves = vec![self.leaf(all, hist, 0)];
+        let mut leaves = vec![self.leaf(all, hist, 0, 0)];
         while leaves.len() < self.p.max_leaves.max(2) {
             let Some(k) = (0..leaves.len()).filter(|&k| leaves[k].split.is_some()).max_by(|&a, &b| {
                 let (ga, gb) = (leaves[a].split.expect("filtered").0, leaves[b].split.expect("filtered").0);
@@ -260,8 +270,8 @@ impl Grower<'_> {
             };
             nodes.push(Node { feature: LEAF, threshold: 0.0, left: 0, right: 0, value: 0.0 });
             nodes.push(Node { feature: LEAF, threshold: 0.0, left: 0, right: 0, value: 0.0 });
-            leaves.push(self.leaf(left, lh, li));
-            leaves.push(self.leaf(right, rh, ri));
+            leaves.push(self.leaf(left, lh, li, parent.depth + 1));
+            leaves.push(self.leaf(right, rh, ri, parent.depth + 1));
         }
         for l in &leaves {
             nodes[l.node].value = self.value(l.g, l.h);
@@ -362,6 +372,24 @@ mod tests {
         // A row's logit is its base plus one leaf per tree.
         let leaves: usize = m.trees.iter().map(|t| t.iter().filter(|n| n.feature == LEAF).count()).sum();
         assert!(leaves >= m.trees.len());
+    }
+
+    #[test]
+    fn no_tree_grows_past_its_depth() {
+        fn depth(t: &[Node], i: usize) -> usize {
+            if t[i].feature == LEAF {
+                0
+            } else {
+                1 + depth(t, t[i].left as usize).max(depth(t, t[i].right as usize))
+            }
+        }
+        let (train, val) = (rows(2000, 0), rows(500, 5000));
+        let free = fit(&train, &val, &GbtParams { rounds: 20, ..Default::default() });
+        assert!(free.trees.iter().any(|t| depth(t, 0) > 3), "unbounded, some tree is deeper than 3");
+        let p = GbtParams { rounds: 20, max_depth: Some(3), ..Default::default() };
+        let m = fit(&train, &val, &p);
+        assert!(m.trees.iter().all(|t| depth(t, 0) <= 3));
+        assert!(m.trees.iter().any(|t| depth(t, 0) == 3));
     }
 
     #[test]

@@ -39,6 +39,7 @@ use anyhow::{Context, Result, bail};
 use foresight_core::config::MonitorConfig;
 use foresight_core::format::FAILURE_CLASS;
 use foresight_export::FloatModel;
+use foresight_export::quantize::QuantModel;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -48,6 +49,7 @@ use crate::metrics::ShadowReport;
 use crate::pipeline;
 use crate::shadow::{self, AlarmSource, EpisodeVerdicts};
 use crate::train::{self, Split, TrainConfig, TrainOptions, TrainReport};
+use crate::tree_head;
 use calibrate::failure_scores;
 use report::{render_markdown, render_text};
 use thresholds::{GateChoice, Scores};
@@ -221,6 +223,82 @@ struct Baseline {
     test: Vec<Scores>,
 }
 
+/// An int8 monitor calibrated by the rule on the validation episodes and shadowed on the test
+/// ones: its verdict, its OOD test alone and its failure test alone.
+struct Int8Monitor {
+    cal: calibrate::MonitorCalibration,
+    /// The calibrated model (thresholds in the header, the failure logit lowered) and its bundle.
+    deployed: QuantModel,
+    bundle: Vec<u8>,
+    /// The test episodes shadowed with `bundle`.
+    test: Vec<EpisodeVerdicts>,
+    verdict_test: Vec<Vec<bool>>,
+    gate_text: String,
+    alpha_text: String,
+    /// `name`, `name, OOD only`, `name, failure only`.
+    rows: Vec<MethodResult>,
+}
+
+impl Int8Monitor {
+    fn calibrate(
+        name: &str,
+        q: &QuantModel,
+        val: &Dataset,
+        test: &Dataset,
+        o: &CompareOptions,
+    ) -> Result<Self> {
+        let cal = calibrate::calibrate_monitor(q, val, o.rate, o.progress)?;
+        let gate = cal.verdict.gate;
+        let mut deployed = q.clone();
+        deployed.lower_class_logit(FAILURE_CLASS, gate.logit_offset);
+        let header = &mut deployed.header.config;
+        header.ood_threshold = cal.alpha;
+        header.failure_threshold = gate.beta;
+        header.gate_count = gate.k;
+        header.gate_window = gate.p;
+        let bundle = deployed.to_bundle()?;
+        let verdicts = shadow::run_int8(&bundle, test)?;
+        let ood_test = ood_flags(&verdicts);
+        let gated_test = source_flags(&verdicts, AlarmSource::FailureOnly);
+        let verdict_test = thresholds::any(&[ood_test.clone(), gated_test]);
+        // The failure test alone, with its own gate (and, where it differs, its own offset).
+        let alone = cal.failure_alone.gate;
+        let alone_scores = if alone.logit_offset == gate.logit_offset {
+            failure_scores(&verdicts)
+        } else {
+            failure_scores(&shadow::run_int8(&calibrate::bundle_at(q, alone.logit_offset)?, test)?)
+        };
+        let alone_test = thresholds::gated_flags(&alone_scores, alone.beta, alone.k, alone.p);
+        let describe = |g: &GateChoice| {
+            format!("failure logit -{}, beta {:.3}, K {} of P {}", g.logit_offset, g.beta, g.k, g.p)
+        };
+        let gate_text = describe(&gate);
+        let alpha_text = format!("alpha {:.4} (rate {:.0} %)", cal.alpha, 100.0 * cal.ood_share);
+        let val_eps: Vec<&Episode> = val.episodes.iter().collect();
+        let val_gated =
+            thresholds::gated_flags(&failure_scores(&cal.val_verdicts), gate.beta, gate.k, gate.p);
+        let val_rate = |f: &[Vec<bool>]| Some(thresholds::nominal_alarm_rate(&val_eps, f));
+        let rows = vec![
+            result(
+                name,
+                format!("{alpha_text}; {gate_text}"),
+                val_rate(&thresholds::any(&[cal.val_ood.clone(), val_gated])),
+                test,
+                &verdict_test,
+            ),
+            result(&format!("{name}, OOD only"), alpha_text.clone(), val_rate(&cal.val_ood), test, &ood_test),
+            result(
+                &format!("{name}, failure only"),
+                describe(&alone),
+                Some(alone.nominal_rate),
+                test,
+                &alone_test,
+            ),
+        ];
+        Ok(Self { cal, deployed, bundle, test: verdicts, verdict_test, gate_text, alpha_text, rows })
+    }
+}
+
 /// Runs the comparison and writes `table3.txt`, `table3.md`, `table3.json` and the plots into
 /// `out`. Returns the terminal text.
 pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
@@ -245,71 +323,73 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
         "calibrating alpha, the failure logit's offset, beta and K of P on the validation episodes (int8 core)",
         t0,
     );
-    let cal = calibrate::calibrate_monitor(&exported.quantized, &val_data, o.rate, o.progress)?;
-    let (alpha, val_ood, gate) = (cal.alpha, cal.val_ood.clone(), cal.verdict.gate);
-    let (gate_candidates, val_verdicts) = (cal.verdict.candidates.clone(), &cal.val_verdicts);
     let calibrated_on = exported.quantized.clone();
-    exported.quantized.lower_class_logit(FAILURE_CLASS, gate.logit_offset);
+    let test = &o.test_data;
+    let lstm = Int8Monitor::calibrate("Foresight int8", &calibrated_on, &val_data, test, o)?;
+    let (cal, gate) = (&lstm.cal, lstm.cal.verdict.gate);
+    let gate_candidates = cal.verdict.candidates.clone();
+    exported.quantized = lstm.deployed.clone();
+    exported.bundle_bytes = lstm.bundle.clone();
     model.lower_class_logit(FAILURE_CLASS, gate.logit_offset);
-    let header = &mut exported.quantized.header.config;
-    header.ood_threshold = alpha;
-    header.failure_threshold = gate.beta;
-    header.gate_count = gate.k;
-    header.gate_window = gate.p;
-    exported.bundle_bytes = exported.quantized.to_bundle()?;
     let config: MonitorConfig = exported.quantized.header.config;
     model.config = config;
     let bundle_path = o.out.join("monitor.fsb");
     exported.save(&bundle_path)?;
     shadow::write_text(&o.out.join("model.json"), &serde_json::to_string(&model)?)?;
-
-    stage("shadowing the test episodes with the int8 core", t0);
-    let test = &o.test_data;
-    let int8 = shadow::run_int8(&exported.bundle_bytes, test)?;
-    shadow::write_csv(&o.out.join("verdicts_int8.csv"), test, &int8)?;
-    let ood_test = ood_flags(&int8);
-    let gated_test = source_flags(&int8, AlarmSource::FailureOnly);
-    let verdict_test = thresholds::any(&[ood_test.clone(), gated_test.clone()]);
-    // The failure test alone, with its own gate (and, where it differs, its own offset).
-    let alone = cal.failure_alone.gate;
-    let alone_scores = if alone.logit_offset == gate.logit_offset {
-        failure_scores(&int8)
-    } else {
-        failure_scores(&shadow::run_int8(&calibrate::bundle_at(&calibrated_on, alone.logit_offset)?, test)?)
-    };
-    let alone_test = thresholds::gated_flags(&alone_scores, alone.beta, alone.k, alone.p);
+    let int8 = &lstm.test;
+    shadow::write_csv(&o.out.join("verdicts_int8.csv"), test, int8)?;
+    let ood_test = ood_flags(int8);
+    let verdict_test = lstm.verdict_test.clone();
     let paper = MonitorConfig::PAPER;
     let paper_gated = thresholds::gated_flags(
-        &failure_scores(&int8),
+        &failure_scores(int8),
         paper.failure_threshold,
         paper.gate_count,
         paper.gate_window,
     );
-    let describe = |g: &GateChoice| {
-        format!("failure logit -{}, beta {:.3}, K {} of P {}", g.logit_offset, g.beta, g.k, g.p)
-    };
-    let gate_text = describe(&gate);
-    let alpha_text = format!("alpha {:.4} (rate {:.0} %)", config.ood_threshold, 100.0 * cal.ood_share);
-    let val_gated = thresholds::gated_flags(&failure_scores(val_verdicts), gate.beta, gate.k, gate.p);
+    let (gate_text, alpha_text) = (lstm.gate_text.clone(), lstm.alpha_text.clone());
     let val_rate = |f: &[Vec<bool>]| Some(thresholds::nominal_alarm_rate(&val_eps, f));
-    let mut rows = vec![
-        result(
-            "Foresight int8",
-            format!("{alpha_text}; {gate_text}"),
-            val_rate(&thresholds::any(&[val_ood.clone(), val_gated.clone()])),
-            test,
-            &verdict_test,
-        ),
-        result("Foresight int8, OOD only", alpha_text.clone(), val_rate(&val_ood), test, &ood_test),
-        result("Foresight int8, failure only", describe(&alone), Some(alone.nominal_rate), test, &alone_test),
-        result(
-            "Foresight int8, paper beta/gate",
-            format!("{alpha_text}; beta 0.6, K 5 of P 10"),
-            None,
-            test,
-            &thresholds::any(&[ood_test.clone(), paper_gated]),
-        ),
-    ];
+    let mut rows = lstm.rows.clone();
+    rows.push(result(
+        "Foresight int8, paper beta/gate",
+        format!("{alpha_text}; beta 0.6, K 5 of P 10"),
+        None,
+        test,
+        &thresholds::any(&[ood_test.clone(), paper_gated]),
+    ));
+
+    stage("fitting the tree head on the int8 core's windows of the training episodes", t0);
+    let shape = {
+        let aligned = foresight_export::AlignedBytes::new(&lstm.bundle);
+        let b = foresight_core::bundle::Bundle::load(aligned.as_slice())
+            .map_err(|e| anyhow::anyhow!("bundle does not load: {e:?}"))?;
+        tree_head::WindowShape::of(&b)
+    };
+    let params = tree_head::TreeHeadParams::default();
+    let all = tree_head::candidates(&shape, true);
+    let features = tree_head::collect(&calibrated_on.to_bundle()?, &o.train_data, &all, params.futures)?;
+    for (imagination, name) in
+        [(true, "Foresight int8, tree head"), (false, "Foresight int8, tree head without imagination")]
+    {
+        let cands = tree_head::candidates(&shape, imagination);
+        // Without imagination every future's row is the same: one a step.
+        let p = tree_head::TreeHeadParams {
+            futures: if imagination { params.futures } else { 1 },
+            ..params.clone()
+        };
+        let head =
+            tree_head::fit(&o.train_data, &features, &cands, &split.train, &split.val, &p, o.progress)?;
+        let mut q = calibrated_on.clone();
+        q.failure_trees = head.frozen;
+        stage(&format!("calibrating {name} on the validation episodes"), t0);
+        let m = Int8Monitor::calibrate(name, &q, &val_data, test, o)?;
+        if imagination {
+            foresight_export::write_bundle_atomic(&o.out.join("monitor_trees.fsb"), &m.bundle)?;
+            shadow::write_csv(&o.out.join("verdicts_int8_trees.csv"), test, &m.test)?;
+        }
+        rows.push(m.rows[0].clone());
+        rows.push(m.rows[2].clone());
+    }
 
     stage("training the baselines on the same training episodes", t0);
     let norm = train::obs_normalization(&o.train_data, &split.train);

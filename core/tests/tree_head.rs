@@ -1,0 +1,181 @@
+//! The tree head (`format::FailureTrees`): a bundle with one votes by its trees over the same
+//! window cells the host reads through `Monitor::window`, identically on every kernel path, and a
+//! malformed head is refused at load.
+
+mod common;
+
+use common::{Rng, TestDims, bundle, inputs, random_model, test_config};
+use foresight_core::bundle::{Bundle, LoadError, Part, Problem, Tensor};
+use foresight_core::format::NO_CELL;
+use foresight_core::kernels::Kernels;
+use foresight_core::monitor::{Monitor, Reason, Untrusted};
+use foresight_export::quantize::{QTrees, QuantModel, TreeNode, freeze_trees};
+
+/// A random tree of `depth` levels over window cells `0..cells` (some single cells, some
+/// differences), thresholds in the cells' typical range, leaves in `[-1, 1]`; a shallow leaf now
+/// and then so that the padding is exercised.
+fn random_tree(rng: &mut Rng, depth: u32, cells: u32) -> Vec<TreeNode> {
+    fn grow(rng: &mut Rng, nodes: &mut Vec<TreeNode>, level: u32, depth: u32, cells: u32) -> usize {
+        let at = nodes.len();
+        if level == depth || (level > 0 && rng.int(0, 5) == 0) {
+            nodes.push(TreeNode::Leaf(rng.float(-1.0, 1.0)));
+            return at;
+        }
+        nodes.push(TreeNode::Leaf(0.0));
+        let a = rng.int(0, i64::from(cells) - 1) as u32;
+        let b = if rng.int(0, 1) == 0 { NO_CELL } else { rng.int(0, i64::from(cells) - 1) as u32 };
+        let threshold = rng.int(-40, 40) as i32;
+        let left = grow(rng, nodes, level + 1, depth, cells);
+        let right = grow(rng, nodes, level + 1, depth, cells);
+        nodes[at] = TreeNode::Split { a, b, threshold, left, right };
+        at
+    }
+    let mut nodes = Vec::new();
+    grow(rng, &mut nodes, 0, depth, cells);
+    nodes
+}
+
+fn window_cells(m: &QuantModel) -> usize {
+    let d = &m.header.dims;
+    d.classifier_window as usize * (d.latent as usize + d.action as usize)
+}
+
+fn with_trees(seed: u64, futures: u16) -> QuantModel {
+    let mut cfg = test_config(seed);
+    cfg.futures = futures;
+    let mut m = random_model(&TestDims::TINY, cfg, seed);
+    let mut rng = Rng(seed);
+    let cells = window_cells(&m) as u32;
+    let trees: Vec<_> = (0..24).map(|_| random_tree(&mut rng, 4, cells)).collect();
+    m.failure_trees = freeze_trees(&trees, 0.0, None).unwrap();
+    m
+}
+
+#[test]
+fn the_trees_vote_on_the_cells_the_window_shows() {
+    let m = with_trees(7, 6);
+    let bytes = bundle(&m);
+    let b = Bundle::load(&bytes).unwrap();
+    let d = b.header().dims;
+    let mut mem = vec![0u8; Monitor::scratch_bytes(&b)];
+    let mut mon = Monitor::new(&b, &mut mem).unwrap();
+    let mut window = vec![0i8; window_cells(&m)];
+    let (mut scored, mut votes, mut futures) = (0, 0u32, 0u32);
+    for t in 0..40 {
+        let (o, a) = inputs(&d, t, 0.3);
+        let v = mon.step(&o, &a);
+        if v.reason == Reason::WarmingUp {
+            assert!(!mon.window(0, &mut window), "nothing scored yet at tick {t}");
+            continue;
+        }
+        scored += 1;
+        let expected = (0..6)
+            .filter(|&f| {
+                assert!(mon.window(f, &mut window));
+                m.failure_trees.logit_q16(|k| i32::from(window[k as usize])) > 0
+            })
+            .count() as u32;
+        assert_eq!(v.failure_votes, expected, "tick {t}");
+        votes += v.failure_votes;
+        futures += 6;
+    }
+    assert!(scored > 20);
+    assert!(0 < votes && votes < futures, "the trees split the futures: {votes} of {futures}");
+    assert!(!mon.window(6, &mut window), "there are 6 futures");
+    assert!(!mon.window(0, &mut window[1..]), "a short buffer");
+    // An untrusted input scores nothing: no window until the next scored tick.
+    let (mut o, a) = inputs(&d, 40, 0.3);
+    o[0] = f32::NAN;
+    assert_eq!(mon.step(&o, &a).untrusted, Untrusted::Observation(0));
+    assert!(!mon.window(0, &mut window));
+}
+
+#[test]
+fn the_tree_head_votes_alike_on_every_kernel_path() {
+    let m = with_trees(8, 40);
+    let bytes = bundle(&m);
+    let b = Bundle::load(&bytes).unwrap();
+    let d = b.header().dims;
+    let verdicts = |k: Kernels| {
+        let mut mem = vec![0u8; Monitor::scratch_bytes(&b)];
+        let mut mon = Monitor::new(&b, &mut mem).unwrap();
+        mon.set_kernels(k);
+        (0..30)
+            .map(|t| {
+                let (o, a) = inputs(&d, t, 1.1);
+                mon.step(&o, &a).to_bytes()
+            })
+            .collect::<Vec<_>>()
+    };
+    let scalar = verdicts(Kernels::Scalar);
+    for k in Kernels::available() {
+        assert_eq!(verdicts(k), scalar, "{}", k.name());
+    }
+}
+
+#[test]
+fn a_bundle_without_trees_still_votes_with_its_classifier() {
+    let mut m = with_trees(9, 6);
+    let with = bundle(&m);
+    m.failure_trees = QTrees::default();
+    let without = bundle(&m);
+    let run = |bytes: &[u8]| {
+        let b = Bundle::load(bytes).unwrap();
+        assert_eq!(b.shape().trees > 0, bytes.len() == with.len());
+        let d = b.header().dims;
+        let mut mem = vec![0u8; Monitor::scratch_bytes(&b)];
+        let mut mon = Monitor::new(&b, &mut mem).unwrap();
+        (0..30).map(|t| inputs(&d, t, 0.0)).map(|(o, a)| mon.step(&o, &a).failure_votes).collect::<Vec<_>>()
+    };
+    assert_ne!(run(&with), run(&without), "the trees, not the classifier, voted");
+}
+
+#[test]
+fn a_malformed_tree_head_is_refused() {
+    let good = with_trees(10, 6);
+    let cells = window_cells(&good) as u32;
+    let load = |m: &QuantModel| Bundle::load(&bundle(m)).map(|_| ()).err();
+    let invalid = |problem| Some(LoadError::Invalid { part: Part::FailureTrees, index: 0, problem });
+    assert_eq!(load(&good), None);
+
+    let mut m = good.clone();
+    m.failure_trees.cells[0] = cells;
+    assert_eq!(
+        load(&m),
+        invalid(Problem::TooLarge { value: cells, max: cells - 1 }),
+        "a cell past the window"
+    );
+    let mut m = good.clone();
+    m.failure_trees.cells[0] = NO_CELL;
+    assert!(load(&m).is_some(), "a split's first cell must be a cell");
+    let mut m = good.clone();
+    m.failure_trees.thresholds.pop();
+    let splits = 15 * 24;
+    assert_eq!(
+        load(&m),
+        invalid(Problem::Len { tensor: Tensor::Thresholds, expected: splits, found: splits - 1 })
+    );
+    let mut m = good.clone();
+    m.failure_trees.leaves[3] = 1 << 25;
+    assert_eq!(
+        load(&m),
+        Some(LoadError::Invalid {
+            part: Part::FailureTrees,
+            index: 3,
+            problem: Problem::TooLarge { value: 1 << 25, max: 1 << 24 },
+        })
+    );
+    let mut m = good.clone();
+    m.failure_trees.bias = -(1 << 25);
+    assert_eq!(load(&m), invalid(Problem::TooLarge { value: 1 << 25, max: 1 << 24 }));
+    // One tree of depth 11, one deeper than the format allows.
+    let mut m = good.clone();
+    m.failure_trees = QTrees {
+        depth: 11,
+        cells: vec![0; 2 * 2047],
+        thresholds: vec![0; 2047],
+        leaves: vec![0; 2048],
+        bias: 0,
+    };
+    assert_eq!(load(&m), invalid(Problem::TooLarge { value: 11, max: 10 }));
+}

@@ -1,0 +1,335 @@
+//! The monitor's tree head: boosted trees fitted on the int8 core's own classifier windows and
+//! frozen into the bundle (`format::FailureTrees`), voting in place of the BiLSTM classifier.
+//!
+//! Each tick, the core's window of a future is its last `W - C` real (latent, action) pairs and
+//! its `C` imagined ones. The candidate features ([`candidates`]) are cells of that window or the
+//! difference of two, as the float tree rows of `foresight compare` read them
+//! ([`crate::baselines::imagined_trees`]): the present latent and action, for each lag `L` in
+//! [`LAGS`] the latent's change `e_t - e_{t-L}` and the action `a_{t-L}`, and for each imagined
+//! step `k` in [`AHEAD`] the imagined latent's change from the present `e^_{t+k} - e_t` and the
+//! imagined action. The features are read from the core itself ([`Monitor::window`], every
+//! training episode shadowed by the exported bundle), so the trees train on exactly the integers
+//! they will judge: every split compares an exact integer with an integer threshold, and the
+//! core's vote differs from the host's float logit only by the Q16 rounding of each leaf.
+//!
+//! Rows: every scored step of the training episodes, one per future for the first
+//! [`TreeHeadParams::futures`] futures, labelled pre-intervention or not, with the lag trees'
+//! class-balanced weights ([`crate::baselines::features::class_weights`]); boosting stops early
+//! on the validation episodes' rows. Trees are grown at most [`TreeHeadParams::depth`] levels
+//! deep, the depth the core walks every tree to.
+
+use anyhow::{Context, Result, anyhow};
+use foresight_core::bundle::Bundle;
+use foresight_core::format::NO_CELL;
+use foresight_core::monitor::Monitor;
+use foresight_export::AlignedBytes;
+use foresight_export::quantize::{QTrees, TreeNode, freeze_trees};
+
+use crate::baselines::features::class_weights;
+use crate::baselines::gbt::{self, Gbt, GbtParams, LEAF, Rows};
+use crate::data::{Dataset, StepClass};
+use crate::train::imagined::over_episodes;
+
+/// The float tree rows' lags of the real latents and actions and imagined steps read from each
+/// future: the same features, here as cells of the core's window.
+pub use crate::baselines::imagined_trees::{AHEAD, LAGS};
+
+/// How the tree head is fitted.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TreeHeadParams {
+    /// The booster's settings (`max_depth` is set from `depth`).
+    pub gbt: GbtParams,
+    /// Levels of every tree in the core.
+    pub depth: u32,
+    /// Futures per step that become training rows (at most those collected).
+    pub futures: usize,
+}
+
+impl Default for TreeHeadParams {
+    /// The lag trees' booster, 6 levels, 4 futures.
+    fn default() -> Self {
+        Self { gbt: GbtParams::default(), depth: 6, futures: 4 }
+    }
+}
+
+/// The window's shape: `W` pairs of `E + A` cells, the last `C` imagined.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct WindowShape {
+    pub window: usize,
+    pub lookahead: usize,
+    pub latent: usize,
+    pub action: usize,
+}
+
+impl WindowShape {
+    /// The shape of `bundle`'s classifier window.
+    pub fn of(bundle: &Bundle<'_>) -> Self {
+        let s = bundle.shape();
+        Self { window: s.window, lookahead: s.lookahead, latent: s.latent, action: s.action }
+    }
+
+    fn cells(&self) -> usize {
+        self.window * (self.latent + self.action)
+    }
+}
+
+/// The candidate features as window cell pairs `(a, b)`: value `cell[a] - cell[b]`, or `cell[a]`
+/// when `b` is [`NO_CELL`] (the module docs list them; lags past the window's real pairs and
+/// steps past the look-ahead are left out).
+pub fn candidates(w: &WindowShape, imagination: bool) -> Vec<(u32, u32)> {
+    let (e, a) = (w.latent, w.action);
+    let cell = |j: usize, c: usize| (j * (e + a) + c) as u32;
+    let present = w.window - w.lookahead - 1;
+    let mut out: Vec<(u32, u32)> = (0..e + a).map(|c| (cell(present, c), NO_CELL)).collect();
+    for lag in LAGS.into_iter().filter(|&l| l <= present) {
+        out.extend((0..e).map(|c| (cell(present, c), cell(present - lag, c))));
+        out.extend((e..e + a).map(|c| (cell(present - lag, c), NO_CELL)));
+    }
+    if imagination {
+        for k in AHEAD.into_iter().filter(|&k| k <= w.lookahead) {
+            out.extend((0..e).map(|c| (cell(present + k, c), cell(present, c))));
+            out.extend((e..e + a).map(|c| (cell(present + k, c), NO_CELL)));
+        }
+    }
+    out
+}
+
+/// The candidate features of every step of a data set ([`collect`]).
+#[derive(Clone, Debug, Default)]
+pub struct Features {
+    /// Candidates per future.
+    pub width: usize,
+    /// Per episode, per step: `[futures x width]`, or None where the tick was not scored
+    /// (warming up, untrusted input).
+    pub steps: Vec<Vec<Option<Vec<i16>>>>,
+}
+
+/// Shadows every episode of `data` with `bundle_bytes` and reads the features of each scored
+/// tick from the core's windows (split over the machine's cores; the result does not depend on
+/// how many).
+pub fn collect(
+    bundle_bytes: &[u8],
+    data: &Dataset,
+    cands: &[(u32, u32)],
+    futures: usize,
+) -> Result<Features> {
+    let aligned = AlignedBytes::new(bundle_bytes);
+    let bundle = Bundle::load(aligned.as_slice()).map_err(|e| anyhow!("bundle does not load: {e:?}"))?;
+    let shape = WindowShape::of(&bundle);
+    let futures = futures.min(bundle.shape().futures);
+    let (d, a) = (data.obs_dim(), data.action_dim);
+    if bundle.shape().obs != d || bundle.shape().action != a {
+        anyhow::bail!("the data's widths ({d}, {a}) differ from the bundle's");
+    }
+    let episodes: Vec<usize> = (0..data.episodes.len()).collect();
+    let steps = over_episodes(&episodes, |e| -> Result<Vec<Option<Vec<i16>>>> {
+        let mut scratch = vec![0u8; Monitor::scratch_bytes(&bundle)];
+        let mut monitor = Monitor::new(&bundle, &mut scratch).map_err(|e| anyhow!("monitor: {e:?}"))?;
+        let mut window = vec![0i8; shape.cells()];
+        let ep = &data.episodes[e];
+        let steps = ep.obs.chunks_exact(d).zip(ep.actions.chunks_exact(a));
+        Ok(steps
+            .map(|(o, act)| {
+                monitor.step(o, act);
+                let mut row = Vec::with_capacity(futures * cands.len());
+                for f in 0..futures {
+                    if !monitor.window(f, &mut window) {
+                        return None;
+                    }
+                    row.extend(cands.iter().map(|&(x, y)| value(&window, x) - value(&window, y)));
+                }
+                Some(row)
+            })
+            .collect())
+    });
+    Ok(Features { width: cands.len(), steps: steps.into_iter().collect::<Result<_>>()? })
+}
+
+fn value(window: &[i8], k: u32) -> i16 {
+    if k == NO_CELL { 0 } else { window.get(k as usize).map_or(0, |&v| i16::from(v)) }
+}
+
+/// The rows of `episodes`: one per future (the first `futures`) of each scored step, its first
+/// `width` features.
+fn rows(
+    data: &Dataset,
+    features: &Features,
+    episodes: &[usize],
+    futures: usize,
+    width: usize,
+    weights: &[f64; 3],
+) -> Rows {
+    let mut r = Rows { width, ..Default::default() };
+    for &e in episodes {
+        for (t, f) in features.steps[e].iter().enumerate() {
+            let Some(f) = f else { continue };
+            let c = data.episodes[e].classes[t];
+            for row in f.chunks_exact(features.width).take(futures) {
+                r.x.extend(row[..width].iter().map(|&v| f32::from(v)));
+                r.y.push(c == StepClass::PreIntervention);
+                r.w.push(weights[c as usize]);
+            }
+        }
+    }
+    r
+}
+
+/// A fitted tree head: the trees as trained, and frozen for the core.
+pub struct TreeHead {
+    pub gbt: Gbt,
+    pub frozen: QTrees,
+    pub candidates: Vec<(u32, u32)>,
+}
+
+/// Fits the tree head on `features` ([`collect`]'s over `data`) with the candidates `cands`, the
+/// first of those collected (the candidates without imagination are the first of those with
+/// it): trains on the `train` episodes, stops early on the `val` ones, and freezes the trees at
+/// `params.depth`.
+pub fn fit(
+    data: &Dataset,
+    features: &Features,
+    cands: &[(u32, u32)],
+    train: &[usize],
+    val: &[usize],
+    params: &TreeHeadParams,
+    progress: bool,
+) -> Result<TreeHead> {
+    let weights = class_weights(data, train);
+    let width = cands.len();
+    if width > features.width {
+        anyhow::bail!("{width} candidates asked for, {} collected", features.width);
+    }
+    let rows = |episodes| rows(data, features, episodes, params.futures, width, &weights);
+    let (tr, va) = (rows(train), rows(val));
+    if tr.is_empty() {
+        anyhow::bail!("no scored training step to fit the tree head on");
+    }
+    let started = std::time::Instant::now();
+    let p = GbtParams { max_depth: Some(params.depth as usize), ..params.gbt.clone() };
+    let gbt = gbt::fit(&tr, &va, &p);
+    if progress {
+        eprintln!(
+            "tree head: {} trees of at most {} levels on {} features of the core's windows, {} rows, {:.1} s",
+            gbt.trees.len(),
+            params.depth,
+            width,
+            tr.len(),
+            started.elapsed().as_secs_f64()
+        );
+    }
+    let trees: Vec<Vec<TreeNode>> =
+        gbt.trees.iter().map(|t| t.iter().map(|n| node(n, cands)).collect()).collect();
+    let frozen = freeze_trees(&trees, gbt.base, Some(params.depth)).context("freezing the tree head")?;
+    Ok(TreeHead { gbt, frozen, candidates: cands.to_vec() })
+}
+
+/// A booster node over candidate features as a node over window cells. The features are
+/// integers, so `x <= threshold` is `x <= floor(threshold)`: the core's `x > floor(threshold)`
+/// goes right exactly when the booster does.
+fn node(n: &gbt::Node, cands: &[(u32, u32)]) -> TreeNode {
+    if n.feature == LEAF {
+        return TreeNode::Leaf(n.value);
+    }
+    let (a, b) = cands[n.feature as usize];
+    let threshold = n.threshold.floor().clamp(-1024.0, 1024.0) as i32;
+    TreeNode::Split { a, b, threshold, left: n.left as usize, right: n.right as usize }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_candidates_are_the_float_rows_features_as_window_cells() {
+        // W = 15, C = 5: the present is pair 9; one latent and one action cell per pair.
+        let w = WindowShape { window: 15, lookahead: 5, latent: 1, action: 1 };
+        let c = candidates(&w, true);
+        let cell = |j: u32, col: u32| 2 * j + col;
+        let mut expected = vec![(cell(9, 0), NO_CELL), (cell(9, 1), NO_CELL)];
+        for lag in [1, 3, 5, 9] {
+            expected.extend([(cell(9, 0), cell(9 - lag, 0)), (cell(9 - lag, 1), NO_CELL)]);
+        }
+        for k in [1, 3, 5] {
+            expected.extend([(cell(9 + k, 0), cell(9, 0)), (cell(9 + k, 1), NO_CELL)]);
+        }
+        assert_eq!(c, expected);
+        assert_eq!(candidates(&w, false), expected[..10]);
+        // A short window keeps the lags and steps it has.
+        let short = WindowShape { window: 6, lookahead: 3, latent: 1, action: 1 };
+        // The present is pair 2: lag 1 only; imagined steps 1 and 3.
+        assert_eq!(candidates(&short, true).len(), 2 * (1 + 1 + 2));
+    }
+
+    /// Three episodes of 400 steps, two futures a step, three integer features each; a step is
+    /// pre-intervention iff its first future has `x0 > 20` and `x1 < 0` (x2 is noise).
+    fn fabricated() -> (Dataset, Features) {
+        let mut seed = 0x1234_5678_u64;
+        let mut next = move || {
+            seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+            ((seed >> 33) % 201) as i16 - 100
+        };
+        let mut data = crate::baselines::features::scalar_episode(vec![0.0; 400], vec![0.0; 400]);
+        data.episodes = vec![data.episodes[0].clone(); 3];
+        let mut steps = Vec::new();
+        for ep in &mut data.episodes {
+            let mut s = Vec::new();
+            for t in 0..400 {
+                let row: Vec<i16> = (0..6).map(|_| next()).collect();
+                if row[0] > 20 && row[1] < 0 {
+                    ep.classes[t] = StepClass::PreIntervention;
+                }
+                s.push(Some(row));
+            }
+            steps.push(s);
+        }
+        (data, Features { width: 3, steps })
+    }
+
+    #[test]
+    fn the_frozen_head_votes_as_the_booster_scores() {
+        let (data, features) = fabricated();
+        // Feature 2 is a difference of cells 2 and 5.
+        let cands = [(0, NO_CELL), (1, NO_CELL), (2, 5)];
+        let params = TreeHeadParams { depth: 3, futures: 2, ..Default::default() };
+        let head = fit(&data, &features, &cands, &[0, 1], &[2], &params, false).unwrap();
+        let n = head.frozen.count();
+        assert!(n > 0 && head.frozen.depth == 3);
+        let bound = n as f64 * 2f64.powi(-17) + 1e-4;
+        let (mut right, mut rows) = (0, 0);
+        for (t, f) in features.steps[2].iter().enumerate() {
+            for x in f.as_ref().unwrap().chunks_exact(3) {
+                let float = f64::from(head.gbt.logit(&x.iter().map(|&v| f32::from(v)).collect::<Vec<_>>()));
+                let window = [x[0], x[1], x[2], 0, 0, 0];
+                let q16 = head.frozen.logit_q16(|k| i32::from(window[k as usize])) as f64 / 65536.0;
+                assert!((float - q16).abs() <= bound, "step {t}: float {float}, core {q16}");
+                if float.abs() > bound {
+                    assert_eq!(float > 0.0, q16 > 0.0);
+                }
+            }
+            // The first future carries the label.
+            let x = &f.as_ref().unwrap()[..3];
+            let window = [x[0], x[1], x[2], 0, 0, 0];
+            let vote = head.frozen.logit_q16(|k| i32::from(window[k as usize])) > 0;
+            right += usize::from(vote == (data.episodes[2].classes[t] == StepClass::PreIntervention));
+            rows += 1;
+        }
+        assert!(right * 100 >= rows * 95, "{right} of {rows} validation steps right");
+        // Same data, same trees.
+        let again = fit(&data, &features, &cands, &[0, 1], &[2], &params, false).unwrap();
+        assert_eq!(again.frozen, head.frozen);
+    }
+
+    #[test]
+    fn a_split_on_integers_goes_the_booster_s_way() {
+        let cands = [(3, NO_CELL)];
+        let n = gbt::Node { feature: 0, threshold: 2.5, left: 1, right: 2, value: 0.0 };
+        let TreeNode::Split { a, threshold, .. } = node(&n, &cands) else { panic!("a split") };
+        assert_eq!((a, threshold), (3, 2));
+        for x in -3..6 {
+            assert_eq!(x > threshold, x as f32 > 2.5);
+        }
+        let n = gbt::Node { threshold: -2.0, ..n };
+        let TreeNode::Split { threshold, .. } = node(&n, &cands) else { panic!("a split") };
+        assert_eq!(threshold, -2);
+    }
+}
