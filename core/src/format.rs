@@ -387,6 +387,32 @@ pub struct FailureTrees<'a> {
     pub bias: i32,
 }
 
+impl FailureTrees<'_> {
+    /// The Q16 logit of one window, `cell(k)` reading its cell `k` ([`NO_CELL`] reads 0): the
+    /// bias plus the leaf each tree's `depth`-split walk reaches, with no branch on the values
+    /// (`i = 2 i + 1 + (value > threshold)`). The core's vote and the exporter's reference both
+    /// sum with this one walk. An index past a slice (a head the loader refuses) reads 0, so it
+    /// never panics. O(count x depth).
+    pub fn logit_q16(&self, cell: impl Fn(u32) -> i32) -> i64 {
+        let depth = self.depth.min(31);
+        let splits = (1usize << depth) - 1;
+        let value = |k: u32| if k == NO_CELL { 0 } else { cell(k) };
+        let at = |k: usize| self.cells.get(k).copied().unwrap_or(NO_CELL);
+        let mut sum = i64::from(self.bias);
+        for tree in 0..self.count as usize {
+            let base = tree * splits;
+            let mut i = 0usize;
+            for _ in 0..depth {
+                let n = base + i;
+                let v = value(at(2 * n)) - value(at(2 * n + 1));
+                i = 2 * i + 1 + usize::from(v > self.thresholds.get(n).copied().unwrap_or(0));
+            }
+            sum += i64::from(self.leaves.get(tree * (splits + 1) + i - splits).copied().unwrap_or(0));
+        }
+        sum
+    }
+}
+
 /// The bundle payload: every weight, quantization parameter, trusted range and the demo bank.
 #[derive(Archive, RkyvSerialize, Clone, Copy, Debug)]
 pub struct Model<'a> {

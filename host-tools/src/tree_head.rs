@@ -22,7 +22,6 @@ use anyhow::{Context, Result, anyhow};
 use foresight_core::bundle::Bundle;
 use foresight_core::format::NO_CELL;
 use foresight_core::monitor::Monitor;
-use foresight_export::AlignedBytes;
 use foresight_export::quantize::{QTrees, TreeNode, freeze_trees};
 
 use crate::baselines::features::class_weights;
@@ -104,18 +103,17 @@ pub struct Features {
     pub steps: Vec<Vec<Option<Vec<i16>>>>,
 }
 
-/// Shadows every episode of `data` with `bundle_bytes` and reads the features of each scored
-/// tick from the core's windows (split over the machine's cores; the result does not depend on
-/// how many).
+/// Shadows every episode of `data` with `bundle` and reads the features of each scored tick
+/// from the core's windows (split over the machine's cores; the result does not depend on how
+/// many). The windows hold latents, actions and imagined steps only, so the bundle's
+/// thresholds and classifier do not change them.
 pub fn collect(
-    bundle_bytes: &[u8],
+    bundle: &Bundle<'_>,
     data: &Dataset,
     cands: &[(u32, u32)],
     futures: usize,
 ) -> Result<Features> {
-    let aligned = AlignedBytes::new(bundle_bytes);
-    let bundle = Bundle::load(aligned.as_slice()).map_err(|e| anyhow!("bundle does not load: {e:?}"))?;
-    let shape = WindowShape::of(&bundle);
+    let shape = WindowShape::of(bundle);
     let futures = futures.min(bundle.shape().futures);
     let (d, a) = (data.obs_dim(), data.action_dim);
     if bundle.shape().obs != d || bundle.shape().action != a {
@@ -123,8 +121,8 @@ pub fn collect(
     }
     let episodes: Vec<usize> = (0..data.episodes.len()).collect();
     let steps = over_episodes(&episodes, |e| -> Result<Vec<Option<Vec<i16>>>> {
-        let mut scratch = vec![0u8; Monitor::scratch_bytes(&bundle)];
-        let mut monitor = Monitor::new(&bundle, &mut scratch).map_err(|e| anyhow!("monitor: {e:?}"))?;
+        let mut scratch = vec![0u8; Monitor::scratch_bytes(bundle)];
+        let mut monitor = Monitor::new(bundle, &mut scratch).map_err(|e| anyhow!("monitor: {e:?}"))?;
         let mut window = vec![0i8; shape.cells()];
         let ep = &data.episodes[e];
         let steps = ep.obs.chunks_exact(d).zip(ep.actions.chunks_exact(a));

@@ -205,9 +205,12 @@ fn check_trees(t: &ArchivedFailureTrees<'_>, cells: usize) -> Result<(usize, usi
     }
     let bias = t.bias.to_native();
     let too_large = |v: i32| v.unsigned_abs() > MAX_TREE_VALUE as u32;
-    if let Some(i) = native_i32(&t.leaves).iter().position(|&v| too_large(v)) {
-        let value = native_i32(&t.leaves).get(i).map_or(0, |v| v.unsigned_abs());
-        return Err(invalid(part, i, Problem::TooLarge { value, max: MAX_TREE_VALUE as u32 }));
+    if let Some((i, v)) = native_i32(&t.leaves).iter().enumerate().find(|&(_, &v)| too_large(v)) {
+        return Err(invalid(
+            part,
+            i,
+            Problem::TooLarge { value: v.unsigned_abs(), max: MAX_TREE_VALUE as u32 },
+        ));
     }
     if too_large(bias) {
         return Err(invalid(

@@ -4,7 +4,7 @@
 
 use super::{Monitor, copy, rows, rows_mut};
 use crate::bundle::{dense, knn_bank, lstm, native_i32, native_u32};
-use crate::format::{FAILURE_CLASS, NO_CELL};
+use crate::format::{FAILURE_CLASS, FailureTrees, NO_CELL};
 use crate::kernels::argmax_s8;
 
 impl Monitor<'_, '_> {
@@ -39,34 +39,21 @@ impl Monitor<'_, '_> {
         v.copied().map_or(0, i32::from)
     }
 
-    /// The tree head's votes for futures `f0 .. f0 + b`: per future, every tree walked `D` splits
-    /// deep without a branch on the values (`i = 2 i + 1 + (value > threshold)`), and a vote when
-    /// the bias plus the leaves is above 0. Cost: `b` units of `trees x D` splits.
+    /// The tree head's votes for futures `f0 .. f0 + b`: per future, a vote when the trees'
+    /// logit ([`FailureTrees::logit_q16`] over its window) is above 0. Cost: `b` units of
+    /// `trees x D` splits.
     fn classify_trees(&mut self, f0: usize, b: usize) {
-        let (count, depth) = (self.sh.trees, self.sh.tree_depth);
         let t = &self.bundle.model().failure_trees;
-        let (cells, thresholds, leaves) =
-            (native_u32(&t.cells), native_i32(&t.thresholds), native_i32(&t.leaves));
-        let bias = i64::from(t.bias.to_native());
-        let splits = (1usize << depth.min(31)) - 1;
-        let mut votes = 0u32;
-        for f in f0..f0 + b {
-            let mut sum = bias;
-            for tree in 0..count {
-                let base = tree * splits;
-                let mut i = 0usize;
-                for _ in 0..depth {
-                    let n = base + i;
-                    let cell = |k: usize| cells.get(k).copied().unwrap_or(NO_CELL);
-                    let v = self.window_cell(f, cell(2 * n)) - self.window_cell(f, cell(2 * n + 1));
-                    let th = thresholds.get(n).copied().unwrap_or(0);
-                    i = 2 * i + 1 + usize::from(v > th);
-                }
-                let leaf = leaves.get(tree * (splits + 1) + i - splits).copied().unwrap_or(0);
-                sum += i64::from(leaf);
-            }
-            votes += u32::from(sum > 0);
-        }
+        let trees = FailureTrees {
+            count: self.sh.trees as u32,
+            depth: self.sh.tree_depth as u32,
+            cells: native_u32(&t.cells),
+            thresholds: native_i32(&t.thresholds),
+            leaves: native_i32(&t.leaves),
+            bias: t.bias.to_native(),
+        };
+        let votes =
+            (f0..f0 + b).map(|f| u32::from(trees.logit_q16(|k| self.window_cell(f, k)) > 0)).sum::<u32>();
         self.votes = self.votes.wrapping_add(votes);
     }
 

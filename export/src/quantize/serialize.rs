@@ -67,14 +67,7 @@ impl QuantModel {
                 sums: &self.bank_sums,
                 inv_norm: &self.bank_inv_norm,
             },
-            failure_trees: format::FailureTrees {
-                count: self.failure_trees.count() as u32,
-                depth: self.failure_trees.depth,
-                cells: &self.failure_trees.cells,
-                thresholds: &self.failure_trees.thresholds,
-                leaves: &self.failure_trees.leaves,
-                bias: self.failure_trees.bias,
-            },
+            failure_trees: self.failure_trees.view(),
         };
         rkyv::to_bytes::<rkyv::rancor::Error>(&model).map_err(|e| QuantizeError::Serialize(e.to_string()))
     }

@@ -8,7 +8,7 @@
 //! host's float sum of the same leaves differs from the core's by the rounding of each leaf
 //! alone, since every split compares exact integers.
 
-use foresight_core::format::{MAX_TREE_DEPTH, MAX_TREE_VALUE, MAX_TREES};
+use foresight_core::format::{FailureTrees, MAX_TREE_DEPTH, MAX_TREE_VALUE, MAX_TREES};
 
 use super::QuantizeError;
 
@@ -55,22 +55,22 @@ impl QTrees {
         self.leaves.is_empty()
     }
 
-    /// The Q16 logit of one window (`cell(k)` its cells), exactly as the core sums it.
-    pub fn logit_q16(&self, cell: impl Fn(u32) -> i32) -> i64 {
-        let depth = self.depth as usize;
-        let splits = (1usize << depth) - 1;
-        let value = |k: u32| if k == foresight_core::format::NO_CELL { 0 } else { cell(k) };
-        let mut sum = i64::from(self.bias);
-        for t in 0..self.count() {
-            let mut i = 0usize;
-            for _ in 0..depth {
-                let n = t * splits + i;
-                let v = value(self.cells[2 * n]) - value(self.cells[2 * n + 1]);
-                i = 2 * i + 1 + usize::from(v > self.thresholds[n]);
-            }
-            sum += i64::from(self.leaves[t * (splits + 1) + i - splits]);
+    /// The head as the bundle lays it out (`format::FailureTrees`, native slices).
+    pub fn view(&self) -> FailureTrees<'_> {
+        FailureTrees {
+            count: self.count() as u32,
+            depth: self.depth,
+            cells: &self.cells,
+            thresholds: &self.thresholds,
+            leaves: &self.leaves,
+            bias: self.bias,
         }
-        sum
+    }
+
+    /// The Q16 logit of one window (`cell(k)` its cells): the core's own walk
+    /// ([`FailureTrees::logit_q16`]).
+    pub fn logit_q16(&self, cell: impl Fn(u32) -> i32) -> i64 {
+        self.view().logit_q16(cell)
     }
 }
 

@@ -359,15 +359,14 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
     ));
 
     stage("fitting the tree head on the int8 core's windows of the training episodes", t0);
-    let shape = {
-        let aligned = foresight_export::AlignedBytes::new(&lstm.bundle);
-        let b = foresight_core::bundle::Bundle::load(aligned.as_slice())
-            .map_err(|e| anyhow::anyhow!("bundle does not load: {e:?}"))?;
-        tree_head::WindowShape::of(&b)
-    };
+    // The calibrated bundle: its windows are the uncalibrated one's (`tree_head::collect`).
+    let aligned = foresight_export::AlignedBytes::new(&lstm.bundle);
+    let bundle = foresight_core::bundle::Bundle::load(aligned.as_slice())
+        .map_err(|e| anyhow::anyhow!("bundle does not load: {e:?}"))?;
+    let shape = tree_head::WindowShape::of(&bundle);
     let params = tree_head::TreeHeadParams::default();
     let all = tree_head::candidates(&shape, true);
-    let features = tree_head::collect(&calibrated_on.to_bundle()?, &o.train_data, &all, params.futures)?;
+    let features = tree_head::collect(&bundle, &o.train_data, &all, params.futures)?;
     for (imagination, name) in
         [(true, "Foresight int8, tree head"), (false, "Foresight int8, tree head without imagination")]
     {
