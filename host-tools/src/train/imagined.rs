@@ -71,7 +71,7 @@ pub(crate) fn over_episodes<T: Send>(episodes: &[usize], f: impl Fn(usize) -> T 
             .chunks(chunk)
             .map(|eps| scope.spawn(move || eps.iter().map(|&e| f(e)).collect::<Vec<_>>()))
             .collect();
-        handles.into_iter().flat_map(|h| h.join().expect("imagination thread")).collect()
+        handles.into_iter().flat_map(|h| h.join().expect("an episode thread")).collect()
     })
 }
 
