@@ -79,6 +79,20 @@ pub(super) fn bundle_at(q: &QuantModel, offset: f32) -> Result<Vec<u8>> {
     Ok(q.to_bundle()?)
 }
 
+/// `q` as calibrated: alpha, beta and K of P in the header, the failure logit lowered by the
+/// verdict's offset.
+pub(super) fn deployed(q: &QuantModel, cal: &MonitorCalibration) -> QuantModel {
+    let gate = cal.verdict.gate;
+    let mut deployed = q.clone();
+    deployed.lower_class_logit(FAILURE_CLASS, gate.logit_offset);
+    let header = &mut deployed.header.config;
+    header.ood_threshold = cal.alpha;
+    header.failure_threshold = gate.beta;
+    header.gate_count = gate.k;
+    header.gate_window = gate.p;
+    deployed
+}
+
 /// Keeps the first pick within `rate`; until there is one, the one with the lowest rate.
 fn keep(best: &mut Option<Pick>, new: Pick, rate: f64) {
     let replace = match best {

@@ -132,6 +132,69 @@ pub struct Comparison {
     pub seconds: f64,
 }
 
+/// A monitor calibrated by the rule, as the rounds deploy it: `compare`'s "Foresight int8" row
+/// (the BiLSTM classifier) or its "Foresight int8, tree head" row, without the test episodes.
+pub struct CalibratedMonitor {
+    pub model: QuantModel,
+    pub bundle: Vec<u8>,
+    /// The head, the thresholds and their validation figures, one line.
+    pub summary: String,
+}
+
+/// Calibrates the exported (uncalibrated) monitor `q` of a model trained on `data` with `split`
+/// at the false-alarm `rate` of the rule: alpha, the failure logit's offset, beta and K of P on
+/// the `split.val` episodes. With `trees`, the tree head first replaces the classifier, fitted on
+/// the core's windows of the `split.train` episodes (imagined cells included; boosting stops
+/// early on `split.val`).
+pub fn calibrated_monitor(
+    q: &QuantModel,
+    data: &Dataset,
+    split: &Split,
+    rate: f64,
+    trees: bool,
+    progress: bool,
+) -> Result<CalibratedMonitor> {
+    if split.val.is_empty() {
+        bail!("the training split has no validation episodes to calibrate the monitor on");
+    }
+    let mut q = q.clone();
+    let head = if trees {
+        let bytes = q.to_bundle()?;
+        let aligned = foresight_export::AlignedBytes::new(&bytes);
+        let bundle = load(&aligned)?;
+        let params = tree_head::TreeHeadParams::default();
+        let cands = tree_head::candidates(&tree_head::WindowShape::of(&bundle), true);
+        let features = tree_head::collect(&bundle, data, &cands, params.futures)?;
+        let head = tree_head::fit(data, &features, &cands, &split.train, &split.val, &params, progress)?;
+        q.failure_trees = head.frozen;
+        format!("tree head of {} trees", head.gbt.trees.len())
+    } else {
+        "BiLSTM classifier".to_string()
+    };
+    let cal = calibrate::calibrate_monitor(&q, &subset(data, &split.val), rate, progress)?;
+    let model = calibrate::deployed(&q, &cal);
+    let g = cal.verdict.gate;
+    let summary = format!(
+        "{head}; alpha {:.4} (OOD share {:.0} %), failure logit -{}, beta {:.3}, K {} of P {}: \
+         {:.1} % alarms on nominal validation steps, validation IOU {}",
+        cal.alpha,
+        100.0 * cal.ood_share,
+        g.logit_offset,
+        g.beta,
+        g.k,
+        g.p,
+        100.0 * g.nominal_rate,
+        g.val_iou.map_or("-".into(), |v| format!("{v:.3}"))
+    );
+    Ok(CalibratedMonitor { bundle: model.to_bundle()?, model, summary })
+}
+
+/// The bundle in `aligned`, loaded and validated.
+fn load(aligned: &foresight_export::AlignedBytes) -> Result<foresight_core::bundle::Bundle<'_>> {
+    foresight_core::bundle::Bundle::load(aligned.as_slice())
+        .map_err(|e| anyhow::anyhow!("bundle does not load: {e:?}"))
+}
+
 fn subset(data: &Dataset, idx: &[usize]) -> Dataset {
     Dataset { episodes: idx.iter().map(|&i| data.episodes[i].clone()).collect(), ..data.clone() }
 }
@@ -249,13 +312,7 @@ impl Int8Monitor {
     ) -> Result<Self> {
         let cal = calibrate::calibrate_monitor(q, val, o.rate, o.progress)?;
         let gate = cal.verdict.gate;
-        let mut deployed = q.clone();
-        deployed.lower_class_logit(FAILURE_CLASS, gate.logit_offset);
-        let header = &mut deployed.header.config;
-        header.ood_threshold = cal.alpha;
-        header.failure_threshold = gate.beta;
-        header.gate_count = gate.k;
-        header.gate_window = gate.p;
+        let deployed = calibrate::deployed(q, &cal);
         let bundle = deployed.to_bundle()?;
         let verdicts = shadow::run_int8(&bundle, test)?;
         let ood_test = ood_flags(&verdicts);
@@ -361,8 +418,7 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
     stage("fitting the tree head on the int8 core's windows of the training episodes", t0);
     // The calibrated bundle: its windows are the uncalibrated one's (`tree_head::collect`).
     let aligned = foresight_export::AlignedBytes::new(&lstm.bundle);
-    let bundle = foresight_core::bundle::Bundle::load(aligned.as_slice())
-        .map_err(|e| anyhow::anyhow!("bundle does not load: {e:?}"))?;
+    let bundle = load(&aligned)?;
     let shape = tree_head::WindowShape::of(&bundle);
     let params = tree_head::TreeHeadParams::default();
     let all = tree_head::candidates(&shape, true);

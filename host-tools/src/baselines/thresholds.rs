@@ -16,7 +16,8 @@
 //! No test episode and no test label is ever read here.
 //!
 //! **The monitor's gate.** The failure score is the fraction of imagined futures the classifier
-//! calls class 1; a tick is a failure tick when the score is at least beta, and the monitor asks
+//! calls class 1 (with the tree head, whose trees' logit is above 0); a tick is a failure tick
+//! when the score is at least beta, and the monitor asks
 //! for help when K of the last P scored ticks were failure ticks (the core's `Gate`, replayed
 //! here on recorded scores: the scores do not depend on beta, K or P, so the replay is exact).
 //! For each candidate (K, P) of [`GATE_CANDIDATES`], beta is the lowest score level whose gated
@@ -30,6 +31,10 @@ use serde::Serialize;
 
 use crate::data::{Episode, StepClass, action_mode};
 use crate::metrics::ShadowReport;
+
+/// The rule's default false-alarm rate on nominal validation steps (`compare --rate`, and the
+/// rounds' calibrated monitor).
+pub const RULE_RATE: f64 = 0.05;
 
 /// A score per step of every episode; NaN where the method gives none (it never alarms there).
 pub type Scores = Vec<Vec<f32>>;
@@ -192,6 +197,18 @@ pub const GATE_CANDIDATES: [(u16, u16); 7] = [(1, 1), (2, 3), (3, 5), (5, 10), (
 /// smallest at which some gate meets the rule (`calibrate`).
 pub const FAILURE_LOGIT_OFFSETS: [f32; 12] = [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0, 2.5, 3.0, 4.0];
 
+/// The betas the gate's calibration tries for vote-fraction `scores`, ascending: every level
+/// strictly between 0 and 1 a score takes, then 1 (every future a failure; the last when none
+/// keeps the rate).
+fn beta_levels(scores: &[Vec<Option<f32>>]) -> Vec<f32> {
+    let mut levels: Vec<f32> =
+        scores.iter().flatten().flatten().copied().filter(|v| *v > 0.0 && *v < 1.0).collect();
+    levels.sort_by(f32::total_cmp);
+    levels.dedup();
+    levels.push(1.0);
+    levels
+}
+
 /// One calibrated gate.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct GateChoice {
@@ -242,7 +259,9 @@ pub fn gated_flags(failure_scores: &[Vec<Option<f32>>], beta: f32, k: u16, p: u1
 
 /// Calibrates beta and K-of-P on validation episodes by [the rule](self), judging the gated
 /// alarms OR-ed with `base` (the monitor's OOD alarms, so that the verdict it deploys keeps the
-/// rate; `None`: the gate alone). Returns the choice and every candidate.
+/// rate; `None`: the gate alone). The gated rate never rises with beta, so the lowest beta
+/// within the rate is found by bisection over the score levels. Returns the choice and every
+/// candidate.
 pub fn calibrate_gate(
     val: &[&Episode],
     failure_scores: &[Vec<Option<f32>>],
@@ -253,23 +272,17 @@ pub fn calibrate_gate(
         Some(b) => any(&[b.to_vec(), gated]),
         None => gated,
     };
-    let mut levels: Vec<f32> =
-        failure_scores.iter().flatten().flatten().copied().filter(|v| *v > 0.0 && *v < 1.0).collect();
-    levels.sort_by(f32::total_cmp);
-    levels.dedup();
-    // The highest threshold a score can reach (every future a failure).
-    levels.push(1.0);
+    let levels = beta_levels(failure_scores);
+    let top = levels[levels.len() - 1];
     let candidates: Vec<GateChoice> = GATE_CANDIDATES
         .iter()
         .map(|&(k, p)| {
             // The rate falls as beta rises: the first level within the rate is the lowest; when
-            // even beta = 1 exceeds it, beta = 1.
+            // even the top level exceeds it, the top level.
             let flags_of = |b: f32| with_base(gated_flags(failure_scores, b, k, p));
-            let (beta, flags) = levels
-                .iter()
-                .map(|&b| (b, flags_of(b)))
-                .find(|(_, f)| nominal_alarm_rate(val, f) <= rate)
-                .unwrap_or_else(|| (1.0, flags_of(1.0)));
+            let first = levels.partition_point(|&b| nominal_alarm_rate(val, &flags_of(b)) > rate);
+            let beta = levels.get(first).copied().unwrap_or(top);
+            let flags = flags_of(beta);
             GateChoice {
                 logit_offset: 0.0,
                 beta,
@@ -307,6 +320,34 @@ mod tests {
         let base = vec![(0..40).map(|t| t % 10 == 0).collect::<Vec<bool>>()];
         let (_, with) = calibrate_gate(&[&ep], &[scores], Some(&base), 0.05);
         assert!(with.iter().zip(&all).all(|(w, a)| w.nominal_rate >= a.nominal_rate));
+    }
+
+    #[test]
+    fn beta_is_the_lowest_level_within_the_rate_and_1_when_none_keeps_it() {
+        // 110 robot steps, then 5 human ones: steps 95 .. 109 are pre-intervention, 0 .. 94
+        // nominal. Scores 0.000 .. 0.495 for steps 0 .. 99, then 0.50 .. 0.92.
+        let mut modes = vec![action_mode::ROBOT; 110];
+        modes.extend([action_mode::HUMAN; 5]);
+        let ep = episode(modes);
+        let score = |t: usize| if t < 100 { 0.005 * t as f32 } else { 0.5 + 0.03 * (t - 100) as f32 };
+        let scores: Vec<Option<f32>> = (0..115).map(|t| Some(score(t))).collect();
+        assert_eq!((0..115).filter(|&t| is_nominal(&ep, t)).count(), 95);
+        let (choice, all) = calibrate_gate(&[&ep], std::slice::from_ref(&scores), None, 0.05);
+        for c in &all {
+            assert!(c.nominal_rate <= 0.05, "{c:?}");
+            // The lowest level within the rate: the level below it alarms on more nominal steps.
+            let lower =
+                scores.iter().flatten().copied().filter(|&v| v > 0.0 && v < c.beta).fold(0.0, f32::max);
+            let flags = gated_flags(std::slice::from_ref(&scores), lower, c.k, c.p);
+            assert!(lower == 0.0 || nominal_alarm_rate(&[&ep], &flags) > 0.05, "{c:?} at {lower}");
+        }
+        // The single tick gate alarms on 4 of the 95 nominal steps at most: beta is step 91's.
+        assert_eq!(all[0].beta, score(91), "{:?}", all[0]);
+        assert!(choice.val_iou.unwrap() > 0.5, "{choice:?}");
+        // No level keeps a rate of 0 with the base alarming: beta 1.
+        let base = vec![(0..115).map(|t| t == 0).collect::<Vec<bool>>()];
+        let (_, none) = calibrate_gate(&[&ep], &[scores], Some(&base), 0.0);
+        assert!(none.iter().all(|c| c.beta == 1.0), "{none:?}");
     }
 
     #[test]

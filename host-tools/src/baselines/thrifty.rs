@@ -19,9 +19,11 @@ use rand::Rng;
 
 use super::features::{Step, TrainingSet, action_at, obs_at, steps};
 use super::nets::{Fit, Nets, fit, forward_rows, tensor};
-use super::thresholds::Scores;
-use crate::data::{Dataset, action_mode};
+use super::thresholds::{self, Scores};
+use crate::data::{Dataset, Episode, action_mode};
+use crate::train::Split;
 use crate::train::samples::evenly_spaced;
+use foresight_export::float_model::Normalization;
 
 /// Ensemble size.
 pub const ENSEMBLE: usize = 5;
@@ -195,23 +197,108 @@ impl Thrifty {
     /// Novelty and risk at every step of every episode of `data`.
     pub fn scores(&self, data: &Dataset, obs: &[Vec<f32>]) -> (Scores, Scores) {
         let (d, a) = (data.obs_dim(), data.action_dim);
-        let mut novelty = Vec::new();
-        let mut risk = Vec::new();
-        for x in obs {
-            let actions = ensemble_actions(&self.policies, x, d);
-            novelty.push(ensemble_variance(&actions, a));
-            let steps = x.len() / d;
-            let mut qx = Vec::with_capacity(steps * (d + a));
-            for t in 0..steps {
-                qx.extend_from_slice(&x[t * d..(t + 1) * d]);
-                for k in 0..a {
-                    qx.push(actions.iter().map(|p| p[t * a + k]).sum::<f32>() / actions.len() as f32);
-                }
+        obs.iter().map(|x| self.score_rows(x, d, a)).unzip()
+    }
+
+    /// Novelty and risk of each row of `x` (`[steps x D]` normalised observations, actions of
+    /// width `a`): the ensemble's variance, and `1 - min(Q1, Q2)` at its mean action.
+    pub fn score_rows(&self, x: &[f32], d: usize, a: usize) -> (Vec<f32>, Vec<f32>) {
+        let actions = ensemble_actions(&self.policies, x, d);
+        let novelty = ensemble_variance(&actions, a);
+        let steps = x.len() / d;
+        let mut qx = Vec::with_capacity(steps * (d + a));
+        for t in 0..steps {
+            qx.extend_from_slice(&x[t * d..(t + 1) * d]);
+            for k in 0..a {
+                qx.push(actions.iter().map(|p| p[t * a + k]).sum::<f32>() / actions.len() as f32);
             }
-            let q1 = forward_rows(&self.q.parts[0], &qx, d + a);
-            let q2 = forward_rows(&self.q.parts[1], &qx, d + a);
-            risk.push(q1.iter().zip(&q2).map(|(a, b)| 1.0 - 1.0 / (1.0 + (-a.min(*b)).exp())).collect());
         }
+        let q1 = forward_rows(&self.q.parts[0], &qx, d + a);
+        let q2 = forward_rows(&self.q.parts[1], &qx, d + a);
+        let risk = q1.iter().zip(&q2).map(|(a, b)| 1.0 - 1.0 / (1.0 + (-a.min(*b)).exp())).collect();
         (novelty, risk)
+    }
+}
+
+/// ThriftyDAgger deployed as the rounds' asker: trained on a data set's training episodes, it
+/// asks for help at a step when its novelty or its risk exceeds its threshold. As in its own
+/// code, the thresholds are quantiles of its scores at a target request rate
+/// ([`ThriftyAsker::at_rate`], over the robot steps of given episodes); the split of the rate
+/// between the two tests is the rule's on the validation episodes (`thresholds::calibrate`), and
+/// until `at_rate` is called the thresholds are the rule's.
+pub struct ThriftyAsker {
+    thrifty: Thrifty,
+    norm: Normalization,
+    action_dim: usize,
+    /// Novelty and risk thresholds.
+    pub thresholds: [f32; 2],
+    /// The share of the rate the novelty test gets.
+    pub novelty_share: f64,
+}
+
+impl std::fmt::Debug for ThriftyAsker {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "ThriftyDAgger (novelty > {:.4} or risk > {:.4})", self.thresholds[0], self.thresholds[1])
+    }
+}
+
+impl ThriftyAsker {
+    /// Trains ThriftyDAgger on `data`'s `split.train` episodes (observations normalised by their
+    /// statistics), selects its epochs on `split.val` and sets its thresholds by the rule at
+    /// `rate` on the nominal steps of `split.val`.
+    pub fn train(data: &Dataset, split: &Split, rate: f64, fit: &Fit, seed: u64, progress: bool) -> Self {
+        let norm = crate::train::obs_normalization(data, &split.train);
+        let obs = super::features::normalized(data, &norm);
+        let set = TrainingSet { data, obs: &obs, train: &split.train, val: &split.val, fit, progress };
+        let thrifty = Thrifty::train(&set, seed);
+        let (novelty, risk) = thrifty.scores(data, &obs);
+        let val: Vec<&Episode> = split.val.iter().map(|&i| &data.episodes[i]).collect();
+        let pick = |s: &Scores| -> Scores { split.val.iter().map(|&i| s[i].clone()).collect() };
+        let cal = thresholds::calibrate(&val, &[pick(&novelty), pick(&risk)], rate);
+        Self {
+            thrifty,
+            norm,
+            action_dim: data.action_dim,
+            thresholds: [cal.thresholds[0], cal.thresholds[1]],
+            novelty_share: cal.first_share,
+        }
+    }
+
+    /// Sets the thresholds so that the tests alarm on `rate` of the robot steps of `data`
+    /// between them (novelty its share, risk the rest), from its scores alone (no label is
+    /// read): ThriftyDAgger's own rule, here with the rate and the states the rounds hold equal
+    /// to the monitor's.
+    pub fn at_rate(&mut self, data: &Dataset, rate: f64) {
+        let obs = super::features::normalized(data, &self.norm);
+        let (novelty, risk) = self.thrifty.scores(data, &obs);
+        let robot = |s: &Scores| -> Vec<f32> {
+            data.episodes
+                .iter()
+                .zip(s)
+                .flat_map(|(ep, s)| {
+                    ep.action_modes.iter().zip(s).filter(|(m, _)| **m == action_mode::ROBOT).map(|(_, v)| *v)
+                })
+                .collect()
+        };
+        let s = self.novelty_share;
+        self.thresholds = [
+            thresholds::threshold_at_rate(&robot(&novelty), s * rate),
+            thresholds::threshold_at_rate(&robot(&risk), (1.0 - s) * rate),
+        ];
+    }
+
+    /// Whether ThriftyDAgger asks for help at observation `obs` (as the model reads it, not
+    /// normalised). A non-finite observation asks (it cannot be judged).
+    pub fn asks(&self, obs: &[f32]) -> bool {
+        if obs.len() != self.norm.mean.len() || obs.iter().any(|v| !v.is_finite()) {
+            return true;
+        }
+        let x: Vec<f32> = obs
+            .iter()
+            .zip(self.norm.mean.iter().zip(&self.norm.std))
+            .map(|(v, (m, s))| (v - m) / s)
+            .collect();
+        let (novelty, risk) = self.thrifty.score_rows(&x, obs.len(), self.action_dim);
+        novelty[0] > self.thresholds[0] || risk[0] > self.thresholds[1]
     }
 }

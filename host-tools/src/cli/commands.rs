@@ -6,8 +6,8 @@ use anyhow::{Context, Result, anyhow, bail};
 use foresight_export::{ExportOptions, FloatModel, OodThreshold};
 
 use super::{
-    BenchSimArgs, CompareArgs, DemoArgs, EpisodeKind, EvalArgs, ExportArgs, GenerateArgs, MonitorArgs,
-    PolicyModeArg, RobotArg, RoundsArgs, TrainArgs,
+    BenchSimArgs, CompareArgs, DemoArgs, EpisodeKind, EvalArgs, ExportArgs, GenerateArgs, MonitorArg,
+    MonitorArgs, PolicyModeArg, RobotArg, RoundsArgs, TrainArgs,
 };
 use crate::data::{Dataset, StepClass, action_mode, hdf5, keys};
 use crate::pipeline::{self, DemoPlan};
@@ -96,10 +96,23 @@ pub fn rounds(a: RoundsArgs) -> Result<()> {
         RobotArg::Scripted => crate::rounds::RobotKind::Scripted,
     };
     plan.mode_rule = a.policy_mode.map_or(plan.mode_rule, mode_rule);
+    plan.monitor = a.monitor.map_or(plan.monitor, monitor_kind);
     let mut task = crate::rounds::BuiltinTask::default();
     let report = crate::rounds::run_rounds(&mut task, &a.out, &plan)?;
     println!("{report}");
     Ok(())
+}
+
+fn monitor_kind(m: MonitorArg) -> crate::rounds::MonitorKind {
+    match m {
+        MonitorArg::Paper => crate::rounds::MonitorKind::Paper,
+        MonitorArg::Calibrated => {
+            crate::rounds::MonitorKind::Calibrated { rate: crate::baselines::thresholds::RULE_RATE }
+        }
+        MonitorArg::Trees => {
+            crate::rounds::MonitorKind::TreeHead { rate: crate::baselines::thresholds::RULE_RATE }
+        }
+    }
 }
 
 fn mode_rule(m: PolicyModeArg) -> crate::policy::ModeRule {
@@ -126,6 +139,7 @@ pub fn bench_sim(a: BenchSimArgs) -> Result<()> {
         plan.retrain = None;
     }
     plan.mode_rule = a.policy_mode.map_or(plan.mode_rule, mode_rule);
+    plan.monitor = a.monitor.map_or(plan.monitor, monitor_kind);
     let setup = crate::robosuite::BridgeSetup::default_paths(a.supervisor, 400);
     let server = crate::robosuite::SimServer::start(&setup)?;
     let mut task = crate::rounds::RobosuiteTask { server };

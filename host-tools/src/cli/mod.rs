@@ -78,7 +78,7 @@ pub struct CompareArgs {
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Target false-alarm rate on nominal validation steps: every method's threshold rule.
-    #[arg(long, default_value_t = 0.05)]
+    #[arg(long, default_value_t = crate::baselines::thresholds::RULE_RATE)]
     pub rate: f64,
     /// Run the float monitor on the first N test episodes only (it costs ~7x the int8 core).
     #[arg(long)]
@@ -110,6 +110,18 @@ pub enum PolicyModeArg {
     /// A draw from the mixture weights, as the monitor imagines the policy (and robomimic rolls
     /// out its GMM policies).
     Sampled,
+}
+
+/// The monitor the rounds deploy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum MonitorArg {
+    /// The BiLSTM classifier at the paper's beta 0.6 and 5 of 10.
+    Paper,
+    /// The BiLSTM classifier, with alpha, the failure logit's offset, beta and K of P by the rule
+    /// (5 % false alarms on nominal validation steps).
+    Calibrated,
+    /// The tree head, calibrated by the same rule.
+    Trees,
 }
 
 #[derive(Debug, Args)]
@@ -147,6 +159,9 @@ pub struct BenchSimArgs {
     /// How the deployed policy picks its mixture mode (default: sampled).
     #[arg(long, value_enum)]
     pub policy_mode: Option<PolicyModeArg>,
+    /// The monitor deployed in rounds 2 and 3 (default: trees).
+    #[arg(long, value_enum)]
+    pub monitor: Option<MonitorArg>,
 }
 
 #[derive(Debug, Args)]
@@ -166,6 +181,9 @@ pub struct RoundsArgs {
     /// How the deployed learned policy picks its mixture mode (default: likely).
     #[arg(long, value_enum)]
     pub policy_mode: Option<PolicyModeArg>,
+    /// The monitor deployed in rounds 2 and 3 (default: paper, as the published rounds).
+    #[arg(long, value_enum)]
+    pub monitor: Option<MonitorArg>,
 }
 
 #[derive(Debug, Args)]

@@ -9,6 +9,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::task::{RobotPolicy, Task, Watch};
+use crate::baselines::thrifty::ThriftyAsker;
 use crate::data::keys::Feed;
 use crate::data::{Dataset, action_mode};
 use crate::metrics::RoundStats;
@@ -19,8 +20,8 @@ use crate::sim;
 pub const WATCH_STEPS: usize = 20;
 
 /// Who decides when the supervisor watches.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Asker {
+#[derive(Clone, Copy, Debug)]
+pub enum Asker<'a> {
     /// The supervisor watches every step (full supervision).
     Always,
     /// The monitor's verdict (OOD or gated failure).
@@ -31,9 +32,11 @@ pub enum Asker {
     Random { p: f64 },
     /// Nobody (the robot alone).
     Nobody,
+    /// ThriftyDAgger's novelty and risk tests, on the observation as the model reads it.
+    Thrifty(&'a ThriftyAsker),
 }
 
-impl Asker {
+impl Asker<'_> {
     fn needs_monitor(self) -> bool {
         matches!(self, Asker::Monitor | Asker::OodOnly)
     }
@@ -99,7 +102,7 @@ pub fn deploy(
     robot: Robot<'_>,
     feed: &Feed,
     bundle_bytes: Option<&[u8]>,
-    asker: Asker,
+    asker: Asker<'_>,
     n: usize,
     seed: u64,
     progress: bool,
@@ -129,7 +132,11 @@ pub fn deploy(
     let mut coin = ChaCha8Rng::seed_from_u64(seed ^ 0xA5C0);
     let (mut asks, mut robot_steps, mut takeovers, mut watched) = (0usize, 0usize, 0usize, 0usize);
     let mut episodes = Vec::with_capacity(n);
-    let bar = crate::train::Progress::bar(progress, n, format!("{asker:?}"));
+    let name = match asker {
+        Asker::Thrifty(_) => "ThriftyDAgger".to_string(),
+        _ => format!("{asker:?}"),
+    };
+    let bar = crate::train::Progress::bar(progress, n, name.clone());
     for i in 0..n {
         let s = sim::episode_seed(seed, i);
         if let Some(m) = monitor.as_mut() {
@@ -139,8 +146,9 @@ pub fn deploy(
             let asked = match asker {
                 Asker::Monitor | Asker::OodOnly => {
                     let v = monitor.as_mut().expect("built above").step(&feed.obs(obs), act);
-                    if asker == Asker::Monitor { v.ask_for_help } else { v.ood }
+                    if matches!(asker, Asker::Monitor) { v.ask_for_help } else { v.ood }
                 }
+                Asker::Thrifty(t) => t.asks(&feed.obs(obs)),
                 Asker::Random { p } => coin.random_bool(p.clamp(0.0, 1.0)),
                 Asker::Always | Asker::Nobody => false,
             };
@@ -161,7 +169,7 @@ pub fn deploy(
             // Nobody was asked: count the robot steps from the outcome.
             let r = out.episode.action_modes.iter().filter(|&&m| m != action_mode::HUMAN).count();
             robot_steps += r;
-            asks += if asker == Asker::Always { r } else { 0 };
+            asks += if matches!(asker, Asker::Always) { r } else { 0 };
         }
         takeovers += out.takeovers;
         watched += out.watched;
@@ -176,7 +184,7 @@ pub fn deploy(
     bar.finish(summary.clone());
     if progress {
         // One line per deployment also when stderr is a log file (the bar then draws nothing).
-        eprintln!("deployment {asker:?}: {summary}");
+        eprintln!("deployment {name}: {summary}");
     }
     let kind = match asker {
         Asker::Always => "supervised",

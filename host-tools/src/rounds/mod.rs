@@ -12,7 +12,9 @@
 //! - Rounds 2 and 3: the monitor decides when the supervisor *watches* (the paper's protocol): a
 //!   request makes the supervisor watch the next [`WATCH_STEPS`] steps, and while watching its own
 //!   rules decide whether to intervene (so the labels stay the human's judgment). The monitor is
-//!   int8, one tick per control step.
+//!   int8, one tick per control step: the paper's (the BiLSTM classifier at beta 0.6 and 5 of
+//!   10), or the classifier or the tree head calibrated by `compare`'s rule ([`MonitorKind`]; the
+//!   tree head is robosuite's default).
 //! - After every round the policy and the monitor are retrained on the union of all data so far,
 //!   the policy with Sirius-style weights ([`ROUNDS_SAMPLE_WEIGHTS`]: human intervention steps
 //!   up, the robot's own steps out): from fresh weights, or ([`RoundsPlan::retrain`]) fine-tuned
@@ -22,7 +24,11 @@
 //!
 //! Compared in rounds 2 and 3 on the same episodes (same seeds) and the same round's model: the
 //! full monitor, its OOD test alone, random requests that make the supervisor watch as many steps
-//! as the full monitor's did (the same human attention), and the robot alone. Round 1 also runs
+//! as the full monitor's did (the same human attention), the robot alone, and ThriftyDAgger
+//! (`baselines::thrifty::ThriftyAsker`, trained on the same union as the monitor) asking at the
+//! full monitor's request rate (the same intervention budget; its thresholds are quantiles of
+//! that rate over the robot steps of the full monitor's episodes, as its own code sets them
+//! from a target rate). Round 1 also runs
 //! the robot alone, so that the policy's own success is measured in every round. Only the full
 //! monitor's episodes (and round 1's supervised ones) enter the next round's training data. Per
 //! round and method: success rate, takeovers, watched steps, human-control steps `H`, total steps
@@ -35,11 +41,12 @@ use std::fmt::Write as _;
 use std::path::Path;
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 
 pub use deploy::{Asker, Deployment, Robot, WATCH_STEPS, deploy, equal_attention_rate};
 pub use task::{BuiltinTask, Outcome, RobosuiteTask, Task, Watch};
 
+use crate::baselines::thrifty::ThriftyAsker;
 use crate::data::Dataset;
 use crate::data::keys::Feed;
 use crate::metrics::RoundStats;
@@ -74,6 +81,21 @@ pub enum RobotKind {
     Scripted,
 }
 
+/// The monitor the rounds deploy after each retraining.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum MonitorKind {
+    /// The BiLSTM classifier with the paper's beta 0.6 and 5 of 10 and the exporter's alpha
+    /// (from held-out demonstrations).
+    Paper,
+    /// The BiLSTM classifier with alpha, the failure logit's offset, beta and K of P set by the
+    /// rule at this false-alarm rate on the union's validation episodes
+    /// ([`crate::baselines::calibrated_monitor`], `compare`'s "Foresight int8").
+    Calibrated { rate: f64 },
+    /// The tree head fitted on the core's windows of the union's training episodes, calibrated
+    /// the same way (`compare`'s "Foresight int8, tree head").
+    TreeHead { rate: f64 },
+}
+
 /// Sizes of a rounds run.
 #[derive(Clone, Debug)]
 pub struct RoundsPlan {
@@ -103,6 +125,7 @@ pub struct RoundsPlan {
     /// epoch on a tie), as robomimic keeps its checkpoints by rollout success. The monitor is
     /// exported with the kept policy.
     pub policy_trials: usize,
+    pub monitor: MonitorKind,
 }
 
 /// How rounds 2 and 3 fine-tune the previous round's model on the union (the world model, the
@@ -150,6 +173,8 @@ impl RoundsPlan {
             raw_quaternions: false,
             retrain: None,
             policy_trials: 0,
+            // The built-in task's published rounds were measured with the paper's monitor.
+            monitor: MonitorKind::Paper,
         }
         .with_world_model_batches(if quick { 500 } else { 2000 })
         .with_policy_epochs(if quick { 20 } else { 40 })
@@ -228,6 +253,9 @@ impl RoundsPlan {
             plan.policy_trials = 12;
             plan.train.policy.snapshot_every = Some(20);
         }
+        // The monitor `compare` found best on the Nut Assembly development data, calibrated by
+        // its rule (5 % false alarms on nominal validation steps).
+        plan.monitor = MonitorKind::TreeHead { rate: crate::baselines::thresholds::RULE_RATE };
         plan.with_world_model_batches(batches).with_policy_epochs(if quick { 20 } else { 80 })
     }
 }
@@ -285,7 +313,11 @@ impl RoundRow {
 }
 
 /// Methods of the monitored rounds, in table order.
-pub const METHODS: [&str; 4] = ["foresight int8", "OOD test alone", "random, same attention", "robot alone"];
+pub const METHODS: [&str; 5] =
+    ["foresight int8", "OOD test alone", "random, same attention", "robot alone", "ThriftyDAgger, same rate"];
+
+/// Seed offset of ThriftyDAgger's networks.
+const THRIFTY_SEED: u64 = 0x7A1F;
 
 /// Trains the four networks on `data` (round 0, without failure labels: the classifier stage is
 /// skipped, only the policy is deployed from it); from `start` with [`RoundsPlan::retrain`]'s
@@ -393,18 +425,27 @@ fn save_model(out: &Path, round: usize, trained: &train::TrainOutput) -> Result<
     train::checkpoint::save_trained(&dir, &trained.model, &trained.posterior)
 }
 
-/// The int8 monitor of a trained model, as bundle bytes.
+/// The int8 monitor of a model trained on `data` (`plan.monitor`'s), as bundle bytes, with a
+/// line for the report when it was calibrated.
 fn export_monitor(
-    model: &foresight_export::FloatModel,
+    trained: &train::TrainOutput,
     data: &Dataset,
     plan: &RoundsPlan,
-) -> Result<Vec<u8>> {
+) -> Result<(Vec<u8>, Option<String>)> {
     let options = foresight_export::ExportOptions {
         bank_size: plan.bank_size,
         parity: None,
         ..default_export_options()
     };
-    Ok(export_from_dataset(model, data, &options)?.bundle_bytes)
+    let exported = export_from_dataset(&trained.model, data, &options)?;
+    let (rate, trees) = match plan.monitor {
+        MonitorKind::Paper => return Ok((exported.bundle_bytes, None)),
+        MonitorKind::Calibrated { rate } => (rate, false),
+        MonitorKind::TreeHead { rate } => (rate, true),
+    };
+    let split = trained.report.split.as_ref().context("the training report has no split")?;
+    let m = crate::baselines::calibrated_monitor(&exported.quantized, data, split, rate, trees, true)?;
+    Ok((m.bundle, Some(m.summary)))
 }
 
 /// Runs rounds 0..=3 of `plan` on `task` into `out`; returns the report text (also written to
@@ -434,6 +475,7 @@ pub fn run_rounds(task: &mut dyn Task, out: &Path, plan: &RoundsPlan) -> Result<
     }
     let mut rows = Vec::new();
     let mut bundle: Option<Vec<u8>> = None;
+    let mut thrifty: Option<ThriftyAsker> = None;
     for round in 1..=3 {
         let seed = seed_of(round);
         let robot = match &last {
@@ -457,10 +499,20 @@ pub fn run_rounds(task: &mut dyn Task, out: &Path, plan: &RoundsPlan) -> Result<
             let ood = run(Asker::OodOnly)?;
             let random = run(Asker::Random { p: rate })?;
             let alone = run(Asker::Nobody)?;
-            for (m, d) in METHODS.iter().zip([&ours, &ood, &random, &alone]) {
+            // ThriftyDAgger at the monitor's request rate on the states of the monitor's
+            // episodes: the same intervention budget.
+            let asked = ours.asks as f64 / ours.robot_steps.max(1) as f64;
+            let thrifty = thrifty.as_mut().context("ThriftyDAgger is trained with the monitor")?;
+            thrifty.at_rate(&feed.dataset(&ours.data), asked);
+            choices.push(format!(
+                "round {round}'s ThriftyDAgger at the monitor's request rate {:.2} %: {thrifty:?}",
+                100.0 * asked
+            ));
+            let thrifty = run(Asker::Thrifty(thrifty))?;
+            for (m, d) in METHODS.iter().zip([&ours, &ood, &random, &alone, &thrifty]) {
                 rows.push(RoundRow::of(round, m, d));
             }
-            for (name, d) in [("ood", &ood), ("random", &random), ("alone", &alone)] {
+            for (name, d) in [("ood", &ood), ("random", &random), ("alone", &alone), ("thrifty", &thrifty)] {
                 write(&format!("round{round}_{name}.hdf5"), &d.data)?;
             }
             ours
@@ -483,8 +535,15 @@ pub fn run_rounds(task: &mut dyn Task, out: &Path, plan: &RoundsPlan) -> Result<
                 choices.extend(choose_policy(task, &mut trained, &feed, plan, round + 1)?);
             }
             save_model(out, round + 1, &trained)?;
-            let bytes = export_monitor(&trained.model, &fed, plan)?;
+            stage(&format!("round {}: exporting the monitor", round + 1));
+            let (bytes, calibrated) = export_monitor(&trained, &fed, plan)?;
+            choices.extend(calibrated.map(|c| format!("round {}'s monitor: {c}", round + 1)));
             std::fs::write(out.join(format!("monitor_round{}.fsb", round + 1)), &bytes)?;
+            stage(&format!("round {}: training ThriftyDAgger on the same episodes", round + 1));
+            let split = trained.report.split.as_ref().context("the training report has no split")?;
+            let fit = crate::baselines::nets::Fit::default();
+            let rule = crate::baselines::thresholds::RULE_RATE;
+            thrifty = Some(ThriftyAsker::train(&fed, split, rule, &fit, plan.seed ^ THRIFTY_SEED, true));
             last = Some(trained);
             bundle = Some(bytes);
         }
@@ -544,7 +603,8 @@ fn robot_name(plan: &RoundsPlan) -> &'static str {
     }
 }
 
-/// The rounds table; `choices` are [`RoundsPlan::policy_trials`]'s lines.
+/// The rounds table; `choices` are [`RoundsPlan::policy_trials`]'s lines and the calibrated
+/// monitors' ([`MonitorKind::TreeHead`]).
 pub fn report(task: &str, plan: &RoundsPlan, rows: &[RoundRow], choices: &[String]) -> String {
     let mut s = String::new();
     let _ = writeln!(
@@ -591,6 +651,21 @@ fn training_line(plan: &RoundsPlan) -> String {
         ),
         None => "Training: from scratch on the union after every round.".to_string(),
     };
+    let _ = match plan.monitor {
+        MonitorKind::Paper => {
+            write!(s, " Monitor: the BiLSTM classifier at the paper's beta 0.6 and 5 of 10.")
+        }
+        MonitorKind::Calibrated { rate } | MonitorKind::TreeHead { rate } => write!(
+            s,
+            " Monitor: the {}, its thresholds by the rule ({:.0} % false alarms on the training split's nominal validation steps).",
+            if matches!(plan.monitor, MonitorKind::TreeHead { .. }) {
+                "tree head"
+            } else {
+                "BiLSTM classifier"
+            },
+            100.0 * rate
+        ),
+    };
     if plan.policy_trials > 0 {
         let _ = write!(
             s,
@@ -628,6 +703,8 @@ pub fn markdown(task: &str, plan: &RoundsPlan, rows: &[RoundRow], choices: &[Str
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::data::action_mode;
+    use foresight_core::config::MonitorConfig;
 
     /// A tiny plan on the built-in task whose policy stage hands back two snapshots.
     fn tiny_plan() -> RoundsPlan {
@@ -690,6 +767,94 @@ mod tests {
         other.train.sizes.latent_dim += 1;
         let err = train_round(&demos, &other, false, Some(start)).unwrap_err();
         assert!(err.to_string().contains("sizes differ"), "{err}");
+    }
+
+    #[test]
+    fn a_tree_head_round_deploys_trees_calibrated_on_the_union_s_validation_episodes() {
+        use foresight_core::bundle::Bundle;
+        let mut task = BuiltinTask::default();
+        let plan = RoundsPlan { monitor: MonitorKind::TreeHead { rate: 0.05 }, ..tiny_plan() };
+        let demos = task.demos(6, 5, 0.02).unwrap();
+        let feed = Feed::raw(&demos.obs_keys);
+        let supervised =
+            deploy(&mut task, Robot::Scripted, &feed, None, Asker::Always, 10, 11, false).unwrap();
+        assert!(supervised.takeovers > 0, "the supervisor took over");
+        let union = concat(&[&demos, &supervised.data]).unwrap();
+        let trained = train_round(&union, &plan, true, None).unwrap();
+        let split = trained.report.split.clone().unwrap();
+        assert!(!split.val.is_empty());
+        let loaded = |bytes: &[u8]| {
+            let aligned = foresight_export::AlignedBytes::new(bytes);
+            let b = Bundle::load(aligned.as_slice()).unwrap();
+            (b.shape().trees, *b.config())
+        };
+        let (bytes, line) = export_monitor(&trained, &union, &plan).unwrap();
+        let (trees, cfg) = loaded(&bytes);
+        let line = line.expect("a calibrated monitor reports its thresholds");
+        assert!(trees > 0, "{line}");
+        let gate = |c: &MonitorConfig| {
+            format!("beta {:.3}, K {} of P {}", c.failure_threshold, c.gate_count, c.gate_window)
+        };
+        assert!(line.starts_with("tree head of ") && line.contains(&gate(&cfg)), "{line}");
+        assert!(line.contains(&format!("alpha {:.4}", cfg.ood_threshold)), "{line}");
+        assert!(report("task", &plan, &[], &[]).contains("tree head, its thresholds by the rule (5 %"));
+        // The classifier by the same rule.
+        let calibrated = RoundsPlan { monitor: MonitorKind::Calibrated { rate: 0.05 }, ..plan.clone() };
+        let (bytes, line) = export_monitor(&trained, &union, &calibrated).unwrap();
+        let (trees, cfg) = loaded(&bytes);
+        let line = line.expect("a calibrated monitor reports its thresholds");
+        assert!(
+            trees == 0 && line.starts_with("BiLSTM classifier; ") && line.contains(&gate(&cfg)),
+            "{line}"
+        );
+        // The paper's monitor: the classifier, at beta 0.6 and 5 of 10.
+        let paper = RoundsPlan { monitor: MonitorKind::Paper, ..plan };
+        let (bytes, line) = export_monitor(&trained, &union, &paper).unwrap();
+        let (trees, cfg) = loaded(&bytes);
+        assert!(line.is_none() && trees == 0);
+        assert_eq!((cfg.failure_threshold, cfg.gate_count, cfg.gate_window), (0.6, 5, 10));
+    }
+
+    #[test]
+    fn thrifty_dagger_asks_at_the_rate_it_is_set_to_and_on_what_it_cannot_judge() {
+        use rand::SeedableRng;
+        let mut task = BuiltinTask::default();
+        let demos = task.demos(6, 5, 0.02).unwrap();
+        let feed = Feed::raw(&demos.obs_keys);
+        let supervised =
+            deploy(&mut task, Robot::Scripted, &feed, None, Asker::Always, 10, 11, false).unwrap();
+        let union = concat(&[&demos, &supervised.data]).unwrap();
+        let split = train::split_episodes(&union, 0.3, &mut rand_chacha::ChaCha8Rng::seed_from_u64(3));
+        let fit = crate::baselines::nets::Fit {
+            epochs: 2,
+            batches_per_epoch: 5,
+            batch_size: 64,
+            ..Default::default()
+        };
+        let mut t = ThriftyAsker::train(&union, &split, 0.05, &fit, 3, false);
+        let d = union.obs_dim();
+        let robot: Vec<&[f32]> = union
+            .episodes
+            .iter()
+            .flat_map(|ep| {
+                ep.obs
+                    .chunks_exact(d)
+                    .zip(&ep.action_modes)
+                    .filter(|(_, m)| **m == action_mode::ROBOT)
+                    .map(|(o, _)| o)
+            })
+            .collect();
+        assert!(robot.len() > 200, "{} robot steps", robot.len());
+        for rate in [0.02, 0.1] {
+            t.at_rate(&union, rate);
+            let asked = robot.iter().filter(|o| t.asks(o)).count() as f64 / robot.len() as f64;
+            // Each test takes its share, so together they ask on between the larger share and all of it.
+            let least = t.novelty_share.max(1.0 - t.novelty_share) * rate - 2.0 / robot.len() as f64;
+            assert!(asked <= rate + 1e-9 && asked >= least, "asked on {asked} at {rate}: {t:?}");
+        }
+        let mut o = robot[0].to_vec();
+        o[1] = f32::NAN;
+        assert!(t.asks(&o) && t.asks(&robot[0][1..]), "an observation it cannot judge asks");
     }
 
     #[test]
