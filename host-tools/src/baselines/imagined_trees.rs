@@ -44,6 +44,22 @@ pub struct Walk {
     imagined: Vec<Option<Vec<f32>>>,
 }
 
+impl Walk {
+    /// The walk with every latent, real and imagined, rounded to the int8 grid of `scale` (the
+    /// bundle's `latent_scale`: `clamp(round(x / scale), -127, 127) scale`), for latent width `e`
+    /// and action width `a`; the imagined actions stay as they are. What the float trees score
+    /// on it tells how much of their lead over the int8 tree head the latents' rounding explains.
+    pub fn on_latent_grid(&self, scale: f32, e: usize, a: usize) -> Walk {
+        let round = |x: &mut f32| *x = (*x / scale).round().clamp(-127.0, 127.0) * scale;
+        let mut w = self.clone();
+        w.latents.iter_mut().for_each(round);
+        for pairs in w.imagined.iter_mut().flatten() {
+            pairs.chunks_exact_mut(e + a).for_each(|p| p[..e].iter_mut().for_each(round));
+        }
+        w
+    }
+}
+
 /// Walks every episode of `data` (split over the machine's cores; the result does not depend
 /// on how many).
 pub fn walk_all(model: &FloatModel, data: &Dataset, futures: usize) -> Vec<Walk> {
@@ -248,5 +264,14 @@ mod tests {
         push(&data, &walks, Step { episode: 0, t: 4 }, Features::Lags, 0, 1, &mut row);
         assert_eq!(row, expected[..10]);
         assert_eq!(row.len(), Features::Lags.width(1, 1));
+        // On a grid of 4: latents round to multiples of 4 (at most 127 of them), actions stay.
+        let grid = walks[0].on_latent_grid(4.0, 1, 1);
+        assert_eq!(grid.latents[..4], [0.0, 0.0, 4.0, 8.0]);
+        assert_eq!(grid.latents[11], 120.0);
+        let far = Walk { latents: vec![1000.0], imagined: vec![None] }.on_latent_grid(4.0, 1, 1);
+        assert_eq!(far.latents, [508.0]);
+        // e_4 = 16: the imagined latents 26, 46, 66 are 6.5, 11.5 and 16.5 grid steps, which
+        // round away from 0 to 28, 48 and 68; the imagined actions stay.
+        assert_eq!(grid.imagined[4].as_deref(), Some(&[28.0, -1.0, 48.0, -3.0, 68.0, -5.0][..]));
     }
 }

@@ -11,6 +11,8 @@
 //!   lags 1, 3, 5 and 10 ([`lags`]);
 //! - the same trees on the monitor's own latents and imagined futures (float), and on its
 //!   latents without the imagination ([`imagined_trees`]): what imagining adds, head for head;
+//!   and both again with the latents rounded to the bundle's int8 grid (what the rounding
+//!   costs the int8 tree head);
 //! - ThriftyDAgger ([`thrifty`]), PATO and MoMaRT ([`cvae`], [`pato_scores`], [`momart_scores`]);
 //! - alarming on every step.
 //!
@@ -486,16 +488,26 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
         let walks = walk_all(&model, &o.train_data, futures);
         let val_walks: Vec<_> = split.val.iter().map(|&e| walks[e].clone()).collect();
         let test_walks = walk_all(&model, test, futures);
-        for (features, name) in [
-            (Features::Imagined, "tree head, imagined futures (float)"),
-            (Features::Lags, "tree head, no imagination (float)"),
+        // The same walks with the latents on the bundle's int8 grid: how much of the float
+        // trees' lead over the int8 tree head the latents' rounding explains.
+        let (scale, e, a) = (calibrated_on.latent_scale, model.latent_dim, model.action_dim);
+        let grid = |w: &[imagined_trees::Walk]| -> Vec<_> {
+            w.iter().map(|w| w.on_latent_grid(scale, e, a)).collect()
+        };
+        let on_grid = (grid(&walks), grid(&val_walks), grid(&test_walks));
+        for (features, grid, name) in [
+            (Features::Imagined, false, "tree head, imagined futures (float)"),
+            (Features::Lags, false, "tree head, no imagination (float)"),
+            (Features::Imagined, true, "tree head, imagined futures (float, int8 latent grid)"),
+            (Features::Lags, true, "tree head, no imagination (float, int8 latent grid)"),
         ] {
-            let trees =
-                ImaginedTrees::train(&set, &model, &walks, features, futures, &gbt::GbtParams::default());
+            let (w, vw, tw) =
+                if grid { (&on_grid.0, &on_grid.1, &on_grid.2) } else { (&walks, &val_walks, &test_walks) };
+            let trees = ImaginedTrees::train(&set, &model, w, features, futures, &gbt::GbtParams::default());
             baselines.push(Baseline {
                 name: name.into(),
-                val: vec![trees.scores(&val_data, &val_walks)],
-                test: vec![trees.scores(test, &test_walks)],
+                val: vec![trees.scores(&val_data, vw)],
+                test: vec![trees.scores(test, tw)],
             });
         }
     }

@@ -222,10 +222,11 @@ impl Thrifty {
 
 /// ThriftyDAgger deployed as the rounds' asker: trained on a data set's training episodes, it
 /// asks for help at a step when its novelty or its risk exceeds its threshold. As in its own
-/// code, the thresholds are quantiles of its scores at a target request rate
-/// ([`ThriftyAsker::at_rate`], over the robot steps of given episodes); the split of the rate
-/// between the two tests is the rule's on the validation episodes (`thresholds::calibrate`), and
-/// until `at_rate` is called the thresholds are the rule's.
+/// code, the thresholds are quantiles of its scores at a target request rate over the robot
+/// steps of given episodes ([`ThriftyAsker::at_rate`]), here the rate at which it would make the
+/// supervisor watch a given number of their steps ([`ThriftyAsker::at_attention`]); the split of
+/// the rate between the two tests is the rule's on the validation episodes
+/// (`thresholds::calibrate`), and until then the thresholds are the rule's.
 pub struct ThriftyAsker {
     thrifty: Thrifty,
     norm: Normalization,
@@ -234,6 +235,12 @@ pub struct ThriftyAsker {
     pub thresholds: [f32; 2],
     /// The share of the rate the novelty test gets.
     pub novelty_share: f64,
+}
+
+/// Novelty and risk of some episodes: at every step, and at the robot steps only.
+struct StepScores {
+    all: [Scores; 2],
+    robot: [Vec<f32>; 2],
 }
 
 impl std::fmt::Debug for ThriftyAsker {
@@ -269,6 +276,44 @@ impl ThriftyAsker {
     /// read): ThriftyDAgger's own rule, here with the rate and the states the rounds hold equal
     /// to the monitor's.
     pub fn at_rate(&mut self, data: &Dataset, rate: f64) {
+        let scores = self.robot_scores(data);
+        self.thresholds = self.thresholds_at(&scores, rate);
+    }
+
+    /// Sets the thresholds at the rate ([`ThriftyAsker::at_rate`]) at which its requests on
+    /// `data`'s episodes would make the supervisor watch at most `watched` robot steps, a request
+    /// opening a window of `window` steps as the rounds' supervisor does (replayed on the
+    /// recorded steps; human steps are not watched and do not close the window). Found by
+    /// bisection: the steps watched never fall as the rate rises. Returns the rate.
+    pub fn at_attention(&mut self, data: &Dataset, watched: usize, window: usize) -> f64 {
+        let scores = self.robot_scores(data);
+        let watched_at = |t: &[f32; 2]| -> usize {
+            let mut total = 0;
+            for (ep, (n, r)) in data.episodes.iter().zip(scores.all[0].iter().zip(&scores.all[1])) {
+                let mut watching = 0usize;
+                for (t_, m) in ep.action_modes.iter().enumerate() {
+                    if watching > 0 && *m != action_mode::HUMAN {
+                        total += 1;
+                        watching -= 1;
+                    }
+                    if n[t_] > t[0] || r[t_] > t[1] {
+                        watching = window;
+                    }
+                }
+            }
+            total
+        };
+        let (mut lo, mut hi) = (0.0f64, 1.0f64);
+        for _ in 0..40 {
+            let mid = 0.5 * (lo + hi);
+            if watched_at(&self.thresholds_at(&scores, mid)) <= watched { lo = mid } else { hi = mid }
+        }
+        self.thresholds = self.thresholds_at(&scores, lo);
+        lo
+    }
+
+    /// Novelty and risk at every step of `data` (`all`) and at its robot steps (`robot`).
+    fn robot_scores(&self, data: &Dataset) -> StepScores {
         let obs = super::features::normalized(data, &self.norm);
         let (novelty, risk) = self.thrifty.scores(data, &obs);
         let robot = |s: &Scores| -> Vec<f32> {
@@ -280,11 +325,16 @@ impl ThriftyAsker {
                 })
                 .collect()
         };
+        StepScores { robot: [robot(&novelty), robot(&risk)], all: [novelty, risk] }
+    }
+
+    /// The thresholds at which the tests alarm on `rate` of the robot steps between them.
+    fn thresholds_at(&self, scores: &StepScores, rate: f64) -> [f32; 2] {
         let s = self.novelty_share;
-        self.thresholds = [
-            thresholds::threshold_at_rate(&robot(&novelty), s * rate),
-            thresholds::threshold_at_rate(&robot(&risk), (1.0 - s) * rate),
-        ];
+        [
+            thresholds::threshold_at_rate(&scores.robot[0], s * rate),
+            thresholds::threshold_at_rate(&scores.robot[1], (1.0 - s) * rate),
+        ]
     }
 
     /// Whether ThriftyDAgger asks for help at observation `obs` (as the model reads it, not

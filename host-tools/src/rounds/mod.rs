@@ -25,10 +25,10 @@
 //! Compared in rounds 2 and 3 on the same episodes (same seeds) and the same round's model: the
 //! full monitor, its OOD test alone, random requests that make the supervisor watch as many steps
 //! as the full monitor's did (the same human attention), the robot alone, and ThriftyDAgger
-//! (`baselines::thrifty::ThriftyAsker`, trained on the same union as the monitor) asking at the
-//! full monitor's request rate (the same intervention budget; its thresholds are quantiles of
-//! that rate over the robot steps of the full monitor's episodes, as its own code sets them
-//! from a target rate). Round 1 also runs
+//! (`baselines::thrifty::ThriftyAsker`, trained on the same union as the monitor) with the same
+//! human attention: its thresholds are quantiles of its scores at a target rate, as its own code
+//! sets them, the rate at which its requests on the full monitor's episodes would have made the
+//! supervisor watch as many steps as the monitor's did (label-free, replayed on those episodes). Round 1 also runs
 //! the robot alone, so that the policy's own success is measured in every round. Only the full
 //! monitor's episodes (and round 1's supervised ones) enter the next round's training data. Per
 //! round and method: success rate, takeovers, watched steps, human-control steps `H`, total steps
@@ -313,8 +313,13 @@ impl RoundRow {
 }
 
 /// Methods of the monitored rounds, in table order.
-pub const METHODS: [&str; 5] =
-    ["foresight int8", "OOD test alone", "random, same attention", "robot alone", "ThriftyDAgger, same rate"];
+pub const METHODS: [&str; 5] = [
+    "foresight int8",
+    "OOD test alone",
+    "random, same attention",
+    "robot alone",
+    "ThriftyDAgger, same watch",
+];
 
 /// Seed offset of ThriftyDAgger's networks.
 const THRIFTY_SEED: u64 = 0x7A1F;
@@ -499,13 +504,13 @@ pub fn run_rounds(task: &mut dyn Task, out: &Path, plan: &RoundsPlan) -> Result<
             let ood = run(Asker::OodOnly)?;
             let random = run(Asker::Random { p: rate })?;
             let alone = run(Asker::Nobody)?;
-            // ThriftyDAgger at the monitor's request rate on the states of the monitor's
-            // episodes: the same intervention budget.
-            let asked = ours.asks as f64 / ours.robot_steps.max(1) as f64;
+            // ThriftyDAgger with the monitor's human attention: its requests would make the
+            // supervisor watch as many steps of the monitor's episodes as the monitor did.
             let thrifty = thrifty.as_mut().context("ThriftyDAgger is trained with the monitor")?;
-            thrifty.at_rate(&feed.dataset(&ours.data), asked);
+            let asked = thrifty.at_attention(&feed.dataset(&ours.data), ours.watched, WATCH_STEPS);
             choices.push(format!(
-                "round {round}'s ThriftyDAgger at the monitor's request rate {:.2} %: {thrifty:?}",
+                "round {round}'s ThriftyDAgger at the monitor's attention ({} watched steps; request rate {:.2} % of robot steps): {thrifty:?}",
+                ours.watched,
                 100.0 * asked
             ));
             let thrifty = run(Asker::Thrifty(thrifty))?;
@@ -816,7 +821,7 @@ mod tests {
     }
 
     #[test]
-    fn thrifty_dagger_asks_at_the_rate_it_is_set_to_and_on_what_it_cannot_judge() {
+    fn thrifty_dagger_asks_at_the_rate_or_attention_it_is_set_to_and_on_what_it_cannot_judge() {
         use rand::SeedableRng;
         let mut task = BuiltinTask::default();
         let demos = task.demos(6, 5, 0.02).unwrap();
@@ -851,6 +856,32 @@ mod tests {
             // Each test takes its share, so together they ask on between the larger share and all of it.
             let least = t.novelty_share.max(1.0 - t.novelty_share) * rate - 2.0 / robot.len() as f64;
             assert!(asked <= rate + 1e-9 && asked >= least, "asked on {asked} at {rate}: {t:?}");
+        }
+        // With the human attention held at a number of watched steps: replaying its requests on
+        // the same episodes (a request opens a WATCH_STEPS window) watches at most that many.
+        let replay = |t: &ThriftyAsker| -> usize {
+            let mut total = 0;
+            for ep in &union.episodes {
+                let mut watching = 0usize;
+                for (o, m) in ep.obs.chunks_exact(d).zip(&ep.action_modes) {
+                    if watching > 0 && *m != action_mode::HUMAN {
+                        total += 1;
+                        watching -= 1;
+                    }
+                    if t.asks(o) {
+                        watching = WATCH_STEPS;
+                    }
+                }
+            }
+            total
+        };
+        for target in [60, 150] {
+            let rate = t.at_attention(&union, target, WATCH_STEPS);
+            let watched = replay(&t);
+            assert!(
+                rate > 0.0 && watched <= target && watched + 2 * WATCH_STEPS >= target,
+                "{watched} of {target}"
+            );
         }
         let mut o = robot[0].to_vec();
         o[1] = f32::NAN;
