@@ -143,13 +143,13 @@ pub struct CalibratedMonitor {
     pub summary: String,
 }
 
-/// Calibrates the exported (uncalibrated) monitor `q` of a model trained on `data` with `split`
-/// at the false-alarm `rate` of the rule: alpha, the failure logit's offset, beta and K of P on
+/// Calibrates the exported (uncalibrated) monitor of a model trained on `data` with `split` at
+/// the false-alarm `rate` of the rule: alpha, the failure logit's offset, beta and K of P on
 /// the `split.val` episodes. With `trees`, the tree head first replaces the classifier, fitted on
 /// the core's windows of the `split.train` episodes (imagined cells included; boosting stops
 /// early on `split.val`).
 pub fn calibrated_monitor(
-    q: &QuantModel,
+    exported: &foresight_export::ExportOutput,
     data: &Dataset,
     split: &Split,
     rate: f64,
@@ -159,10 +159,9 @@ pub fn calibrated_monitor(
     if split.val.is_empty() {
         bail!("the training split has no validation episodes to calibrate the monitor on");
     }
-    let mut q = q.clone();
+    let mut q = exported.quantized.clone();
     let head = if trees {
-        let bytes = q.to_bundle()?;
-        let aligned = foresight_export::AlignedBytes::new(&bytes);
+        let aligned = foresight_export::AlignedBytes::new(&exported.bundle_bytes);
         let bundle = load(&aligned)?;
         let params = tree_head::TreeHeadParams::default();
         let cands = tree_head::candidates(&tree_head::WindowShape::of(&bundle), true);

@@ -258,10 +258,10 @@ impl ThriftyAsker {
         let obs = super::features::normalized(data, &norm);
         let set = TrainingSet { data, obs: &obs, train: &split.train, val: &split.val, fit, progress };
         let thrifty = Thrifty::train(&set, seed);
-        let (novelty, risk) = thrifty.scores(data, &obs);
         let val: Vec<&Episode> = split.val.iter().map(|&i| &data.episodes[i]).collect();
-        let pick = |s: &Scores| -> Scores { split.val.iter().map(|&i| s[i].clone()).collect() };
-        let cal = thresholds::calibrate(&val, &[pick(&novelty), pick(&risk)], rate);
+        let val_obs: Vec<Vec<f32>> = split.val.iter().map(|&i| obs[i].clone()).collect();
+        let (novelty, risk) = thrifty.scores(data, &val_obs);
+        let cal = thresholds::calibrate(&val, &[novelty, risk], rate);
         Self {
             thrifty,
             norm,
@@ -343,11 +343,7 @@ impl ThriftyAsker {
         if obs.len() != self.norm.mean.len() || obs.iter().any(|v| !v.is_finite()) {
             return true;
         }
-        let x: Vec<f32> = obs
-            .iter()
-            .zip(self.norm.mean.iter().zip(&self.norm.std))
-            .map(|(v, (m, s))| (v - m) / s)
-            .collect();
+        let x = crate::train::samples::normalize_frames(obs, obs.len(), &self.norm);
         let (novelty, risk) = self.thrifty.score_rows(&x, obs.len(), self.action_dim);
         novelty[0] > self.thresholds[0] || risk[0] > self.thresholds[1]
     }

@@ -96,6 +96,18 @@ pub enum MonitorKind {
     TreeHead { rate: f64 },
 }
 
+impl MonitorKind {
+    /// The rule's false-alarm rate and whether the tree head replaces the classifier, for the
+    /// calibrated monitors; None for the paper's.
+    fn by_rule(self) -> Option<(f64, bool)> {
+        match self {
+            MonitorKind::Paper => None,
+            MonitorKind::Calibrated { rate } => Some((rate, false)),
+            MonitorKind::TreeHead { rate } => Some((rate, true)),
+        }
+    }
+}
+
 /// Sizes of a rounds run.
 #[derive(Clone, Debug)]
 pub struct RoundsPlan {
@@ -443,13 +455,11 @@ fn export_monitor(
         ..default_export_options()
     };
     let exported = export_from_dataset(&trained.model, data, &options)?;
-    let (rate, trees) = match plan.monitor {
-        MonitorKind::Paper => return Ok((exported.bundle_bytes, None)),
-        MonitorKind::Calibrated { rate } => (rate, false),
-        MonitorKind::TreeHead { rate } => (rate, true),
+    let Some((rate, trees)) = plan.monitor.by_rule() else {
+        return Ok((exported.bundle_bytes, None));
     };
     let split = trained.report.split.as_ref().context("the training report has no split")?;
-    let m = crate::baselines::calibrated_monitor(&exported.quantized, data, split, rate, trees, true)?;
+    let m = crate::baselines::calibrated_monitor(&exported, data, split, rate, trees, true)?;
     Ok((m.bundle, Some(m.summary)))
 }
 
@@ -656,18 +666,12 @@ fn training_line(plan: &RoundsPlan) -> String {
         ),
         None => "Training: from scratch on the union after every round.".to_string(),
     };
-    let _ = match plan.monitor {
-        MonitorKind::Paper => {
-            write!(s, " Monitor: the BiLSTM classifier at the paper's beta 0.6 and 5 of 10.")
-        }
-        MonitorKind::Calibrated { rate } | MonitorKind::TreeHead { rate } => write!(
+    let _ = match plan.monitor.by_rule() {
+        None => write!(s, " Monitor: the BiLSTM classifier at the paper's beta 0.6 and 5 of 10."),
+        Some((rate, trees)) => write!(
             s,
             " Monitor: the {}, its thresholds by the rule ({:.0} % false alarms on the training split's nominal validation steps).",
-            if matches!(plan.monitor, MonitorKind::TreeHead { .. }) {
-                "tree head"
-            } else {
-                "BiLSTM classifier"
-            },
+            if trees { "tree head" } else { "BiLSTM classifier" },
             100.0 * rate
         ),
     };

@@ -36,10 +36,7 @@ pub fn encode_frames(model: &FloatModel, obs: &[f32]) -> Vec<f32> {
     let mut out = Vec::with_capacity(obs.len() / d.max(1) * model.latent_dim);
     for chunk in obs.chunks(4096 * d) {
         let n = chunk.len() / d;
-        let x: Vec<f32> = chunk
-            .chunks_exact(d)
-            .flat_map(|f| f.iter().zip(norm.mean.iter().zip(&norm.std)).map(|(v, (m, s))| (v - m) / s))
-            .collect();
+        let x = samples::normalize_frames(chunk, d, norm);
         let e = encoder.forward(Tensor::<2>::from_data(TensorData::new(x, [n, d]), &device));
         out.extend(e.to_data().try_to_vec::<f32>().expect("f32"));
     }

@@ -73,14 +73,14 @@ pub fn obs_normalization(data: &Dataset, episodes: &[usize]) -> Normalization {
 /// Every episode's observations normalised, `[steps x D]` each.
 pub(crate) fn normalize_all(data: &Dataset, norm: &Normalization) -> Vec<Vec<f32>> {
     let d = data.obs_dim();
-    data.episodes
-        .iter()
-        .map(|ep| {
-            ep.obs
-                .chunks_exact(d)
-                .flat_map(|f| f.iter().zip(norm.mean.iter().zip(&norm.std)).map(|(v, (m, s))| (v - m) / s))
-                .collect()
-        })
+    data.episodes.iter().map(|ep| normalize_frames(&ep.obs, d, norm)).collect()
+}
+
+/// Frames of width `d` (row-major) normalised, `(x - mean) / std` per feature.
+pub(crate) fn normalize_frames(frames: &[f32], d: usize, norm: &Normalization) -> Vec<f32> {
+    frames
+        .chunks_exact(d)
+        .flat_map(|f| f.iter().zip(norm.mean.iter().zip(&norm.std)).map(|(v, (m, s))| (v - m) / s))
         .collect()
 }
 
