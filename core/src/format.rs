@@ -43,7 +43,7 @@ use crate::config::MonitorConfig;
 /// The first four bytes of every bundle.
 pub const MAGIC: [u8; 4] = *b"FSGT";
 /// The format version this build reads and writes. Bump on any change to [`Header`] or [`Model`].
-pub const FORMAT_VERSION: u16 = 2;
+pub const FORMAT_VERSION: u16 = 3;
 /// Alignment of the payload inside the file, and the alignment the whole file must be loaded at.
 pub const PAYLOAD_ALIGN: usize = 16;
 /// Upper bound on the encoded header length (the real header is well under 100 bytes).
@@ -356,11 +356,15 @@ pub struct Bank<'a> {
     pub inv_norm: &'a [u32],
 }
 
-/// The failure head as boosted trees over the classifier's window (when `count > 0` it votes in
-/// place of the BiLSTM [`Classifier`], which stays in the payload unused).
+/// The failure head as boosted trees over a future's view (when `count > 0` it votes in place of
+/// the BiLSTM [`Classifier`], which stays in the payload unused).
 ///
-/// A future's window is the classifier's: `W - C` real pairs then its imagined pairs `1..=C`, each
-/// `E + A` int8 cells (latent, then action); cell `j (E + A) + c` is column `c` of pair `j`. Every
+/// A future's view is the whole real history, `R = max(H, W - C)` pairs (oldest first, the
+/// present last), then the future's imagined pairs `1..=C` of the classifier's window, each
+/// `E + A` int8 cells (latent, then action); cell `j (E + A) + c` is column `c` of pair `j`. The
+/// view reaches as far back as the history does (format 3; format 2's head read the classifier's
+/// `W - C` real pairs only), so the trees can compare the present with any lag the history holds.
+/// Every
 /// tree is complete, of depth [`FailureTrees::depth`] `D`: `2^D - 1` splits in heap order (the
 /// children of split `i` are `2 i + 1` and `2 i + 2`), then `2^D` leaves. A split's value is
 /// `cell[a] - cell[b]` (or `cell[a]` when `b` is [`NO_CELL`]), an exact integer in `[-255, 255]`;

@@ -1,6 +1,7 @@
 //! The tree head (`format::FailureTrees`): a bundle with one votes by its trees over the same
-//! window cells the host reads through `Monitor::window`, identically on every kernel path, and a
-//! malformed head is refused at load.
+//! view cells the host reads through `Monitor::tree_view` (the whole real history, then the
+//! imagined pairs of the classifier's window), identically on every kernel path, and a malformed
+//! head is refused at load.
 
 mod common;
 
@@ -11,7 +12,7 @@ use foresight_core::kernels::Kernels;
 use foresight_core::monitor::{Monitor, Reason, Untrusted};
 use foresight_export::quantize::{QTrees, QuantModel, TreeNode, freeze_trees};
 
-/// A random tree of `depth` levels over window cells `0..cells` (some single cells, some
+/// A random tree of `depth` levels over view cells `0..cells` (some single cells, some
 /// differences), thresholds in the cells' typical range, leaves in `[-1, 1]`; a shallow leaf now
 /// and then so that the padding is exercised.
 fn random_tree(rng: &mut Rng, depth: u32, cells: u32) -> Vec<TreeNode> {
@@ -35,9 +36,17 @@ fn random_tree(rng: &mut Rng, depth: u32, cells: u32) -> Vec<TreeNode> {
     nodes
 }
 
-fn window_cells(m: &QuantModel) -> usize {
+/// Real pairs of the view: the history's capacity `max(H, W - C)`.
+fn view_real(m: &QuantModel) -> usize {
     let d = &m.header.dims;
-    d.classifier_window as usize * (d.latent as usize + d.action as usize)
+    let c = usize::from(m.header.config.classifier_lookahead);
+    usize::from(d.history).max(usize::from(d.classifier_window) - c)
+}
+
+fn view_cells(m: &QuantModel) -> usize {
+    let d = &m.header.dims;
+    let c = usize::from(m.header.config.classifier_lookahead);
+    (view_real(m) + c) * (d.latent as usize + d.action as usize)
 }
 
 fn with_trees(seed: u64, futures: u16) -> QuantModel {
@@ -45,34 +54,34 @@ fn with_trees(seed: u64, futures: u16) -> QuantModel {
     cfg.futures = futures;
     let mut m = random_model(&TestDims::TINY, cfg, seed);
     let mut rng = Rng(seed);
-    let cells = window_cells(&m) as u32;
+    let cells = view_cells(&m) as u32;
     let trees: Vec<_> = (0..24).map(|_| random_tree(&mut rng, 4, cells)).collect();
     m.failure_trees = freeze_trees(&trees, 0.0, None).unwrap();
     m
 }
 
 #[test]
-fn the_trees_vote_on_the_cells_the_window_shows() {
+fn the_trees_vote_on_the_cells_the_view_shows() {
     let m = with_trees(7, 6);
     let bytes = bundle(&m);
     let b = Bundle::load(&bytes).unwrap();
     let d = b.header().dims;
     let mut mem = vec![0u8; Monitor::scratch_bytes(&b)];
     let mut mon = Monitor::new(&b, &mut mem).unwrap();
-    let mut window = vec![0i8; window_cells(&m)];
+    let mut view = vec![0i8; view_cells(&m)];
     let (mut scored, mut votes, mut futures) = (0, 0u32, 0u32);
     for t in 0..40 {
         let (o, a) = inputs(&d, t, 0.3);
         let v = mon.step(&o, &a);
         if v.reason == Reason::WarmingUp {
-            assert!(!mon.window(0, &mut window), "nothing scored yet at tick {t}");
+            assert!(!mon.tree_view(0, &mut view), "nothing scored yet at tick {t}");
             continue;
         }
         scored += 1;
         let expected = (0..6)
             .filter(|&f| {
-                assert!(mon.window(f, &mut window));
-                m.failure_trees.logit_q16(|k| i32::from(window[k as usize])) > 0
+                assert!(mon.tree_view(f, &mut view));
+                m.failure_trees.logit_q16(|k| i32::from(view[k as usize])) > 0
             })
             .count() as u32;
         assert_eq!(v.failure_votes, expected, "tick {t}");
@@ -81,13 +90,48 @@ fn the_trees_vote_on_the_cells_the_window_shows() {
     }
     assert!(scored > 20);
     assert!(0 < votes && votes < futures, "the trees split the futures: {votes} of {futures}");
-    assert!(!mon.window(6, &mut window), "there are 6 futures");
-    assert!(!mon.window(0, &mut window[1..]), "a short buffer");
+    assert!(!mon.tree_view(6, &mut view), "there are 6 futures");
+    assert!(!mon.tree_view(0, &mut view[1..]), "a short buffer");
     // An untrusted input scores nothing: no window until the next scored tick.
     let (mut o, a) = inputs(&d, 40, 0.3);
     o[0] = f32::NAN;
     assert_eq!(mon.step(&o, &a).untrusted, Untrusted::Observation(0));
-    assert!(!mon.window(0, &mut window));
+    assert!(!mon.tree_view(0, &mut view));
+}
+
+#[test]
+fn the_view_s_real_pairs_are_the_whole_history_sliding_a_pair_a_tick() {
+    let m = with_trees(11, 3);
+    let bytes = bundle(&m);
+    let b = Bundle::load(&bytes).unwrap();
+    let d = b.header().dims;
+    let (real, pair) = (view_real(&m), d.latent as usize + d.action as usize);
+    // TINY's history (4) is longer than the classifier window's real part (6 - 3): the view
+    // reaches a pair further back than the window does.
+    assert_eq!((real, usize::from(d.classifier_window) - 3), (4, 3));
+    let mut mem = vec![0u8; Monitor::scratch_bytes(&b)];
+    let mut mon = Monitor::new(&b, &mut mem).unwrap();
+    let (mut before, mut now) = (vec![0i8; view_cells(&m)], vec![0i8; view_cells(&m)]);
+    let (mut compared, mut have) = (0, false);
+    for t in 0..30 {
+        let (o, a) = inputs(&d, t, 0.7);
+        if mon.step(&o, &a).reason == Reason::WarmingUp {
+            continue;
+        }
+        assert!(mon.tree_view(0, &mut now));
+        if have {
+            // Pair j now was pair j + 1 a tick ago, for every real pair but the present.
+            assert_eq!(now[..(real - 1) * pair], before[pair..real * pair], "tick {t}");
+            // Every future shares the real pairs.
+            let mut other = vec![0i8; view_cells(&m)];
+            assert!(mon.tree_view(2, &mut other));
+            assert_eq!(other[..real * pair], now[..real * pair]);
+            compared += 1;
+        }
+        before.copy_from_slice(&now);
+        have = true;
+    }
+    assert!(compared > 20, "{compared} ticks compared");
 }
 
 #[test]
@@ -133,18 +177,14 @@ fn a_bundle_without_trees_still_votes_with_its_classifier() {
 #[test]
 fn a_malformed_tree_head_is_refused() {
     let good = with_trees(10, 6);
-    let cells = window_cells(&good) as u32;
+    let cells = view_cells(&good) as u32;
     let load = |m: &QuantModel| Bundle::load(&bundle(m)).map(|_| ()).err();
     let invalid = |problem| Some(LoadError::Invalid { part: Part::FailureTrees, index: 0, problem });
     assert_eq!(load(&good), None);
 
     let mut m = good.clone();
     m.failure_trees.cells[0] = cells;
-    assert_eq!(
-        load(&m),
-        invalid(Problem::TooLarge { value: cells, max: cells - 1 }),
-        "a cell past the window"
-    );
+    assert_eq!(load(&m), invalid(Problem::TooLarge { value: cells, max: cells - 1 }), "a cell past the view");
     let mut m = good.clone();
     m.failure_trees.cells[0] = NO_CELL;
     assert!(load(&m).is_some(), "a split's first cell must be a cell");

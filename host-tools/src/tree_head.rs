@@ -1,16 +1,22 @@
-//! The monitor's tree head: boosted trees fitted on the int8 core's own classifier windows and
+//! The monitor's tree head: boosted trees fitted on the int8 core's own tree views and
 //! frozen into the bundle (`format::FailureTrees`), voting in place of the BiLSTM classifier.
 //!
-//! Each tick, the core's window of a future is its last `W - C` real (latent, action) pairs and
-//! its `C` imagined ones. The candidate features ([`candidates`]) are cells of that window or the
-//! difference of two, as the float tree rows of `foresight compare` read them
+//! Each tick, the core's tree view of a future is the whole real history of (latent, action)
+//! pairs and the future's `C` imagined ones of the classifier's window. The candidate features
+//! ([`candidates`]) are cells of that view or the difference of two, as the float tree rows of
+//! `foresight compare` read them
 //! ([`crate::baselines::imagined_trees`]): the present latent and action, for each lag `L` in
 //! [`LAGS`] the latent's change `e_t - e_{t-L}` and the action `a_{t-L}`, and for each imagined
 //! step `k` in [`AHEAD`] the imagined latent's change from the present `e^_{t+k} - e_t` and the
-//! imagined action. The features are read from the core itself ([`Monitor::window`], every
+//! imagined action. The features are read from the core itself ([`Monitor::tree_view`], every
 //! training episode shadowed by the exported bundle), so the trees train on exactly the integers
 //! they will judge: every split compares an exact integer with an integer threshold, and the
 //! core's vote differs from the host's float logit only by the Q16 rounding of each leaf.
+//!
+//! The view reaches the whole history (bundle format 3) because on the Nut Assembly development
+//! data the float tree head with imagination scored IOU(p) 0.274 with lags 1, 3, 5 and 9 and
+//! 0.180 with lags 1 and 3 only, all a window of `W - C = 5` real pairs holds (the same split and
+//! model; README, "The tree head").
 //!
 //! Rows: every scored step of the training episodes, one per future for the first
 //! [`TreeHeadParams::futures`] futures, labelled pre-intervention or not, with the lag trees'
@@ -30,7 +36,7 @@ use crate::data::{Dataset, StepClass};
 use crate::train::imagined::over_episodes;
 
 /// The float tree rows' lags of the real latents and actions and imagined steps read from each
-/// future: the same features, here as cells of the core's window.
+/// future: the same features, here as cells of the core's tree view.
 pub use crate::baselines::imagined_trees::{AHEAD, LAGS};
 
 /// How the tree head is fitted.
@@ -51,34 +57,35 @@ impl Default for TreeHeadParams {
     }
 }
 
-/// The window's shape: `W` pairs of `E + A` cells, the last `C` imagined.
+/// The tree view's shape: `real` pairs of `E + A` cells from the history, then `lookahead`
+/// imagined ones.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct WindowShape {
-    pub window: usize,
+pub struct ViewShape {
+    pub real: usize,
     pub lookahead: usize,
     pub latent: usize,
     pub action: usize,
 }
 
-impl WindowShape {
-    /// The shape of `bundle`'s classifier window.
+impl ViewShape {
+    /// The shape of `bundle`'s tree view.
     pub fn of(bundle: &Bundle<'_>) -> Self {
         let s = bundle.shape();
-        Self { window: s.window, lookahead: s.lookahead, latent: s.latent, action: s.action }
+        Self { real: s.history_capacity, lookahead: s.lookahead, latent: s.latent, action: s.action }
     }
 
     fn cells(&self) -> usize {
-        self.window * (self.latent + self.action)
+        (self.real + self.lookahead) * (self.latent + self.action)
     }
 }
 
-/// The candidate features as window cell pairs `(a, b)`: value `cell[a] - cell[b]`, or `cell[a]`
-/// when `b` is [`NO_CELL`] (the module docs list them; lags past the window's real pairs and
-/// steps past the look-ahead are left out).
-pub fn candidates(w: &WindowShape, imagination: bool) -> Vec<(u32, u32)> {
+/// The candidate features as view cell pairs `(a, b)`: value `cell[a] - cell[b]`, or `cell[a]`
+/// when `b` is [`NO_CELL`] (the module docs list them; lags past the history and steps past the
+/// look-ahead are left out).
+pub fn candidates(w: &ViewShape, imagination: bool) -> Vec<(u32, u32)> {
     let (e, a) = (w.latent, w.action);
     let cell = |j: usize, c: usize| (j * (e + a) + c) as u32;
-    let present = w.window - w.lookahead - 1;
+    let Some(present) = w.real.checked_sub(1) else { return Vec::new() };
     let mut out: Vec<(u32, u32)> = (0..e + a).map(|c| (cell(present, c), NO_CELL)).collect();
     for lag in LAGS.into_iter().filter(|&l| l <= present) {
         out.extend((0..e).map(|c| (cell(present, c), cell(present - lag, c))));
@@ -104,8 +111,8 @@ pub struct Features {
 }
 
 /// Shadows every episode of `data` with `bundle` and reads the features of each scored tick
-/// from the core's windows (split over the machine's cores; the result does not depend on how
-/// many). The windows hold latents, actions and imagined steps only, so the bundle's
+/// from the core's tree views (split over the machine's cores; the result does not depend on
+/// how many). The views hold latents, actions and imagined steps only, so the bundle's
 /// thresholds and classifier do not change them.
 pub fn collect(
     bundle: &Bundle<'_>,
@@ -113,7 +120,7 @@ pub fn collect(
     cands: &[(u32, u32)],
     futures: usize,
 ) -> Result<Features> {
-    let shape = WindowShape::of(bundle);
+    let shape = ViewShape::of(bundle);
     let futures = futures.min(bundle.shape().futures);
     let (d, a) = (data.obs_dim(), data.action_dim);
     if bundle.shape().obs != d || bundle.shape().action != a {
@@ -123,7 +130,7 @@ pub fn collect(
     let steps = over_episodes(&episodes, |e| -> Result<Vec<Option<Vec<i16>>>> {
         let mut scratch = vec![0u8; Monitor::scratch_bytes(bundle)];
         let mut monitor = Monitor::new(bundle, &mut scratch).map_err(|e| anyhow!("monitor: {e:?}"))?;
-        let mut window = vec![0i8; shape.cells()];
+        let mut view = vec![0i8; shape.cells()];
         let ep = &data.episodes[e];
         let steps = ep.obs.chunks_exact(d).zip(ep.actions.chunks_exact(a));
         Ok(steps
@@ -131,10 +138,10 @@ pub fn collect(
                 monitor.step(o, act);
                 let mut row = Vec::with_capacity(futures * cands.len());
                 for f in 0..futures {
-                    if !monitor.window(f, &mut window) {
+                    if !monitor.tree_view(f, &mut view) {
                         return None;
                     }
-                    row.extend(cands.iter().map(|&(x, y)| value(&window, x) - value(&window, y)));
+                    row.extend(cands.iter().map(|&(x, y)| value(&view, x) - value(&view, y)));
                 }
                 Some(row)
             })
@@ -143,8 +150,8 @@ pub fn collect(
     Ok(Features { width: cands.len(), steps: steps.into_iter().collect::<Result<_>>()? })
 }
 
-fn value(window: &[i8], k: u32) -> i16 {
-    if k == NO_CELL { 0 } else { window.get(k as usize).map_or(0, |&v| i16::from(v)) }
+fn value(view: &[i8], k: u32) -> i16 {
+    if k == NO_CELL { 0 } else { view.get(k as usize).map_or(0, |&v| i16::from(v)) }
 }
 
 /// The rows of `episodes`: one per future (the first `futures`) of each scored step, its first
@@ -207,7 +214,7 @@ pub fn fit(
     let gbt = gbt::fit(&tr, &va, &p);
     if progress {
         eprintln!(
-            "tree head: {} trees of at most {} levels on {} features of the core's windows, {} rows, {:.1} s",
+            "tree head: {} trees of at most {} levels on {} features of the core's tree views, {} rows, {:.1} s",
             gbt.trees.len(),
             params.depth,
             width,
@@ -221,7 +228,7 @@ pub fn fit(
     Ok(TreeHead { gbt, frozen, candidates: cands.to_vec() })
 }
 
-/// A booster node over candidate features as a node over window cells. The features are
+/// A booster node over candidate features as a node over view cells. The features are
 /// integers, so `x <= threshold` is `x <= floor(threshold)`: the core's `x > floor(threshold)`
 /// goes right exactly when the booster does.
 fn node(n: &gbt::Node, cands: &[(u32, u32)]) -> TreeNode {
@@ -238,9 +245,9 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_candidates_are_the_float_rows_features_as_window_cells() {
-        // W = 15, C = 5: the present is pair 9; one latent and one action cell per pair.
-        let w = WindowShape { window: 15, lookahead: 5, latent: 1, action: 1 };
+    fn the_candidates_are_the_float_rows_features_as_view_cells() {
+        // 10 real pairs, C = 5: the present is pair 9; one latent and one action cell per pair.
+        let w = ViewShape { real: 10, lookahead: 5, latent: 1, action: 1 };
         let c = candidates(&w, true);
         let cell = |j: u32, col: u32| 2 * j + col;
         let mut expected = vec![(cell(9, 0), NO_CELL), (cell(9, 1), NO_CELL)];
@@ -252,8 +259,8 @@ mod tests {
         }
         assert_eq!(c, expected);
         assert_eq!(candidates(&w, false), expected[..10]);
-        // A short window keeps the lags and steps it has.
-        let short = WindowShape { window: 6, lookahead: 3, latent: 1, action: 1 };
+        // A short history keeps the lags and steps it has.
+        let short = ViewShape { real: 3, lookahead: 3, latent: 1, action: 1 };
         // The present is pair 2: lag 1 only; imagined steps 1 and 3.
         assert_eq!(candidates(&short, true).len(), 2 * (1 + 1 + 2));
     }

@@ -55,6 +55,9 @@ pub struct Shape {
     pub lstm_scratch: usize,
     /// Real history capacity `max(H, W - C)`.
     pub history_capacity: usize,
+    /// Pairs of the tree head's view: the `history_capacity` real pairs, then the `C` imagined
+    /// ones of the classifier's window (`format::FailureTrees`).
+    pub tree_view: usize,
     /// Trees of the tree head (0: the BiLSTM classifier votes).
     pub trees: usize,
     /// Depth of every tree (0 without a tree head).

@@ -175,8 +175,8 @@ fn check_range(part: Part, value: usize, min: usize, max: usize) -> Result<(), L
     Ok(())
 }
 
-/// The tree head over windows of `cells` int8 cells: its slices' lengths for its count and depth,
-/// every split's cells inside the window, every leaf and the bias within [`MAX_TREE_VALUE`].
+/// The tree head over views of `cells` int8 cells: its slices' lengths for its count and depth,
+/// every split's cells inside the view, every leaf and the bias within [`MAX_TREE_VALUE`].
 /// Returns `(count, depth)`; a head of no trees must have empty slices.
 fn check_trees(t: &ArchivedFailureTrees<'_>, cells: usize) -> Result<(usize, usize), LoadError> {
     let part = Part::FailureTrees;
@@ -391,7 +391,9 @@ pub(super) fn validate(header: &Header, m: &ArchivedModel<'_>, limits: &Limits) 
     if !b.is_consistent() {
         return Err(invalid(Part::Bank, 0, Problem::WeightSums));
     }
-    let (trees, tree_depth) = check_trees(&m.failure_trees, window.saturating_mul(latent + action))?;
+    let history_capacity = history.max(window - lookahead);
+    let tree_view = history_capacity + lookahead;
+    let (trees, tree_depth) = check_trees(&m.failure_trees, tree_view.saturating_mul(latent + action))?;
 
     let shape = Shape {
         obs,
@@ -419,7 +421,8 @@ pub(super) fn validate(header: &Header, m: &ArchivedModel<'_>, limits: &Limits) 
         cls_layers: c.forward.len(),
         feature,
         lstm_scratch: lstm_scr,
-        history_capacity: history.max(window - lookahead),
+        history_capacity,
+        tree_view,
         trees,
         tree_depth,
     };

@@ -178,19 +178,20 @@ impl<'a, 's> Monitor<'a, 's> {
         self.scored = false;
     }
 
-    /// Future `f`'s classifier window of the last scored tick (the tick that returned the latest
-    /// verdict with scores): its `W (E + A)` int8 cells, as `format::FailureTrees` numbers them,
-    /// into `out`. False, with `out` untouched, when no tick has been scored since the last
-    /// `begin` or `reset`, `f >= N`, or `out` is shorter. A host fits a tree head on these cells,
-    /// so that the head it exports sees exactly what it was trained on. O(W (E + A)).
-    pub fn window(&self, f: usize, out: &mut [i8]) -> bool {
-        let cells = self.sh.window * (self.sh.latent + self.sh.action);
+    /// Future `f`'s tree view of the last scored tick (the tick that returned the latest verdict
+    /// with scores): its [`Shape::tree_view`] `x (E + A)` int8 cells, as `format::FailureTrees`
+    /// numbers them, into `out`. False, with `out` untouched, when no tick has been scored since
+    /// the last `begin` or `reset`, `f >= N`, or `out` is shorter. A host fits a tree head on
+    /// these cells, so that the head it exports sees exactly what it was trained on.
+    /// O(view x (E + A)).
+    pub fn tree_view(&self, f: usize, out: &mut [i8]) -> bool {
+        let cells = self.sh.tree_view * (self.sh.latent + self.sh.action);
         let Some(out) = out.get_mut(..cells) else { return false };
         if !self.scored || f >= self.sh.futures {
             return false;
         }
         for (k, o) in out.iter_mut().enumerate() {
-            *o = self.window_cell(f, k as u32) as i8;
+            *o = self.view_cell(f, k as u32) as i8;
         }
         true
     }

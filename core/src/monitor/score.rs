@@ -19,28 +19,29 @@ impl Monitor<'_, '_> {
         self.ood_acc = out.iter().fold(self.ood_acc, |s, &d| s.wrapping_add(d as u64));
     }
 
-    /// Cell `k` of future `f`'s classifier window (see [`crate::format::FailureTrees`]), after
-    /// the tick's imagination; 0 for [`NO_CELL`] or a cell outside the window. Which branch runs
-    /// depends on `k` only (the bundle), never on the values. O(1).
-    pub(crate) fn window_cell(&self, f: usize, k: u32) -> i32 {
+    /// Cell `k` of future `f`'s tree view (see [`crate::format::FailureTrees`]: the whole real
+    /// history, then the imagined pairs of the classifier's window), after the tick's
+    /// imagination; 0 for [`NO_CELL`] or a cell outside the view. Which branch runs depends on
+    /// `k` only (the bundle), never on the values. O(1).
+    pub(crate) fn view_cell(&self, f: usize, k: u32) -> i32 {
         let sh = self.sh;
         let (e, a, pair) = (sh.latent, sh.action, sh.latent + sh.action);
-        let wr = sh.window - sh.lookahead;
+        let real = sh.history_capacity;
         if k == NO_CELL || pair == 0 {
             return 0;
         }
         let (j, c) = (k as usize / pair, k as usize % pair);
-        let v = if j < wr {
-            let slot = self.hist_slot(wr, j);
+        let v = if j < real {
+            let slot = self.hist_slot(real, j);
             if c < e { self.s.hist_e.get(slot * e + c) } else { self.s.hist_a.get(slot * a + c - e) }
         } else {
-            self.s.x_imag.get((j - wr) * sh.futures * pair + f * pair + c)
+            self.s.x_imag.get((j - real) * sh.futures * pair + f * pair + c)
         };
         v.copied().map_or(0, i32::from)
     }
 
     /// The tree head's votes for futures `f0 .. f0 + b`: per future, a vote when the trees'
-    /// logit ([`FailureTrees::logit_q16`] over its window) is above 0. Cost: `b` units of
+    /// logit ([`FailureTrees::logit_q16`] over its view) is above 0. Cost: `b` units of
     /// `trees x D` splits.
     fn classify_trees(&mut self, f0: usize, b: usize) {
         let t = &self.bundle.model().failure_trees;
@@ -53,7 +54,7 @@ impl Monitor<'_, '_> {
             bias: t.bias.to_native(),
         };
         let votes =
-            (f0..f0 + b).map(|f| u32::from(trees.logit_q16(|k| self.window_cell(f, k)) > 0)).sum::<u32>();
+            (f0..f0 + b).map(|f| u32::from(trees.logit_q16(|k| self.view_cell(f, k)) > 0)).sum::<u32>();
         self.votes = self.votes.wrapping_add(votes);
     }
 

@@ -164,7 +164,7 @@ pub fn calibrated_monitor(
         let aligned = foresight_export::AlignedBytes::new(&exported.bundle_bytes);
         let bundle = load(&aligned)?;
         let params = tree_head::TreeHeadParams::default();
-        let cands = tree_head::candidates(&tree_head::WindowShape::of(&bundle), true);
+        let cands = tree_head::candidates(&tree_head::ViewShape::of(&bundle), true);
         let features = tree_head::collect(&bundle, data, &cands, params.futures)?;
         let head = tree_head::fit(data, &features, &cands, &split.train, &split.val, &params, progress)?;
         q.failure_trees = head.frozen;
@@ -420,7 +420,7 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
     // The calibrated bundle: its windows are the uncalibrated one's (`tree_head::collect`).
     let aligned = foresight_export::AlignedBytes::new(&lstm.bundle);
     let bundle = load(&aligned)?;
-    let shape = tree_head::WindowShape::of(&bundle);
+    let shape = tree_head::ViewShape::of(&bundle);
     let params = tree_head::TreeHeadParams::default();
     let all = tree_head::candidates(&shape, true);
     let features = tree_head::collect(&bundle, &o.train_data, &all, params.futures)?;
