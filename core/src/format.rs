@@ -364,8 +364,7 @@ pub struct Bank<'a> {
 /// `E + A` int8 cells (latent, then action); cell `j (E + A) + c` is column `c` of pair `j`. The
 /// view reaches as far back as the history does (format 3; format 2's head read the classifier's
 /// `W - C` real pairs only), so the trees can compare the present with any lag the history holds.
-/// Every
-/// tree is complete, of depth [`FailureTrees::depth`] `D`: `2^D - 1` splits in heap order (the
+/// Every tree is complete, of depth [`FailureTrees::depth`] `D`: `2^D - 1` splits in heap order (the
 /// children of split `i` are `2 i + 1` and `2 i + 2`), then `2^D` leaves. A split's value is
 /// `cell[a] - cell[b]` (or `cell[a]` when `b` is [`NO_CELL`]), an exact integer in `[-255, 255]`;
 /// the walk goes right iff the value is above the split's threshold. A future votes failure iff

@@ -92,7 +92,7 @@ fn the_trees_vote_on_the_cells_the_view_shows() {
     assert!(0 < votes && votes < futures, "the trees split the futures: {votes} of {futures}");
     assert!(!mon.tree_view(6, &mut view), "there are 6 futures");
     assert!(!mon.tree_view(0, &mut view[1..]), "a short buffer");
-    // An untrusted input scores nothing: no window until the next scored tick.
+    // An untrusted input scores nothing: no view until the next scored tick.
     let (mut o, a) = inputs(&d, 40, 0.3);
     o[0] = f32::NAN;
     assert_eq!(mon.step(&o, &a).untrusted, Untrusted::Observation(0));

@@ -146,7 +146,7 @@ pub struct CalibratedMonitor {
 /// Calibrates the exported (uncalibrated) monitor of a model trained on `data` with `split` at
 /// the false-alarm `rate` of the rule: alpha, the failure logit's offset, beta and K of P on
 /// the `split.val` episodes. With `trees`, the tree head first replaces the classifier, fitted on
-/// the core's windows of the `split.train` episodes (imagined cells included; boosting stops
+/// the core's tree views of the `split.train` episodes (imagined cells included; boosting stops
 /// early on `split.val`).
 pub fn calibrated_monitor(
     exported: &foresight_export::ExportOutput,
@@ -416,8 +416,8 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
         &thresholds::any(&[ood_test.clone(), paper_gated]),
     ));
 
-    stage("fitting the tree head on the int8 core's windows of the training episodes", t0);
-    // The calibrated bundle: its windows are the uncalibrated one's (`tree_head::collect`).
+    stage("fitting the tree head on the int8 core's tree views of the training episodes", t0);
+    // The calibrated bundle: its tree views are the uncalibrated one's (`tree_head::collect`).
     let aligned = foresight_export::AlignedBytes::new(&lstm.bundle);
     let bundle = load(&aligned)?;
     let shape = tree_head::ViewShape::of(&bundle);

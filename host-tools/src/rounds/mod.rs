@@ -91,7 +91,7 @@ pub enum MonitorKind {
     /// rule at this false-alarm rate on the union's validation episodes
     /// ([`crate::baselines::calibrated_monitor`], `compare`'s "Foresight int8").
     Calibrated { rate: f64 },
-    /// The tree head fitted on the core's windows of the union's training episodes, calibrated
+    /// The tree head fitted on the core's tree views of the union's training episodes, calibrated
     /// the same way (`compare`'s "Foresight int8, tree head").
     TreeHead { rate: f64 },
 }
