@@ -208,6 +208,84 @@ impl RoundStats {
     }
 }
 
+/// A percentile bootstrap over episodes: the pooled IOU's sampling spread on the episodes at hand.
+/// Each of `resamples` draws takes as many episodes as there are, with replacement, from a
+/// generator seeded with `seed`, so the same counts give the same interval on every run. Paired
+/// forms draw the same episodes for both methods, as both were scored on them.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Bootstrap {
+    pub resamples: usize,
+    pub seed: u64,
+    /// Two-sided coverage, e.g. 0.95.
+    pub level: f64,
+}
+
+impl Default for Bootstrap {
+    /// 2,000 resamples, 95 %.
+    fn default() -> Self {
+        Self { resamples: 2000, seed: 0xB007, level: 0.95 }
+    }
+}
+
+/// A bootstrap interval of a statistic.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct Interval {
+    pub lo: f64,
+    pub hi: f64,
+    /// The share of resamples whose statistic is above 0 (for a difference: how often the first
+    /// method came out ahead).
+    pub above_zero: f64,
+}
+
+fn pooled(counts: &[IouCounts], draw: &[usize]) -> Option<f64> {
+    let (i, u) = draw.iter().fold((0, 0), |(i, u), &e| (i + counts[e].intersection, u + counts[e].union));
+    (u > 0).then(|| i as f64 / u as f64)
+}
+
+impl Bootstrap {
+    /// The statistic `f` of each resample of `n` episodes' indices, where it is defined.
+    fn resampled(&self, n: usize, mut f: impl FnMut(&[usize]) -> Option<f64>) -> Vec<f64> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(self.seed);
+        let mut draw = vec![0; n];
+        let mut out = Vec::with_capacity(self.resamples);
+        for _ in 0..self.resamples {
+            draw.iter_mut().for_each(|d| *d = rng.random_range(0..n));
+            out.extend(f(&draw));
+        }
+        out
+    }
+
+    fn interval(&self, mut v: Vec<f64>) -> Option<Interval> {
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_by(f64::total_cmp);
+        let at = |q: f64| v[((q * v.len() as f64).floor() as usize).min(v.len() - 1)];
+        let tail = 0.5 * (1.0 - self.level);
+        let above_zero = v.iter().filter(|&&x| x > 0.0).count() as f64 / v.len() as f64;
+        Some(Interval { lo: at(tail), hi: at(1.0 - tail), above_zero })
+    }
+
+    /// The interval of the pooled IOU of episodes with these counts (`None` for no episodes or
+    /// no union at all).
+    pub fn pooled_iou(&self, counts: &[IouCounts]) -> Option<Interval> {
+        if counts.is_empty() {
+            return None;
+        }
+        self.interval(self.resampled(counts.len(), |d| pooled(counts, d)))
+    }
+
+    /// The interval of `pooled IOU(a) - pooled IOU(b)`, paired over the same episodes. `None`
+    /// when the lengths differ or there are none.
+    pub fn pooled_iou_difference(&self, a: &[IouCounts], b: &[IouCounts]) -> Option<Interval> {
+        if a.is_empty() || a.len() != b.len() {
+            return None;
+        }
+        self.interval(self.resampled(a.len(), |d| Some(pooled(a, d)? - pooled(b, d)?)))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -309,5 +387,40 @@ mod tests {
         assert_eq!((s.episodes, s.successes, s.human_steps, s.total_steps), (2, 1, 5, 40));
         assert_eq!(s.interventions, 1);
         assert!((s.normalized_rohe() - 0.5 / (1.0 + 5.0 / 40.0)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_bootstrap_interval_covers_the_pooled_iou_and_is_reproducible() {
+        let c = |i, u| IouCounts { intersection: i, union: u };
+        let counts: Vec<IouCounts> = (0..30).map(|k| c(k % 7, 10 + k % 5)).collect();
+        let b = Bootstrap::default();
+        let all = pooled(&counts, &(0..30).collect::<Vec<_>>()).unwrap();
+        let iv = b.pooled_iou(&counts).unwrap();
+        assert!(iv.lo < all && all < iv.hi, "{iv:?} around {all}");
+        assert!(iv.hi - iv.lo < 0.3, "{iv:?}");
+        assert_eq!(b.pooled_iou(&counts), Some(iv), "the same seed gives the same interval");
+        // Identical episodes leave nothing to resample: the interval is the point.
+        let same = vec![c(3, 6); 10];
+        let p = b.pooled_iou(&same).unwrap();
+        assert_eq!((p.lo, p.hi, p.above_zero), (0.5, 0.5, 1.0));
+        assert_eq!(b.pooled_iou(&[]), None);
+    }
+
+    #[test]
+    fn a_paired_difference_sees_a_method_ahead_on_every_episode() {
+        let c = |i, u| IouCounts { intersection: i, union: u };
+        // b has one more intersected step than a on every episode, with the same unions.
+        let a: Vec<IouCounts> = (0..20).map(|k| c(k % 4, 10)).collect();
+        let b: Vec<IouCounts> = (0..20).map(|k| c(k % 4 + 1, 10)).collect();
+        let bs = Bootstrap::default();
+        let d = bs.pooled_iou_difference(&b, &a).unwrap();
+        assert!((d.lo - 0.1).abs() < 1e-12 && (d.hi - 0.1).abs() < 1e-12, "{d:?}");
+        assert_eq!(d.above_zero, 1.0);
+        assert_eq!(bs.pooled_iou_difference(&a, &b).unwrap().above_zero, 0.0);
+        assert_eq!(bs.pooled_iou_difference(&a, &b[..3]), None, "unequal episode counts");
+        // Unpaired noise: a method that wins some episodes and loses others is not always ahead.
+        let mixed: Vec<IouCounts> = (0..20).map(|k| c(if k % 2 == 0 { 4 } else { 0 }, 10)).collect();
+        let m = bs.pooled_iou_difference(&mixed, &a).unwrap();
+        assert!(m.lo < 0.0 && m.hi > 0.0 && m.above_zero > 0.05 && m.above_zero < 0.95, "{m:?}");
     }
 }

@@ -214,8 +214,22 @@ pub fn plot_lines(
 
 /// Writes a horizontal bar chart: one bar per label (a missing value draws no bar).
 pub fn plot_bars(path: &Path, title: &str, x_label: &str, bars: &[(String, Option<f32>)]) -> Result<()> {
+    plot_bars_with_intervals(path, title, x_label, bars, &[])
+}
+
+/// [`plot_bars`] with a whisker over each bar from `intervals[i]`'s `(lo, hi)` where given (a
+/// bootstrap interval, say); a missing or `None` entry draws none.
+pub fn plot_bars_with_intervals(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    bars: &[(String, Option<f32>)],
+    intervals: &[Option<(f32, f32)>],
+) -> Result<()> {
     register_font();
-    let top = bars.iter().filter_map(|b| b.1).fold(0.0f32, f32::max).max(1e-3);
+    let whisker = |i: usize| intervals.get(i).copied().flatten();
+    let highest = (0..bars.len()).filter_map(|i| whisker(i).map(|w| w.1)).fold(0.0f32, f32::max);
+    let top = bars.iter().filter_map(|b| b.1).fold(highest, f32::max).max(1e-3);
     let n = bars.len().max(1);
     let root = BitMapBackend::new(path, (900, 60 + 34 * n as u32)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
@@ -247,6 +261,18 @@ pub fn plot_bars(path: &Path, title: &str, x_label: &str, bars: &[(String, Optio
             );
             bar.set_margin(4, 4, 0, 0);
             Some(bar)
+        }))
+        .map_err(err)?;
+    let whiskers: Vec<(usize, (f32, f32))> = (0..bars.len()).filter_map(|i| Some((i, whisker(i)?))).collect();
+    chart
+        .draw_series(whiskers.iter().map(|&(i, (lo, hi))| {
+            let y = SegmentValue::CenterOf(i);
+            PathElement::new(vec![(lo, y.clone()), (hi, y)], BLACK.stroke_width(2))
+        }))
+        .map_err(err)?;
+    chart
+        .draw_series(whiskers.iter().flat_map(|&(i, (lo, hi))| {
+            [lo, hi].map(|x| Circle::new((x, SegmentValue::CenterOf(i)), 3, BLACK.filled()))
         }))
         .map_err(err)?;
     root.present().with_context(|| format!("writing {}", path.display()))?;
@@ -353,6 +379,9 @@ mod tests {
         let path = dir.join("bars.png");
         plot_bars(&path, "IOU", "IOU", &[("a".into(), Some(0.3)), ("b".into(), None)]).unwrap();
         assert_eq!(png_size(&path), (900, 128));
+        let bars = [("a".into(), Some(0.3)), ("b".into(), Some(0.2)), ("c".into(), None)];
+        plot_bars_with_intervals(&path, "IOU", "IOU", &bars, &[Some((0.2, 0.4)), None]).unwrap();
+        assert_eq!(png_size(&path), (900, 162));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -1,10 +1,11 @@
 //! `foresight compare` end to end on a small synthetic set: every method is scored, and the
 //! monitor's thresholds follow the one rule (alpha, the failure logit's offset, beta and K of P,
 //! all from validation episodes) and are the ones its saved bundle carries; the tree head's
-//! bundle carries its trees.
+//! bundle carries its trees; every pooled IOU has a bootstrap interval, and every method is
+//! paired with the tree head.
 
 use foresight_host::baselines::thresholds::{FAILURE_LOGIT_OFFSETS, FIRST_TEST_SHARES};
-use foresight_host::baselines::{CompareOptions, nets::Fit, run_compare};
+use foresight_host::baselines::{CompareOptions, PAIRED_REFERENCE, nets::Fit, run_compare};
 use foresight_host::train::TrainConfig;
 use foresight_host::train::synthetic::{self, SyntheticSpec};
 
@@ -65,5 +66,17 @@ fn the_monitor_keeps_the_rule_with_both_tests_and_its_bundle_carries_the_choice(
     let aligned = foresight_export::AlignedBytes::new(&bytes);
     let trees = foresight_core::bundle::Bundle::load(aligned.as_slice()).expect("the tree bundle loads");
     assert!(trees.shape().trees > 0 && trees.shape().tree_depth == 6, "{:?}", trees.shape());
+    // Every pooled IOU has its bootstrap interval around it, and every other method is paired
+    // with the tree head over the same test episodes.
+    for r in c.by_rule.iter().filter(|r| r.iou_pooled.is_some()) {
+        let (iou, i) = (r.iou_pooled.unwrap(), r.iou_pooled_interval.expect("an interval"));
+        assert!(i.lo <= iou && iou <= i.hi, "{}: {iou} outside {i:?}", r.method);
+    }
+    assert_eq!(c.paired.len(), c.by_rule.len() - 1, "{text}");
+    let always = c.paired.iter().find(|p| p.method == "alarm on every step").unwrap();
+    let head = c.by_rule.iter().find(|r| r.method == PAIRED_REFERENCE).unwrap();
+    let every = c.by_rule.iter().find(|r| r.method == "alarm on every step").unwrap();
+    assert_eq!(always.difference, every.iou_pooled.zip(head.iou_pooled).map(|(x, y)| x - y));
+    assert!(text.contains(&format!("minus {PAIRED_REFERENCE}'s")), "{text}");
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -45,19 +45,52 @@ pub struct Walk {
 }
 
 impl Walk {
-    /// The walk with every latent, real and imagined, rounded to the int8 grid of `scale` (the
-    /// bundle's `latent_scale`: `clamp(round(x / scale), -127, 127) scale`), for latent width `e`
-    /// and action width `a`; the imagined actions stay as they are. What the float trees score
-    /// on it tells how much of their lead over the int8 tree head the latents' rounding explains.
-    pub fn on_latent_grid(&self, scale: f32, e: usize, a: usize) -> Walk {
-        let round = |x: &mut f32| *x = (*x / scale).round().clamp(-127.0, 127.0) * scale;
+    /// The walk with every latent, real and imagined, rounded to an int8 grid: latent dimension
+    /// `i` to `clamp(round(x / scales[i]), -127, 127) scales[i]` (the bundle's one
+    /// `latent_scale` for every dimension, or one scale a dimension), for latent width
+    /// `scales.len()` and action width `a`; the imagined actions stay as they are. What the float
+    /// trees score on it tells how much of their lead over the int8 tree head the latents'
+    /// rounding explains.
+    pub fn on_latent_grid(&self, scales: &[f32], a: usize) -> Walk {
+        let e = scales.len();
+        let round = |x: &mut f32, s: f32| *x = (*x / s).round().clamp(-127.0, 127.0) * s;
         let mut w = self.clone();
-        w.latents.iter_mut().for_each(round);
+        for l in w.latents.chunks_exact_mut(e) {
+            l.iter_mut().zip(scales).for_each(|(x, &s)| round(x, s));
+        }
         for pairs in w.imagined.iter_mut().flatten() {
-            pairs.chunks_exact_mut(e + a).for_each(|p| p[..e].iter_mut().for_each(round));
+            for p in pairs.chunks_exact_mut(e + a) {
+                p[..e].iter_mut().zip(scales).for_each(|(x, &s)| round(x, s));
+            }
         }
         w
     }
+
+    /// Every latent of the walk, real and imagined, as `|x|` per dimension (`out[i]` gets
+    /// dimension `i`'s), for latent width `out.len()` and action width `a`.
+    fn abs_latents(&self, a: usize, out: &mut [Vec<f32>]) {
+        let e = out.len();
+        let imagined = self.imagined.iter().flatten().flat_map(|p| p.chunks_exact(e + a).map(|p| &p[..e]));
+        for l in self.latents.chunks_exact(e).chain(imagined) {
+            out.iter_mut().zip(l).for_each(|(o, x)| o.push(x.abs()));
+        }
+    }
+}
+
+/// Per latent dimension, the `p`-th percentile of `|x|` over every real and imagined latent of
+/// `walks` divided by 127: an int8 scale a dimension, by the exporter's range statistic
+/// (`RangeMethod::Percentile`) applied to each dimension alone.
+pub fn latent_scales_per_dim(walks: &[Walk], e: usize, a: usize, p: f32) -> Vec<f32> {
+    let mut abs = vec![Vec::new(); e];
+    walks.iter().for_each(|w| w.abs_latents(a, &mut abs));
+    abs.into_iter()
+        .map(|mut v| {
+            v.sort_by(f32::total_cmp);
+            let rank = ((p / 100.0) * v.len() as f32).ceil() as usize;
+            let x = v.get(rank.saturating_sub(1).min(v.len().saturating_sub(1))).copied().unwrap_or(0.0);
+            x.max(f32::MIN_POSITIVE) / 127.0
+        })
+        .collect()
 }
 
 /// Walks every episode of `data` (split over the machine's cores; the result does not depend
@@ -265,13 +298,29 @@ mod tests {
         assert_eq!(row, expected[..10]);
         assert_eq!(row.len(), Features::Lags.width(1, 1));
         // On a grid of 4: latents round to multiples of 4 (at most 127 of them), actions stay.
-        let grid = walks[0].on_latent_grid(4.0, 1, 1);
+        let grid = walks[0].on_latent_grid(&[4.0], 1);
         assert_eq!(grid.latents[..4], [0.0, 0.0, 4.0, 8.0]);
         assert_eq!(grid.latents[11], 120.0);
-        let far = Walk { latents: vec![1000.0], imagined: vec![None] }.on_latent_grid(4.0, 1, 1);
+        let far = Walk { latents: vec![1000.0], imagined: vec![None] }.on_latent_grid(&[4.0], 1);
         assert_eq!(far.latents, [508.0]);
         // e_4 = 16: the imagined latents 26, 46, 66 are 6.5, 11.5 and 16.5 grid steps, which
         // round away from 0 to 28, 48 and 68; the imagined actions stay.
         assert_eq!(grid.imagined[4].as_deref(), Some(&[28.0, -1.0, 48.0, -3.0, 68.0, -5.0][..]));
+    }
+
+    #[test]
+    fn each_latent_dimension_rounds_to_its_own_scale() {
+        // Two latent dimensions and one action: dimension 0 on a grid of 1, dimension 1 of 0.1.
+        let walk =
+            Walk { latents: vec![2.4, 0.26, -0.6, -0.04], imagined: vec![None, Some(vec![1.6, 0.14, 9.0])] };
+        let grid = walk.on_latent_grid(&[1.0, 0.1], 1);
+        let close = |x: &[f32], y: &[f32]| x.iter().zip(y).all(|(x, y)| (x - y).abs() < 1e-6);
+        assert!(close(&grid.latents, &[2.0, 0.3, -1.0, 0.0]), "{:?}", grid.latents);
+        assert!(close(grid.imagined[1].as_deref().unwrap_or_default(), &[2.0, 0.1, 9.0]));
+        // The 100th percentile of |x| per dimension, over real and imagined latents, over 127.
+        let s = latent_scales_per_dim(&[walk], 2, 1, 100.0);
+        assert!(close(&s, &[2.4 / 127.0, 0.26 / 127.0]), "{s:?}");
+        let s = latent_scales_per_dim(&[Walk::default()], 2, 1, 99.99);
+        assert!(s.iter().all(|&x| x > 0.0), "an empty dimension keeps a positive scale: {s:?}");
     }
 }

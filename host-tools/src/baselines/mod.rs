@@ -47,7 +47,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::data::{Dataset, Episode};
-use crate::metrics::ShadowReport;
+use crate::metrics::{Bootstrap, Interval, IouCounts, ShadowReport};
 use crate::pipeline;
 use crate::shadow::{self, AlarmSource, EpisodeVerdicts};
 use crate::train::{self, Split, TrainConfig, TrainOptions, TrainReport};
@@ -89,6 +89,39 @@ pub struct MethodResult {
     pub iou_pooled: Option<f64>,
     pub dci: Option<f64>,
     pub dci_pooled: Option<f64>,
+    /// The pooled IOU's 95 % bootstrap interval over the test episodes
+    /// ([`crate::metrics::Bootstrap`]).
+    pub iou_pooled_interval: Option<Interval>,
+    /// Per test episode, for the paired intervals of [`Comparison::paired`].
+    #[serde(skip)]
+    pub counts: Vec<IouCounts>,
+}
+
+/// One method's pooled IOU against the reference method's, paired over the test episodes.
+#[derive(Clone, Debug, Serialize)]
+pub struct PairedDifference {
+    pub method: String,
+    /// `IOU(p)` of the method minus the reference's, on all test episodes.
+    pub difference: Option<f64>,
+    pub interval: Option<Interval>,
+}
+
+/// The name of the row that [`Comparison::paired`] compares every method with: the monitor
+/// `bench-sim` deploys.
+pub const PAIRED_REFERENCE: &str = "Foresight int8, tree head";
+
+/// Every row of `rows` against the one named [`PAIRED_REFERENCE`] (none when it is missing).
+fn paired(rows: &[MethodResult]) -> Vec<PairedDifference> {
+    let Some(reference) = rows.iter().find(|r| r.method == PAIRED_REFERENCE) else { return Vec::new() };
+    let b = Bootstrap::default();
+    rows.iter()
+        .filter(|r| r.method != PAIRED_REFERENCE)
+        .map(|r| PairedDifference {
+            method: r.method.clone(),
+            difference: r.iou_pooled.zip(reference.iou_pooled).map(|(x, y)| x - y),
+            interval: b.pooled_iou_difference(&r.counts, &reference.counts),
+        })
+        .collect()
 }
 
 fn result(
@@ -99,6 +132,7 @@ fn result(
     flags: &[Vec<bool>],
 ) -> MethodResult {
     let r = ShadowReport::of_episodes(data.episodes.iter().zip(flags.iter().map(Vec::as_slice)));
+    let counts: Vec<IouCounts> = r.episodes.iter().map(|e| e.iou).collect();
     MethodResult {
         method: method.into(),
         thresholds,
@@ -108,6 +142,8 @@ fn result(
         iou_pooled: r.iou_pooled,
         dci: r.dci,
         dci_pooled: r.dci_pooled,
+        iou_pooled_interval: Bootstrap::default().pooled_iou(&counts),
+        counts,
     }
 }
 
@@ -125,6 +161,8 @@ pub struct Comparison {
     pub ood_share: f64,
     /// Table III: thresholds by the rule.
     pub by_rule: Vec<MethodResult>,
+    /// Each row of `by_rule` against [`PAIRED_REFERENCE`]'s, paired over the test episodes.
+    pub paired: Vec<PairedDifference>,
     /// The same methods at the int8 monitor's test alarm rate.
     pub equal_rate: Vec<MethodResult>,
     pub equal_rate_target: f64,
@@ -488,20 +526,26 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
         let val_walks: Vec<_> = split.val.iter().map(|&e| walks[e].clone()).collect();
         let test_walks = walk_all(&model, test, futures);
         // The same walks with the latents on the bundle's int8 grid: how much of the float
-        // trees' lead over the int8 tree head the latents' rounding explains.
+        // trees' lead over the int8 tree head the latents' rounding explains; and on a grid a
+        // dimension (each its own 99.99th percentile over the training episodes' walks), 2-5
+        // times finer on the Nut Assembly data, which tells rounding from the fit's own spread.
         let (scale, e, a) = (calibrated_on.latent_scale, model.latent_dim, model.action_dim);
-        let grid = |w: &[imagined_trees::Walk]| -> Vec<_> {
-            w.iter().map(|w| w.on_latent_grid(scale, e, a)).collect()
+        let train_walks: Vec<_> = split.train.iter().map(|&e| walks[e].clone()).collect();
+        let per_dim = imagined_trees::latent_scales_per_dim(&train_walks, e, a, 99.99);
+        let grid = |w: &[imagined_trees::Walk], scales: &[f32]| -> Vec<_> {
+            w.iter().map(|w| w.on_latent_grid(scales, a)).collect()
         };
-        let on_grid = (grid(&walks), grid(&val_walks), grid(&test_walks));
-        for (features, grid, name) in [
-            (Features::Imagined, false, "tree head, imagined futures (float)"),
-            (Features::Lags, false, "tree head, no imagination (float)"),
-            (Features::Imagined, true, "tree head, imagined futures (float, int8 latent grid)"),
-            (Features::Lags, true, "tree head, no imagination (float, int8 latent grid)"),
+        let on_grid = |s: &[f32]| (grid(&walks, s), grid(&val_walks, s), grid(&test_walks, s));
+        let (shared, fine) = (on_grid(&vec![scale; e]), on_grid(&per_dim));
+        let float = (walks, val_walks, test_walks);
+        for (features, walks, name) in [
+            (Features::Imagined, &float, "tree head, imagined futures (float)"),
+            (Features::Lags, &float, "tree head, no imagination (float)"),
+            (Features::Imagined, &shared, "tree head, imagined futures (float, int8 latent grid)"),
+            (Features::Lags, &shared, "tree head, no imagination (float, int8 latent grid)"),
+            (Features::Imagined, &fine, "tree head, imagined futures (float, int8 grid per dimension)"),
         ] {
-            let (w, vw, tw) =
-                if grid { (&on_grid.0, &on_grid.1, &on_grid.2) } else { (&walks, &val_walks, &test_walks) };
+            let (w, vw, tw) = (&walks.0, &walks.1, &walks.2);
             let trees = ImaginedTrees::train(&set, &model, w, features, futures, &gbt::GbtParams::default());
             baselines.push(Baseline {
                 name: name.into(),
@@ -582,6 +626,7 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
         gate_candidates,
         ood_threshold: config.ood_threshold,
         ood_share: cal.ood_share,
+        paired: paired(&rows),
         by_rule: rows,
         equal_rate,
         equal_rate_target: target,
@@ -596,11 +641,14 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
     let bars = |f: fn(&MethodResult) -> Option<f64>| -> Vec<(String, Option<f32>)> {
         cmp.by_rule.iter().map(|r| (r.method.clone(), f(r).map(|v| v as f32))).collect()
     };
-    crate::plot::plot_bars(
+    let intervals: Vec<_> =
+        cmp.by_rule.iter().map(|r| r.iou_pooled_interval.map(|i| (i.lo as f32, i.hi as f32))).collect();
+    crate::plot::plot_bars_with_intervals(
         &o.out.join("plots/iou.png"),
-        "IOU (pooled over test steps; higher is better)",
+        "IOU (pooled over test steps, 95 % bootstrap interval over episodes; higher is better)",
         "IOU",
         &bars(|r| r.iou_pooled),
+        &intervals,
     )?;
     crate::plot::plot_bars(
         &o.out.join("plots/dci.png"),

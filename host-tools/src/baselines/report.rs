@@ -3,7 +3,8 @@
 
 use std::fmt::Write as _;
 
-use super::{Comparison, MethodResult};
+use super::{Comparison, MethodResult, PAIRED_REFERENCE, PairedDifference};
+use crate::metrics::Interval;
 
 fn opt(v: Option<f64>, p: usize) -> String {
     v.map_or("-".into(), |x| format!("{x:.p$}"))
@@ -13,12 +14,20 @@ fn pct(v: Option<f64>) -> String {
     v.map_or("-".into(), |x| format!("{:.1}%", 100.0 * x))
 }
 
-const HEADER: [&str; 8] = ["method", "IOU(p)", "IOU", "DCI", "DCI(p)", "val nom.", "alarms", "thresholds"];
+fn interval(v: Option<Interval>) -> String {
+    v.map_or("-".into(), |i| format!("{:.3}-{:.3}", i.lo, i.hi))
+}
 
-fn cells(r: &MethodResult) -> [String; 8] {
+const HEADER: [&str; 9] =
+    ["method", "IOU(p)", "95 % CI", "IOU", "DCI", "DCI(p)", "val nom.", "alarms", "thresholds"];
+/// Widths of the terminal table's middle columns (`HEADER[1..8]`).
+const WIDTHS: [usize; 7] = [8, 12, 8, 8, 8, 8, 8];
+
+fn cells(r: &MethodResult) -> [String; 9] {
     [
         r.method.clone(),
         opt(r.iou_pooled, 3),
+        interval(r.iou_pooled_interval),
         opt(r.iou, 3),
         opt(r.dci, 1),
         opt(r.dci_pooled, 1),
@@ -28,13 +37,32 @@ fn cells(r: &MethodResult) -> [String; 8] {
     ]
 }
 
+fn paired_caption(c: &Comparison) -> String {
+    let b = crate::metrics::Bootstrap::default();
+    format!(
+        "IOU(p) by the rule minus {PAIRED_REFERENCE}'s, paired over the {} test episodes ({} bootstrap \
+         resamples; \"ahead\": the share of them where the method's IOU(p) is the higher)",
+        c.test_episodes, b.resamples
+    )
+}
+
+fn paired_cells(p: &PairedDifference) -> (String, String, String, String) {
+    let signed = |x: f64| format!("{x:+.3}");
+    (
+        p.method.clone(),
+        p.difference.map_or("-".into(), signed),
+        p.interval.map_or("-".into(), |i| format!("{} to {}", signed(i.lo), signed(i.hi))),
+        p.interval.map_or("-".into(), |i| format!("{:.0} %", 100.0 * i.above_zero)),
+    )
+}
+
 fn table(rows: &[MethodResult]) -> String {
     let line = |c: &[String]| {
         let mut s = format!("{:<36}", c[0]);
-        for v in &c[1..7] {
-            let _ = write!(s, " {v:>8}");
+        for (v, w) in c[1..8].iter().zip(WIDTHS) {
+            let _ = write!(s, " {v:>w$}");
         }
-        format!("{s}  {}\n", c[7])
+        format!("{s}  {}\n", c[8])
     };
     let mut s = line(&HEADER.map(String::from));
     for r in rows {
@@ -74,6 +102,13 @@ pub(super) fn render_text(c: &Comparison) -> String {
         "\nTable III analogue, thresholds by the rule (IOU(p) pooled over steps, IOU and DCI mean per episode):"
     );
     s.push_str(&table(&c.by_rule));
+    if !c.paired.is_empty() {
+        let _ = writeln!(s, "\n{}:", paired_caption(c));
+        let _ = writeln!(s, "{:<60} {:>10} {:>16} {:>8}", "method", "difference", "95 % interval", "ahead");
+        for (m, d, i, a) in c.paired.iter().map(paired_cells) {
+            let _ = writeln!(s, "{m:<60} {d:>10} {i:>16} {a:>8}");
+        }
+    }
     let _ = writeln!(s, "\nat the int8 monitor's test alarm rate ({:.1} %):", 100.0 * c.equal_rate_target);
     s.push_str(&table(&c.equal_rate));
     if !c.float_rows.is_empty() {
@@ -103,6 +138,13 @@ pub(super) fn render_markdown(c: &Comparison) -> String {
         100.0 * c.rate
     );
     s.push_str(&md_table(&c.by_rule));
+    if !c.paired.is_empty() {
+        let _ = write!(s, "\n## Paired against the tree head\n\n{}.\n\n", paired_caption(c));
+        s.push_str("| method | difference | 95 % interval | resamples ahead |\n|---|---|---|---|\n");
+        for (m, d, i, a) in c.paired.iter().map(paired_cells) {
+            let _ = writeln!(s, "| {m} | {d} | {i} | {a} |");
+        }
+    }
     let _ =
         write!(s, "\n## At the int8 monitor's test alarm rate ({:.1} %)\n\n", 100.0 * c.equal_rate_target);
     s.push_str(&md_table(&c.equal_rate));
