@@ -89,7 +89,14 @@ pub struct TensorStats {
 }
 
 impl TensorStats {
-    fn push(&mut self, v: f32, cap: usize) {
+    /// No values yet, with the reservoir's fixed stream seed.
+    pub fn new() -> Self {
+        Self { rng: 0x9E37_79B9_7F4A_7C15, ..Default::default() }
+    }
+
+    /// Records `|v|` (non-finite values are skipped): every value up to `cap` enters the sample,
+    /// later ones replace sampled ones uniformly (a deterministic reservoir).
+    pub fn push(&mut self, v: f32, cap: usize) {
         let a = v.abs();
         if !a.is_finite() {
             return;
@@ -168,8 +175,7 @@ impl StatsRecorder<'_> {
     fn add(&mut self, key: &str, values: &[f32]) {
         let cap = self.cap;
         if !self.stats.contains_key(key) {
-            self.stats
-                .insert(key.to_string(), TensorStats { rng: 0x9E37_79B9_7F4A_7C15, ..Default::default() });
+            self.stats.insert(key.to_string(), TensorStats::new());
         }
         let Some(s) = self.stats.get_mut(key) else { return };
         for &v in values {

@@ -144,12 +144,10 @@ impl ShadowReport {
     pub fn new(episodes: Vec<EpisodeShadow>) -> Self {
         let (iou, iou_episodes) = mean(episodes.iter().filter_map(|e| e.iou.iou()));
         let (dci, dci_episodes) = mean(episodes.iter().filter_map(|e| e.dci()));
-        let inter: usize = episodes.iter().map(|e| e.iou.intersection).sum();
-        let union: usize = episodes.iter().map(|e| e.iou.union).sum();
         let (dci_pooled, _) = mean(episodes.iter().flat_map(|e| e.dci_distances.iter().map(|&d| d as f64)));
         ShadowReport {
             iou,
-            iou_pooled: (union > 0).then(|| inter as f64 / union as f64),
+            iou_pooled: pooled_iou(episodes.iter().map(|e| &e.iou)),
             dci,
             dci_pooled,
             iou_episodes,
@@ -237,9 +235,16 @@ pub struct Interval {
     pub above_zero: f64,
 }
 
-fn pooled(counts: &[IouCounts], draw: &[usize]) -> Option<f64> {
-    let (i, u) = draw.iter().fold((0, 0), |(i, u), &e| (i + counts[e].intersection, u + counts[e].union));
+/// The pooled IOU of these episodes: the sum of intersections over the sum of unions (`None`
+/// when every union is empty).
+pub fn pooled_iou<'a>(counts: impl IntoIterator<Item = &'a IouCounts>) -> Option<f64> {
+    let (i, u) = counts.into_iter().fold((0, 0), |(i, u), c| (i + c.intersection, u + c.union));
     (u > 0).then(|| i as f64 / u as f64)
+}
+
+/// [`pooled_iou`] of the episodes `draw` indexes.
+fn pooled(counts: &[IouCounts], draw: &[usize]) -> Option<f64> {
+    pooled_iou(draw.iter().map(|&e| &counts[e]))
 }
 
 impl Bootstrap {
@@ -394,7 +399,7 @@ mod tests {
         let c = |i, u| IouCounts { intersection: i, union: u };
         let counts: Vec<IouCounts> = (0..30).map(|k| c(k % 7, 10 + k % 5)).collect();
         let b = Bootstrap::default();
-        let all = pooled(&counts, &(0..30).collect::<Vec<_>>()).unwrap();
+        let all = pooled_iou(&counts).unwrap();
         let iv = b.pooled_iou(&counts).unwrap();
         assert!(iv.lo < all && all < iv.hi, "{iv:?} around {all}");
         assert!(iv.hi - iv.lo < 0.3, "{iv:?}");

@@ -19,6 +19,7 @@
 //! the class weights and the stopping are the lag trees' ([`super::lags`]).
 
 use foresight_export::FloatModel;
+use foresight_export::calibrate::TensorStats;
 use foresight_export::float_monitor::NoRecord;
 
 use super::features::{Step, TrainingSet, class_weights, steps};
@@ -66,31 +67,29 @@ impl Walk {
         w
     }
 
-    /// Every latent of the walk, real and imagined, as `|x|` per dimension (`out[i]` gets
-    /// dimension `i`'s), for latent width `out.len()` and action width `a`.
-    fn abs_latents(&self, a: usize, out: &mut [Vec<f32>]) {
-        let e = out.len();
+    /// Every latent of the walk, real and imagined, into `stats[i]` for dimension `i`, for latent
+    /// width `stats.len()` and action width `a` (every value kept: no reservoir bound).
+    fn record_latents(&self, a: usize, stats: &mut [TensorStats]) {
+        let e = stats.len();
         let imagined = self.imagined.iter().flatten().flat_map(|p| p.chunks_exact(e + a).map(|p| &p[..e]));
         for l in self.latents.chunks_exact(e).chain(imagined) {
-            out.iter_mut().zip(l).for_each(|(o, x)| o.push(x.abs()));
+            stats.iter_mut().zip(l).for_each(|(s, &x)| s.push(x, usize::MAX));
         }
     }
 }
 
 /// Per latent dimension, the `p`-th percentile of `|x|` over every real and imagined latent of
 /// `walks` divided by 127: an int8 scale a dimension, by the exporter's range statistic
-/// (`RangeMethod::Percentile`) applied to each dimension alone.
-pub fn latent_scales_per_dim(walks: &[Walk], e: usize, a: usize, p: f32) -> Vec<f32> {
-    let mut abs = vec![Vec::new(); e];
-    walks.iter().for_each(|w| w.abs_latents(a, &mut abs));
-    abs.into_iter()
-        .map(|mut v| {
-            v.sort_by(f32::total_cmp);
-            let rank = ((p / 100.0) * v.len() as f32).ceil() as usize;
-            let x = v.get(rank.saturating_sub(1).min(v.len().saturating_sub(1))).copied().unwrap_or(0.0);
-            x.max(f32::MIN_POSITIVE) / 127.0
-        })
-        .collect()
+/// (`RangeMethod::Percentile`, [`TensorStats::percentile`]) applied to each dimension alone.
+pub fn latent_scales_per_dim<'w>(
+    walks: impl IntoIterator<Item = &'w Walk>,
+    e: usize,
+    a: usize,
+    p: f32,
+) -> Vec<f32> {
+    let mut stats = vec![TensorStats::new(); e];
+    walks.into_iter().for_each(|w| w.record_latents(a, &mut stats));
+    stats.iter().map(|s| s.percentile(p).max(f32::MIN_POSITIVE) / 127.0).collect()
 }
 
 /// Walks every episode of `data` (split over the machine's cores; the result does not depend

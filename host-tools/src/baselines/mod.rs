@@ -530,8 +530,8 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
         // dimension (each its own 99.99th percentile over the training episodes' walks), 2-5
         // times finer on the Nut Assembly data, which tells rounding from the fit's own spread.
         let (scale, e, a) = (calibrated_on.latent_scale, model.latent_dim, model.action_dim);
-        let train_walks: Vec<_> = split.train.iter().map(|&e| walks[e].clone()).collect();
-        let per_dim = imagined_trees::latent_scales_per_dim(&train_walks, e, a, 99.99);
+        let train_walks = split.train.iter().map(|&e| &walks[e]);
+        let per_dim = imagined_trees::latent_scales_per_dim(train_walks, e, a, 99.99);
         let grid = |w: &[imagined_trees::Walk], scales: &[f32]| -> Vec<_> {
             w.iter().map(|w| w.on_latent_grid(scales, a)).collect()
         };
