@@ -180,16 +180,26 @@ pub struct RoundStats {
     pub total_steps: usize,
     /// Interventions (starts by the labels rule).
     pub interventions: usize,
+    /// Failed episodes in which no human step happened: nobody stepped in before the end.
+    pub unhelped_failures: usize,
 }
 
 impl RoundStats {
     pub fn of_episodes<'a>(episodes: impl IntoIterator<Item = &'a Episode>) -> Self {
-        let mut s =
-            RoundStats { episodes: 0, successes: 0, human_steps: 0, total_steps: 0, interventions: 0 };
+        let mut s = RoundStats {
+            episodes: 0,
+            successes: 0,
+            human_steps: 0,
+            total_steps: 0,
+            interventions: 0,
+            unhelped_failures: 0,
+        };
         for e in episodes {
+            let human = e.action_modes.iter().filter(|&&m| m == action_mode::HUMAN).count();
             s.episodes += 1;
             s.successes += e.success as usize;
-            s.human_steps += e.action_modes.iter().filter(|&&m| m == action_mode::HUMAN).count();
+            s.unhelped_failures += (!e.success && human == 0) as usize;
+            s.human_steps += human;
             s.total_steps += e.len();
             s.interventions += labels::intervention_starts(&e.action_modes).len();
         }
@@ -387,11 +397,14 @@ mod tests {
         };
         let mut m = vec![0i8; 20];
         m[5..10].fill(1);
-        let eps = [ep(m, true), ep(vec![0; 20], false)];
+        let mut helped = vec![0i8; 20];
+        helped[15..18].fill(1);
+        // Helped and succeeded; failed with nobody stepping in; failed although helped.
+        let eps = [ep(m, true), ep(vec![0; 20], false), ep(helped, false)];
         let s = RoundStats::of_episodes(&eps);
-        assert_eq!((s.episodes, s.successes, s.human_steps, s.total_steps), (2, 1, 5, 40));
-        assert_eq!(s.interventions, 1);
-        assert!((s.normalized_rohe() - 0.5 / (1.0 + 5.0 / 40.0)).abs() < 1e-12);
+        assert_eq!((s.episodes, s.successes, s.human_steps, s.total_steps), (3, 1, 8, 60));
+        assert_eq!((s.interventions, s.unhelped_failures), (2, 1));
+        assert!((s.normalized_rohe() - (1.0 / 3.0) / (1.0 + 8.0 / 60.0)).abs() < 1e-12);
     }
 
     #[test]
