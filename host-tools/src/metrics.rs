@@ -182,6 +182,10 @@ pub struct RoundStats {
     pub interventions: usize,
     /// Failed episodes in which no human step happened: nobody stepped in before the end.
     pub unhelped_failures: usize,
+    /// Episodes with a human step (the supervisor stepped in at least once), and how many of
+    /// them succeeded.
+    pub helped: usize,
+    pub helped_successes: usize,
 }
 
 impl RoundStats {
@@ -193,12 +197,16 @@ impl RoundStats {
             total_steps: 0,
             interventions: 0,
             unhelped_failures: 0,
+            helped: 0,
+            helped_successes: 0,
         };
         for e in episodes {
             let human = e.action_modes.iter().filter(|&&m| m == action_mode::HUMAN).count();
             s.episodes += 1;
             s.successes += e.success as usize;
             s.unhelped_failures += (!e.success && human == 0) as usize;
+            s.helped += (human > 0) as usize;
+            s.helped_successes += (e.success && human > 0) as usize;
             s.human_steps += human;
             s.total_steps += e.len();
             s.interventions += labels::intervention_starts(&e.action_modes).len();
@@ -404,6 +412,7 @@ mod tests {
         let s = RoundStats::of_episodes(&eps);
         assert_eq!((s.episodes, s.successes, s.human_steps, s.total_steps), (3, 1, 8, 60));
         assert_eq!((s.interventions, s.unhelped_failures), (2, 1));
+        assert_eq!((s.helped, s.helped_successes), (2, 1));
         assert!((s.normalized_rohe() - (1.0 / 3.0) / (1.0 + 8.0 / 60.0)).abs() < 1e-12);
     }
 

@@ -32,7 +32,8 @@
 //! the robot alone, so that the policy's own success is measured in every round. Only the full
 //! monitor's episodes (and round 1's supervised ones) enter the next round's training data. Per
 //! round and method: success rate, failed episodes nobody stepped into (`unhelped`: the failures
-//! no request reached), takeovers, watched steps, human-control steps `H`, total steps `T`,
+//! no request reached), episodes the supervisor stepped into and how many of them succeeded,
+//! takeovers, watched steps, human-control steps `H`, total steps `T`,
 //! requests per robot step and Normalized ROHE = success / (1 + H / T).
 
 pub mod deploy;
@@ -292,18 +293,30 @@ pub struct RoundRow {
 }
 
 /// The columns of the rounds table.
-const COLUMNS: [&str; 10] =
-    ["round", "method", "success", "unhelped", "takeovers", "watched", "H", "T", "asks/step", "ROHE"];
+const COLUMNS: [&str; 11] = [
+    "round",
+    "method",
+    "success",
+    "unhelped",
+    "helped (ok)",
+    "takeovers",
+    "watched",
+    "H",
+    "T",
+    "asks/step",
+    "ROHE",
+];
 
 impl RoundRow {
     /// The row's cells, in [`COLUMNS`] order.
-    fn cells(&self) -> [String; 10] {
+    fn cells(&self) -> [String; 11] {
         let st = &self.stats;
         [
             self.round.to_string(),
             self.method.clone(),
             format!("{:.3}", st.success_rate()),
             st.unhelped_failures.to_string(),
+            format!("{} ({})", st.helped, st.helped_successes),
             self.takeovers.to_string(),
             self.watched.to_string(),
             st.human_steps.to_string(),
@@ -632,7 +645,7 @@ pub fn report(task: &str, plan: &RoundsPlan, rows: &[RoundRow], choices: &[Strin
         plan.demos,
         plan.episodes
     );
-    let widths = [5, 26, 8, 9, 9, 8, 8, 8, 10, 9];
+    let widths = [5, 26, 8, 9, 12, 9, 8, 8, 8, 10, 9];
     let line = |cells: &[String]| -> String {
         let mut l = String::new();
         for (i, (c, w)) in cells.iter().zip(widths).enumerate() {
@@ -646,7 +659,7 @@ pub fn report(task: &str, plan: &RoundsPlan, rows: &[RoundRow], choices: &[Strin
     }
     let _ = writeln!(
         s,
-        "unhelped: failed episodes nobody stepped into; watched: robot steps the supervisor watched; H: human-control steps; T: all steps; ROHE = success / (1 + H / T)."
+        "unhelped: failed episodes nobody stepped into; helped (ok): episodes the supervisor stepped into (of them succeeded); watched: robot steps the supervisor watched; H: human-control steps; T: all steps; ROHE = success / (1 + H / T)."
     );
     let _ = writeln!(
         s,
@@ -924,6 +937,8 @@ mod tests {
             total_steps: 90,
             interventions: 2,
             unhelped_failures: 1,
+            helped: 3,
+            helped_successes: 2,
         };
         let row = RoundRow {
             round: 2,
@@ -939,8 +954,14 @@ mod tests {
         let md = markdown("task", &plan, std::slice::from_ref(&row), &[]);
         let text_row = text.lines().nth(2).unwrap();
         let cells: Vec<&str> = text_row.split_whitespace().collect();
-        assert_eq!(cells, ["2", "foresight", "int8", "0.750", "1", "2", "40", "10", "90", "0.100", "0.675"]);
-        assert!(md.contains("| 2 | foresight int8 | 0.750 | 1 | 2 | 40 | 10 | 90 | 0.100 | 0.675 |"), "{md}");
+        assert_eq!(
+            cells,
+            ["2", "foresight", "int8", "0.750", "1", "3", "(2)", "2", "40", "10", "90", "0.100", "0.675"]
+        );
+        assert!(
+            md.contains("| 2 | foresight int8 | 0.750 | 1 | 3 (2) | 2 | 40 | 10 | 90 | 0.100 | 0.675 |"),
+            "{md}"
+        );
         assert_eq!(md.lines().filter(|l| l.starts_with('|')).count(), 3);
     }
 }
