@@ -171,7 +171,7 @@ pub fn normalized_rohe(success_rate: f64, human_steps: usize, total_steps: usize
 }
 
 /// Deployment-round summary.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct RoundStats {
     pub episodes: usize,
     pub successes: usize,
@@ -180,8 +180,6 @@ pub struct RoundStats {
     pub total_steps: usize,
     /// Interventions (starts by the labels rule).
     pub interventions: usize,
-    /// Failed episodes in which no human step happened: nobody stepped in before the end.
-    pub unhelped_failures: usize,
     /// Episodes with a human step (the supervisor stepped in at least once), and how many of
     /// them succeeded.
     pub helped: usize,
@@ -190,21 +188,11 @@ pub struct RoundStats {
 
 impl RoundStats {
     pub fn of_episodes<'a>(episodes: impl IntoIterator<Item = &'a Episode>) -> Self {
-        let mut s = RoundStats {
-            episodes: 0,
-            successes: 0,
-            human_steps: 0,
-            total_steps: 0,
-            interventions: 0,
-            unhelped_failures: 0,
-            helped: 0,
-            helped_successes: 0,
-        };
+        let mut s = RoundStats::default();
         for e in episodes {
             let human = e.action_modes.iter().filter(|&&m| m == action_mode::HUMAN).count();
             s.episodes += 1;
             s.successes += e.success as usize;
-            s.unhelped_failures += (!e.success && human == 0) as usize;
             s.helped += (human > 0) as usize;
             s.helped_successes += (e.success && human > 0) as usize;
             s.human_steps += human;
@@ -212,6 +200,11 @@ impl RoundStats {
             s.interventions += labels::intervention_starts(&e.action_modes).len();
         }
         s
+    }
+
+    /// Failed episodes in which no human step happened: nobody stepped in before the end.
+    pub fn unhelped_failures(&self) -> usize {
+        (self.episodes - self.successes) - (self.helped - self.helped_successes)
     }
 
     /// Successes / episodes (0 for no episodes).
@@ -411,7 +404,7 @@ mod tests {
         let eps = [ep(m, true), ep(vec![0; 20], false), ep(helped, false)];
         let s = RoundStats::of_episodes(&eps);
         assert_eq!((s.episodes, s.successes, s.human_steps, s.total_steps), (3, 1, 8, 60));
-        assert_eq!((s.interventions, s.unhelped_failures), (2, 1));
+        assert_eq!((s.interventions, s.unhelped_failures()), (2, 1));
         assert_eq!((s.helped, s.helped_successes), (2, 1));
         assert!((s.normalized_rohe() - (1.0 / 3.0) / (1.0 + 8.0 / 60.0)).abs() < 1e-12);
     }

@@ -95,7 +95,7 @@ fn tiny_train_export_monitor_round_trip() {
     assert_eq!((alone.takeovers, alone.watched, alone.stats().human_steps, alone.asks), (0, 0, 0, 0));
     // Alone, every failure is one nobody stepped into.
     let st = alone.stats();
-    assert_eq!(st.unhelped_failures, st.episodes - st.successes);
+    assert_eq!(st.unhelped_failures(), st.episodes - st.successes);
     let always = run(Asker::Random { p: 1.0 });
     let full = sim::generate_supervised(3, 11, rules, sim::HORIZON);
     assert_eq!(always.data.episodes, full.episodes);

@@ -315,7 +315,7 @@ impl RoundRow {
             self.round.to_string(),
             self.method.clone(),
             format!("{:.3}", st.success_rate()),
-            st.unhelped_failures.to_string(),
+            st.unhelped_failures().to_string(),
             format!("{} ({})", st.helped, st.helped_successes),
             self.takeovers.to_string(),
             self.watched.to_string(),
@@ -936,8 +936,8 @@ mod tests {
             human_steps: 10,
             total_steps: 90,
             interventions: 2,
-            unhelped_failures: 1,
-            helped: 3,
+            // The one failure nobody stepped into.
+            helped: 2,
             helped_successes: 2,
         };
         let row = RoundRow {
@@ -956,10 +956,10 @@ mod tests {
         let cells: Vec<&str> = text_row.split_whitespace().collect();
         assert_eq!(
             cells,
-            ["2", "foresight", "int8", "0.750", "1", "3", "(2)", "2", "40", "10", "90", "0.100", "0.675"]
+            ["2", "foresight", "int8", "0.750", "1", "2", "(2)", "2", "40", "10", "90", "0.100", "0.675"]
         );
         assert!(
-            md.contains("| 2 | foresight int8 | 0.750 | 1 | 3 (2) | 2 | 40 | 10 | 90 | 0.100 | 0.675 |"),
+            md.contains("| 2 | foresight int8 | 0.750 | 1 | 2 (2) | 2 | 40 | 10 | 90 | 0.100 | 0.675 |"),
             "{md}"
         );
         assert_eq!(md.lines().filter(|l| l.starts_with('|')).count(), 3);
