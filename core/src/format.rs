@@ -43,7 +43,7 @@ use crate::config::MonitorConfig;
 /// The first four bytes of every bundle.
 pub const MAGIC: [u8; 4] = *b"FSGT";
 /// The format version this build reads and writes. Bump on any change to [`Header`] or [`Model`].
-pub const FORMAT_VERSION: u16 = 3;
+pub const FORMAT_VERSION: u16 = 4;
 /// Alignment of the payload inside the file, and the alignment the whole file must be loaded at.
 pub const PAYLOAD_ALIGN: usize = 16;
 /// Upper bound on the encoded header length (the real header is well under 100 bytes).
@@ -58,6 +58,9 @@ pub const FAILURE_CLASS: usize = 1;
 pub const MAX_TREE_DEPTH: u32 = 10;
 /// Most trees of a [`FailureTrees`] head.
 pub const MAX_TREES: u32 = 4096;
+/// Most real pairs a [`FailureTrees`] view may ask the history to hold
+/// ([`FailureTrees::history`]).
+pub const MAX_VIEW_HISTORY: u32 = 256;
 /// Largest `|leaf|` and `|bias|` of a [`FailureTrees`] head (Q16): with [`MAX_TREES`] trees the
 /// sum stays far inside `i64`, and inside `i32` for any head of up to 64 trees.
 pub const MAX_TREE_VALUE: i32 = 1 << 24;
@@ -359,11 +362,15 @@ pub struct Bank<'a> {
 /// The failure head as boosted trees over a future's view (when `count > 0` it votes in place of
 /// the BiLSTM [`Classifier`], which stays in the payload unused).
 ///
-/// A future's view is the whole real history, `R = max(H, W - C)` pairs (oldest first, the
-/// present last), then the future's imagined pairs `1..=C` of the classifier's window, each
+/// A future's view is the whole real history, `R = max(H, W - C, history)` pairs (oldest first,
+/// the present last), then the future's imagined pairs `1..=C` of the classifier's window, each
 /// `E + A` int8 cells (latent, then action); cell `j (E + A) + c` is column `c` of pair `j`. The
 /// view reaches as far back as the history does (format 3; format 2's head read the classifier's
-/// `W - C` real pairs only), so the trees can compare the present with any lag the history holds.
+/// `W - C` real pairs only), so the trees can compare the present with any lag the history holds;
+/// [`FailureTrees::history`] makes the history longer than the networks need (format 4), so that
+/// the trees can see a stop that lasts longer than the dynamics' condition. While the episode has
+/// fewer than `R` pairs, the older pairs of the view read the episode's first pair (a lag
+/// reaching before the start compares the present with where the episode began).
 /// Every tree is complete, of depth [`FailureTrees::depth`] `D`: `2^D - 1` splits in heap order (the
 /// children of split `i` are `2 i + 1` and `2 i + 2`), then `2^D` leaves. A split's value is
 /// `cell[a] - cell[b]` (or `cell[a]` when `b` is [`NO_CELL`]), an exact integer in `[-255, 255]`;
@@ -375,6 +382,10 @@ pub struct Bank<'a> {
 pub struct FailureTrees<'a> {
     /// Trees (0: no tree head).
     pub count: u32,
+    /// Real pairs the history holds at least, `0..=MAX_VIEW_HISTORY` (0, or anything up to
+    /// `max(H, W - C)`: what the networks need). Kept with `count == 0` too, so that the views a
+    /// head is fitted on come from the bundle that will carry it.
+    pub history: u32,
     /// `D`, `1..=MAX_TREE_DEPTH` when `count > 0`.
     pub depth: u32,
     /// `[count x (2^D - 1) x 2]` the cells `a, b` of each split.

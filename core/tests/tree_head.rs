@@ -36,11 +36,11 @@ fn random_tree(rng: &mut Rng, depth: u32, cells: u32) -> Vec<TreeNode> {
     nodes
 }
 
-/// Real pairs of the view: the history's capacity `max(H, W - C)`.
+/// Real pairs of the view: the history's capacity `max(H, W - C, view history)`.
 fn view_real(m: &QuantModel) -> usize {
     let d = &m.header.dims;
     let c = usize::from(m.header.config.classifier_lookahead);
-    usize::from(d.history).max(usize::from(d.classifier_window) - c)
+    usize::from(d.history).max(usize::from(d.classifier_window) - c).max(m.failure_trees.history as usize)
 }
 
 fn view_cells(m: &QuantModel) -> usize {
@@ -135,6 +135,51 @@ fn the_view_s_real_pairs_are_the_whole_history_sliding_a_pair_a_tick() {
 }
 
 #[test]
+fn a_longer_view_history_starts_at_the_episode_s_first_pair_and_is_the_same_history() {
+    let short = with_trees(12, 3);
+    let mut long = short.clone();
+    long.failure_trees.history = 9;
+    let (bs, bl) = (bundle(&short), bundle(&long));
+    let (bs, bl) = (Bundle::load(&bs).unwrap(), Bundle::load(&bl).unwrap());
+    let d = bl.header().dims;
+    let pair = d.latent as usize + d.action as usize;
+    assert_eq!((view_real(&short), view_real(&long), bl.shape().history_capacity), (4, 9, 9));
+    assert!(Monitor::scratch_bytes(&bl) > Monitor::scratch_bytes(&bs));
+    let (mut ms, mut ml) = (vec![0u8; Monitor::scratch_bytes(&bs)], vec![0u8; Monitor::scratch_bytes(&bl)]);
+    let (mut ms, mut ml) = (Monitor::new(&bs, &mut ms).unwrap(), Monitor::new(&bl, &mut ml).unwrap());
+    let (mut vs, mut vl) = (vec![0i8; view_cells(&short)], vec![0i8; view_cells(&long)]);
+    let mut first = Vec::new();
+    for episode in 0..2 {
+        for t in 0..20 {
+            let (o, a) = inputs(&d, t + 50 * episode, 0.4);
+            let (s, l) = (ms.step(&o, &a), ml.step(&o, &a));
+            // The networks read the same last pairs: the verdicts differ only by the trees' votes
+            // (the same trees, over cells that index another view), never in the OOD test.
+            assert_eq!(
+                (s.reason == Reason::WarmingUp, s.ood_score),
+                (l.reason == Reason::WarmingUp, l.ood_score)
+            );
+            if s.reason == Reason::WarmingUp {
+                continue;
+            }
+            assert!(ms.tree_view(1, &mut vs) && ml.tree_view(1, &mut vl));
+            // The last 4 real pairs and the imagined ones are the short view's.
+            assert_eq!(vl[5 * pair..], vs[..], "episode {episode}, tick {t}");
+            // Pairs older than the episode's t + 1 read its first pair.
+            let held = t + 1;
+            if t == 3 {
+                first = vl[(9 - held) * pair..(10 - held) * pair].to_vec();
+            }
+            for j in 0..9usize.saturating_sub(held) {
+                assert_eq!(vl[j * pair..(j + 1) * pair], first[..], "episode {episode}, tick {t}, pair {j}");
+            }
+        }
+        ms.reset();
+        ml.reset();
+    }
+}
+
+#[test]
 fn the_tree_head_votes_alike_on_every_kernel_path() {
     let m = with_trees(8, 40);
     let bytes = bundle(&m);
@@ -208,9 +253,14 @@ fn a_malformed_tree_head_is_refused() {
     let mut m = good.clone();
     m.failure_trees.bias = -(1 << 25);
     assert_eq!(load(&m), invalid(Problem::TooLarge { value: 1 << 25, max: 1 << 24 }));
+    // A view history past the format's bound.
+    let mut m = good.clone();
+    m.failure_trees.history = 257;
+    assert_eq!(load(&m), invalid(Problem::TooLarge { value: 257, max: 256 }));
     // One tree of depth 11, one deeper than the format allows.
     let mut m = good.clone();
     m.failure_trees = QTrees {
+        history: 0,
         depth: 11,
         cells: vec![0; 2 * 2047],
         thresholds: vec![0; 2047],

@@ -116,6 +116,18 @@ impl EpisodeShadow {
         let d = &self.dci_distances;
         (!d.is_empty()).then(|| d.iter().sum::<usize>() as f64 / d.len() as f64)
     }
+
+    /// The sum and number of the episode's DCI distances, what the pooled DCI adds up.
+    pub fn dci_counts(&self) -> DciCounts {
+        DciCounts { sum: self.dci_distances.iter().sum(), count: self.dci_distances.len() }
+    }
+}
+
+/// One episode's DCI distances as the pooled DCI adds them: their sum and number.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct DciCounts {
+    pub sum: usize,
+    pub count: usize,
 }
 
 /// Shadowing metrics over a set of episodes.
@@ -217,7 +229,15 @@ impl RoundStats {
     }
 }
 
-/// A percentile bootstrap over episodes: the pooled IOU's sampling spread on the episodes at hand.
+/// The pooled DCI of these episodes: the sum of their distances over their number (`None` when
+/// no episode has one).
+pub fn pooled_dci<'a>(counts: impl IntoIterator<Item = &'a DciCounts>) -> Option<f64> {
+    let (s, n) = counts.into_iter().fold((0, 0), |(s, n), c| (s + c.sum, n + c.count));
+    (n > 0).then(|| s as f64 / n as f64)
+}
+
+/// A percentile bootstrap over episodes: the pooled IOU's (and DCI's) sampling spread on the
+/// episodes at hand.
 /// Each of `resamples` draws takes as many episodes as there are, with replacement, from a
 /// generator seeded with `seed`, so the same counts give the same interval on every run. Paired
 /// forms draw the same episodes for both methods, as both were scored on them.
@@ -299,6 +319,26 @@ impl Bootstrap {
             return None;
         }
         self.interval(self.resampled(a.len(), |d| Some(pooled(a, d)? - pooled(b, d)?)))
+    }
+
+    /// The interval of the pooled DCI of episodes with these distances, resampled as
+    /// [`Bootstrap::pooled_iou`] resamples (the same seed draws the same episodes).
+    pub fn pooled_dci(&self, counts: &[DciCounts]) -> Option<Interval> {
+        if counts.is_empty() {
+            return None;
+        }
+        let dci = |d: &[usize]| pooled_dci(d.iter().map(|&e| &counts[e]));
+        self.interval(self.resampled(counts.len(), dci))
+    }
+
+    /// The interval of `pooled DCI(a) - pooled DCI(b)`, paired over the same episodes (below 0:
+    /// `a` closer to the interventions). `None` when the lengths differ or there are none.
+    pub fn pooled_dci_difference(&self, a: &[DciCounts], b: &[DciCounts]) -> Option<Interval> {
+        if a.is_empty() || a.len() != b.len() {
+            return None;
+        }
+        let dci = |c: &[DciCounts], d: &[usize]| pooled_dci(d.iter().map(|&e| &c[e]));
+        self.interval(self.resampled(a.len(), |d| Some(dci(a, d)? - dci(b, d)?)))
     }
 }
 
@@ -424,6 +464,30 @@ mod tests {
         let p = b.pooled_iou(&same).unwrap();
         assert_eq!((p.lo, p.hi, p.above_zero), (0.5, 0.5, 1.0));
         assert_eq!(b.pooled_iou(&[]), None);
+    }
+
+    #[test]
+    fn the_dci_interval_resamples_the_episodes_distances() {
+        let c = |sum, count| DciCounts { sum, count };
+        // Per episode 4 distances of mean 10 + k % 6: the pooled DCI is the mean of the means.
+        let counts: Vec<DciCounts> = (0..30).map(|k| c(4 * (10 + k % 6), 4)).collect();
+        let shadow =
+            EpisodeShadow { iou: IouCounts { intersection: 0, union: 0 }, dci_distances: vec![3, 9, 0] };
+        assert_eq!(shadow.dci_counts(), c(12, 3));
+        let all = pooled_dci(&counts).unwrap();
+        assert!((all - 12.5).abs() < 1e-12, "{all}");
+        let b = Bootstrap::default();
+        let iv = b.pooled_dci(&counts).unwrap();
+        assert!(iv.lo < all && all < iv.hi && iv.hi - iv.lo < 3.0, "{iv:?} around {all}");
+        // An episode with more distances weighs more, as in the pooled DCI itself.
+        assert!((pooled_dci(&[c(10, 1), c(0, 9)]).unwrap() - 1.0).abs() < 1e-12);
+        assert_eq!(pooled_dci(&[c(0, 0)]), None);
+        // Every episode 2 steps closer: the paired difference is -2 on every resample.
+        let closer: Vec<DciCounts> = counts.iter().map(|x| c(x.sum - 8, 4)).collect();
+        let d = b.pooled_dci_difference(&closer, &counts).unwrap();
+        assert!((d.lo + 2.0).abs() < 1e-12 && (d.hi + 2.0).abs() < 1e-12, "{d:?}");
+        assert_eq!(d.above_zero, 0.0);
+        assert_eq!(b.pooled_dci_difference(&closer, &counts[..2]), None);
     }
 
     #[test]

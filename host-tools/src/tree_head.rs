@@ -16,7 +16,9 @@
 //! The view reaches the whole history (bundle format 3) because on the Nut Assembly development
 //! data the float tree head with imagination scored IOU(p) 0.274 with lags 1, 3, 5 and 9 and
 //! 0.180 with lags 1 and 3 only, all a window of `W - C = 5` real pairs holds (the same split and
-//! model; README, "The tree head").
+//! model; README, "The tree head"). The history reaches [`VIEW_HISTORY`] pairs (bundle format 4)
+//! so that lags 30 and 60 can see the policy stop: a stop of a few seconds looks, over 10 steps,
+//! like the pauses of a nominal grasp (README, "The history's reach").
 //!
 //! Rows: every scored step of the training episodes, one per future for the first
 //! [`TreeHeadParams::futures`] futures, labelled pre-intervention or not, with the lag trees'
@@ -28,7 +30,7 @@ use anyhow::{Context, Result, anyhow};
 use foresight_core::bundle::Bundle;
 use foresight_core::format::NO_CELL;
 use foresight_core::monitor::Monitor;
-use foresight_export::quantize::{QTrees, TreeNode, freeze_trees};
+use foresight_export::quantize::{QTrees, QuantModel, TreeNode, freeze_trees};
 
 use crate::baselines::features::class_weights;
 use crate::baselines::gbt::{self, Gbt, GbtParams, LEAF, Rows};
@@ -38,6 +40,18 @@ use crate::train::imagined::over_episodes;
 /// The float tree rows' lags of the real latents and actions and imagined steps read from each
 /// future: the same features, here as cells of the core's tree view.
 pub use crate::baselines::imagined_trees::{AHEAD, LAGS};
+
+/// Real pairs the tree head's view holds: the longest of [`LAGS`] and the present.
+pub const VIEW_HISTORY: u32 = LAGS[LAGS.len() - 1] as u32 + 1;
+
+/// `q` as a bundle whose core keeps [`VIEW_HISTORY`] real pairs (`format::FailureTrees::history`),
+/// the bundle a tree head is fitted on ([`collect`]) and deployed in. Nothing else changes: the
+/// networks read the same last `H` and `W - C` pairs.
+pub fn view_bundle(q: &QuantModel) -> Result<Vec<u8>> {
+    let mut q = q.clone();
+    q.failure_trees.history = VIEW_HISTORY;
+    q.to_bundle().context("serializing the tree head's view bundle")
+}
 
 /// How the tree head is fitted.
 #[derive(Clone, Debug, PartialEq)]
@@ -105,6 +119,8 @@ pub fn candidates(w: &ViewShape, imagination: bool) -> Vec<(u32, u32)> {
 pub struct Features {
     /// Candidates per future.
     pub width: usize,
+    /// Real pairs of the views they were read from (`Shape::history_capacity`).
+    pub history: usize,
     /// Per episode, per step: `[futures x width]`, or None where the tick was not scored
     /// (warming up, untrusted input).
     pub steps: Vec<Vec<Option<Vec<i16>>>>,
@@ -147,7 +163,8 @@ pub fn collect(
             })
             .collect())
     });
-    Ok(Features { width: cands.len(), steps: steps.into_iter().collect::<Result<_>>()? })
+    let steps = steps.into_iter().collect::<Result<_>>()?;
+    Ok(Features { width: cands.len(), history: shape.real, steps })
 }
 
 fn value(view: &[i8], k: u32) -> i16 {
@@ -189,7 +206,7 @@ pub struct TreeHead {
 /// Fits the tree head on `features` ([`collect`]'s over `data`) with the candidates `cands`, the
 /// first of those collected (the candidates without imagination are the first of those with
 /// it): trains on the `train` episodes, stops early on the `val` ones, and freezes the trees at
-/// `params.depth`.
+/// `params.depth` for views of the features' history.
 pub fn fit(
     data: &Dataset,
     features: &Features,
@@ -224,7 +241,9 @@ pub fn fit(
     }
     let trees: Vec<Vec<TreeNode>> =
         gbt.trees.iter().map(|t| t.iter().map(|n| node(n, cands)).collect()).collect();
-    let frozen = freeze_trees(&trees, gbt.base, Some(params.depth)).context("freezing the tree head")?;
+    let mut frozen = freeze_trees(&trees, gbt.base, Some(params.depth)).context("freezing the tree head")?;
+    // The cells index views of this many real pairs: the core must keep as many.
+    frozen.history = features.history as u32;
     Ok(TreeHead { gbt, frozen, candidates: cands.to_vec() })
 }
 
@@ -259,6 +278,11 @@ mod tests {
         }
         assert_eq!(c, expected);
         assert_eq!(candidates(&w, false), expected[..10]);
+        // The view history's 61 pairs: the present is pair 60, and lags 30 and 60 join.
+        let long = ViewShape { real: VIEW_HISTORY as usize, ..w };
+        let c = candidates(&long, false);
+        assert_eq!(c.len(), 2 * (1 + LAGS.len()));
+        assert_eq!(c[c.len() - 2..], [(cell(60, 0), cell(0, 0)), (cell(0, 1), NO_CELL)]);
         // A short history keeps the lags and steps it has.
         let short = ViewShape { real: 3, lookahead: 3, latent: 1, action: 1 };
         // The present is pair 2: lag 1 only; imagined steps 1 and 3.
@@ -287,7 +311,7 @@ mod tests {
             }
             steps.push(s);
         }
-        (data, Features { width: 3, steps })
+        (data, Features { width: 3, history: 1, steps })
     }
 
     #[test]

@@ -66,17 +66,26 @@ fn the_monitor_keeps_the_rule_with_both_tests_and_its_bundle_carries_the_choice(
     let aligned = foresight_export::AlignedBytes::new(&bytes);
     let trees = foresight_core::bundle::Bundle::load(aligned.as_slice()).expect("the tree bundle loads");
     assert!(trees.shape().trees > 0 && trees.shape().tree_depth == 6, "{:?}", trees.shape());
+    // Its core keeps the view's 61 real pairs (lags up to 60), longer than the networks' history.
+    assert_eq!(trees.shape().history_capacity, foresight_host::tree_head::VIEW_HISTORY as usize);
+    assert!(bundle.shape().history_capacity < trees.shape().history_capacity);
     // Every pooled IOU has its bootstrap interval around it, and every other method is paired
     // with the tree head over the same test episodes.
     for r in c.by_rule.iter().filter(|r| r.iou_pooled.is_some()) {
         let (iou, i) = (r.iou_pooled.unwrap(), r.iou_pooled_interval.expect("an interval"));
         assert!(i.lo <= iou && iou <= i.hi, "{}: {iou} outside {i:?}", r.method);
     }
+    for r in c.by_rule.iter().filter(|r| r.dci_pooled.is_some()) {
+        let (dci, i) = (r.dci_pooled.unwrap(), r.dci_pooled_interval.expect("a DCI interval"));
+        assert!(i.lo <= dci && dci <= i.hi, "{}: DCI {dci} outside {i:?}", r.method);
+    }
     assert_eq!(c.paired.len(), c.by_rule.len() - 1, "{text}");
     let always = c.paired.iter().find(|p| p.method == "alarm on every step").unwrap();
     let head = c.by_rule.iter().find(|r| r.method == PAIRED_REFERENCE).unwrap();
     let every = c.by_rule.iter().find(|r| r.method == "alarm on every step").unwrap();
     assert_eq!(always.difference, every.iou_pooled.zip(head.iou_pooled).map(|(x, y)| x - y));
+    assert_eq!(always.dci_difference, every.dci_pooled.zip(head.dci_pooled).map(|(x, y)| x - y));
+    assert!(always.dci_interval.is_some(), "{text}");
     assert!(text.contains(&format!("minus {PAIRED_REFERENCE}'s")), "{text}");
     let _ = std::fs::remove_dir_all(&out);
 }

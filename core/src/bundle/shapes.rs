@@ -53,7 +53,8 @@ pub struct Shape {
     pub feature: usize,
     /// Largest `kernels::lstm_scratch_len(N, in, H)` of any LSTM layer.
     pub lstm_scratch: usize,
-    /// Real history capacity `max(H, W - C)`.
+    /// Real history capacity `max(H, W - C, R)`, `R` the tree view's history
+    /// (`format::FailureTrees::history`).
     pub history_capacity: usize,
     /// Pairs of the tree head's view: the `history_capacity` real pairs, then the `C` imagined
     /// ones of the classifier's window (`format::FailureTrees`).

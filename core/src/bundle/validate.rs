@@ -5,7 +5,7 @@
 
 use crate::format::{
     ArchivedDense, ArchivedFailureTrees, ArchivedInputQuant, ArchivedLstm, ArchivedModel, CLASSES, Header,
-    MAX_TREE_DEPTH, MAX_TREE_VALUE, MAX_TREES, MODE_TABLE_LEN, NO_CELL,
+    MAX_TREE_DEPTH, MAX_TREE_VALUE, MAX_TREES, MAX_VIEW_HISTORY, MODE_TABLE_LEN, NO_CELL,
 };
 use crate::kernels::{
     GROUP_BYTES, K_GROUP, KNN_MAX_K, MAX_DRAWS, MULTIPLIER_MIN, PANEL_ROWS, SHIFT_MAX, SHIFT_MIN,
@@ -391,7 +391,9 @@ pub(super) fn validate(header: &Header, m: &ArchivedModel<'_>, limits: &Limits) 
     if !b.is_consistent() {
         return Err(invalid(Part::Bank, 0, Problem::WeightSums));
     }
-    let history_capacity = history.max(window - lookahead);
+    let view_history = m.failure_trees.history.to_native();
+    check_range(Part::FailureTrees, view_history as usize, 0, MAX_VIEW_HISTORY as usize)?;
+    let history_capacity = history.max(window - lookahead).max(view_history as usize);
     let tree_view = history_capacity + lookahead;
     let (trees, tree_depth) = check_trees(&m.failure_trees, tree_view.saturating_mul(latent + action))?;
 

@@ -82,7 +82,7 @@ pub struct Monitor<'a, 's> {
     pub(crate) key: [u32; 2],
     pub(crate) s: Scratch<'s>,
     /// Next history slot to write, and how many pairs the history holds. The history is a ring
-    /// of `max(H, W - C)` slots in the caller's scratch (`Scratch::hist_e`, `hist_a`), indexed
+    /// of `max(H, W - C, view history)` slots (`Shape::history_capacity`) in the caller's scratch (`Scratch::hist_e`, `hist_a`), indexed
     /// here rather than a `heapless` ring: heapless owns its storage with a capacity fixed at
     /// compile time, and this capacity and its rows' width come from the bundle at load.
     pub(crate) hist_next: usize,
@@ -109,7 +109,7 @@ pub struct Monitor<'a, 's> {
 
 impl<'a, 's> Monitor<'a, 's> {
     /// Bytes of scratch memory [`Monitor::new`] needs for `bundle` (any alignment). The sum of
-    /// the regions listed in the source (history `max(H, W - C) (E + A)`; per future the
+    /// the regions listed in the source (history `max(H, W - C, view history) (E + A)`; per future the
     /// condition `(H+1)E`, the decoder input `(H+1)E + Z`, the action, three temporaries of the
     /// widest layer, the policy LSTM state (3 bytes per unit), `e_{t+l}`, `C` imagined pairs and
     /// a real pair, the classifier state and features; the LSTM gate scratch; with more than one

@@ -21,8 +21,9 @@ impl Monitor<'_, '_> {
 
     /// Cell `k` of future `f`'s tree view (see [`crate::format::FailureTrees`]: the whole real
     /// history, then the imagined pairs of the classifier's window), after the tick's
-    /// imagination; 0 for [`NO_CELL`] or a cell outside the view. Which branch runs depends on
-    /// `k` only (the bundle), never on the values. O(1).
+    /// imagination; 0 for [`NO_CELL`] or a cell outside the view. A real pair older than the
+    /// episode's first (the history not full yet) reads that first pair. Which branch runs
+    /// depends on `k` only (the bundle), never on the values. O(1).
     pub(crate) fn view_cell(&self, f: usize, k: u32) -> i32 {
         let sh = self.sh;
         let (e, a, pair) = (sh.latent, sh.action, sh.latent + sh.action);
@@ -32,7 +33,8 @@ impl Monitor<'_, '_> {
         }
         let (j, c) = (k as usize / pair, k as usize % pair);
         let v = if j < real {
-            let slot = self.hist_slot(real, j);
+            // The oldest held pair is `real - hist_len` of the view (the tick runs with one at least).
+            let slot = self.hist_slot(real, j.max(real.saturating_sub(self.hist_len)));
             if c < e { self.s.hist_e.get(slot * e + c) } else { self.s.hist_a.get(slot * a + c - e) }
         } else {
             self.s.x_imag.get((j - real) * sh.futures * pair + f * pair + c)
@@ -47,6 +49,7 @@ impl Monitor<'_, '_> {
         let t = &self.bundle.model().failure_trees;
         let trees = FailureTrees {
             count: self.sh.trees as u32,
+            history: self.sh.history_capacity as u32,
             depth: self.sh.tree_depth as u32,
             cells: native_u32(&t.cells),
             thresholds: native_i32(&t.thresholds),

@@ -24,6 +24,9 @@ pub enum TreeNode {
 /// The frozen tree head, owned (`format::FailureTrees`' slices). Empty: no tree head.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct QTrees {
+    /// Real pairs the core's history must hold for the view (`format::FailureTrees::history`);
+    /// kept without trees too (the views a head is fitted on come from a bundle with it).
+    pub history: u32,
     pub depth: u32,
     /// `[trees x (2^D - 1) x 2]`.
     pub cells: Vec<u32>,
@@ -59,6 +62,7 @@ impl QTrees {
     pub fn view(&self) -> FailureTrees<'_> {
         FailureTrees {
             count: self.count() as u32,
+            history: self.history,
             depth: self.depth,
             cells: &self.cells,
             thresholds: &self.thresholds,
@@ -75,9 +79,10 @@ impl QTrees {
 }
 
 /// Freezes `trees` (each rooted at node 0) with the base logit `base` at depth `depth`, the
-/// deepest any of them reaches when `None`. Errors when a tree is deeper than `depth`, a node
-/// index is out of range, there are more than `format::MAX_TREES` trees, or a value is outside
-/// the Q16 bound.
+/// deepest any of them reaches when `None`; the view's history is left 0 (the networks' own),
+/// for the caller to set to that of the bundle the trees were fitted on. Errors when a tree is
+/// deeper than `depth`, a node index is out of range, there are more than `format::MAX_TREES`
+/// trees, or a value is outside the Q16 bound.
 pub fn freeze_trees(trees: &[Vec<TreeNode>], base: f32, depth: Option<u32>) -> Result<QTrees, QuantizeError> {
     if trees.len() > MAX_TREES as usize {
         return Err(QuantizeError::TooLarge("the tree head (trees)"));
@@ -93,6 +98,7 @@ pub fn freeze_trees(trees: &[Vec<TreeNode>], base: f32, depth: Option<u32>) -> R
     }
     let splits = (1usize << depth) - 1;
     let mut q = QTrees {
+        history: 0,
         depth,
         cells: vec![0; trees.len() * splits * 2],
         thresholds: vec![0; trees.len() * splits],

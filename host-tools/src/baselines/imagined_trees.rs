@@ -8,8 +8,9 @@
 //! Features of step `t` (real latents `e`, recorded actions `a`; steps before the episode's
 //! start repeat its first):
 //! - `e_t`, `a_t`, and for each lag `L` in [`LAGS`] the change `e_t - e_{t-L}` and `a_{t-L}`
-//!   (the lag trees' features, in the latent space; `L` up to 9 keeps them inside the core's
-//!   10-step real history);
+//!   (the lag trees' features, in the latent space; up to 9 they fall inside the dynamics'
+//!   10-step history, 30 and 60 inside the longer history a tree head's bundle keeps,
+//!   `tree_head::VIEW_HISTORY`);
 //! - with imagination, for each imagined step `k` in [`AHEAD`] of one future, the change
 //!   `e^_{t+k} - e_t` and the imagined action `a^_{t+k}`: one row per future, and the step's
 //!   score is the mean probability over the futures.
@@ -29,7 +30,7 @@ use crate::data::{Dataset, StepClass};
 use crate::train::imagined::{episode_walker, over_episodes};
 
 /// Lags of the real latents and actions, in steps.
-pub const LAGS: [usize; 4] = [1, 3, 5, 9];
+pub const LAGS: [usize; 6] = [1, 3, 5, 9, 30, 60];
 /// Imagined steps read from each future (within the classifier's look-ahead).
 pub const AHEAD: [usize; 3] = [1, 3, 5];
 /// Futures imagined per step.
@@ -284,17 +285,17 @@ mod tests {
         let walks = vec![Walk { latents, imagined }];
         let mut row = Vec::new();
         push(&data, &walks, Step { episode: 0, t: 4 }, Features::Imagined, 0, 1, &mut row);
-        // e_4 = 16, a_4 = 104; lags 1, 3: 16 - 9, a_3; 16 - 1, a_1; lags 5 and 9 see step 0;
-        // imagined k = 1, 3, 5: +10, -1; +30, -3; +50, -5.
+        // e_4 = 16, a_4 = 104; lags 1, 3: 16 - 9, a_3; 16 - 1, a_1; lags 5, 9, 30 and 60 see
+        // step 0; imagined k = 1, 3, 5: +10, -1; +30, -3; +50, -5.
         let expected = [
-            16.0, 104.0, 7.0, 103.0, 15.0, 101.0, 16.0, 100.0, 16.0, 100.0, 10.0, -1.0, 30.0, -3.0, 50.0,
-            -5.0,
+            16.0, 104.0, 7.0, 103.0, 15.0, 101.0, 16.0, 100.0, 16.0, 100.0, 16.0, 100.0, 16.0, 100.0, 10.0,
+            -1.0, 30.0, -3.0, 50.0, -5.0,
         ];
         assert_eq!(row, expected);
         assert_eq!(row.len(), Features::Imagined.width(1, 1));
         row.clear();
         push(&data, &walks, Step { episode: 0, t: 4 }, Features::Lags, 0, 1, &mut row);
-        assert_eq!(row, expected[..10]);
+        assert_eq!(row, expected[..14]);
         assert_eq!(row.len(), Features::Lags.width(1, 1));
         // On a grid of 4: latents round to multiples of 4 (at most 127 of them), actions stay.
         let grid = walks[0].on_latent_grid(&[4.0], 1);

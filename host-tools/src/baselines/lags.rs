@@ -3,8 +3,8 @@
 //!
 //! Features of step `t` (normalised observations `o`, recorded actions `a`; steps before the
 //! episode's start repeat its first): `o_t`, `a_t`, and for each lag `L` in [`LAGS`] the change
-//! `o_t - o_{t-L}` and the action `a_{t-L}`. That is the monitor's 10-step window, summarised as
-//! a tree ensemble can use it (differences at a few horizons instead of ten stacked frames).
+//! `o_t - o_{t-L}` and the action `a_{t-L}`. That is the monitor's history, summarised as a tree
+//! ensemble can use it (differences at a few horizons instead of stacked frames).
 //! The question is the window classifier's: is step `t` one of the steps before an
 //! intervention? Training weighs each class (normal, pre-intervention, intervention) by the
 //! inverse of its share of the training steps, so that the few pre-intervention steps count as
@@ -16,8 +16,9 @@ use super::gbt::{self, Gbt, GbtParams, Rows};
 use super::thresholds::Scores;
 use crate::data::Dataset;
 
-/// The lags, in steps (the monitor's window is 10).
-pub const LAGS: [usize; 4] = [1, 3, 5, 10];
+/// The lags, in steps: the monitor's 10-step window, and 30 and 60 as far back as its tree
+/// head's view reaches (`tree_head::VIEW_HISTORY`), so that this classifier sees the same reach.
+pub const LAGS: [usize; 6] = [1, 3, 5, 10, 30, 60];
 
 /// Width of one step's features.
 pub fn width(data: &Dataset) -> usize {
@@ -109,9 +110,16 @@ mod tests {
         let obs = vec![data.episodes[0].obs.clone()];
         let mut row = Vec::new();
         push(&data, &obs, Step { episode: 0, t: 4 }, &mut row);
-        // o_4 = 16, a_4 = 104; lag 1: 16 - 9, a_3; lag 3: 16 - 1, a_1; lags 5 and 10 reach back
-        // before the start, so they see step 0.
-        assert_eq!(row, [16.0, 104.0, 7.0, 103.0, 15.0, 101.0, 16.0, 100.0, 16.0, 100.0]);
+        // o_4 = 16, a_4 = 104; lag 1: 16 - 9, a_3; lag 3: 16 - 1, a_1; lags 5, 10, 30 and 60
+        // reach back before the start, so they see step 0.
+        let start = [16.0, 100.0];
+        let expected: Vec<f32> =
+            [16.0, 104.0, 7.0, 103.0, 15.0, 101.0].into_iter().chain(start.repeat(4)).collect();
+        assert_eq!(row, expected);
+        // At step 11: lag 10 sees step 1 (121 - 1, a_1); lags 30 and 60 still see step 0.
+        row.clear();
+        push(&data, &obs, Step { episode: 0, t: 11 }, &mut row);
+        assert_eq!(row[8..], [120.0, 101.0, 121.0, 100.0, 121.0, 100.0]);
         assert_eq!(row.len(), width(&data));
     }
 }

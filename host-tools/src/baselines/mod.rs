@@ -47,7 +47,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::data::{Dataset, Episode};
-use crate::metrics::{Bootstrap, Interval, IouCounts, ShadowReport};
+use crate::metrics::{Bootstrap, DciCounts, EpisodeShadow, Interval, IouCounts, ShadowReport};
 use crate::pipeline;
 use crate::shadow::{self, AlarmSource, EpisodeVerdicts};
 use crate::train::{self, Split, TrainConfig, TrainOptions, TrainReport};
@@ -92,9 +92,13 @@ pub struct MethodResult {
     /// The pooled IOU's 95 % bootstrap interval over the test episodes
     /// ([`crate::metrics::Bootstrap`]).
     pub iou_pooled_interval: Option<Interval>,
+    /// The pooled DCI's, over the same resamples.
+    pub dci_pooled_interval: Option<Interval>,
     /// Per test episode, for the paired intervals of [`Comparison::paired`].
     #[serde(skip)]
     pub counts: Vec<IouCounts>,
+    #[serde(skip)]
+    pub dci_counts: Vec<DciCounts>,
 }
 
 /// One method's pooled IOU against the reference method's, paired over the test episodes.
@@ -104,6 +108,9 @@ pub struct PairedDifference {
     /// `IOU(p)` of the method minus the reference's, on all test episodes.
     pub difference: Option<f64>,
     pub interval: Option<Interval>,
+    /// `DCI(p)` of the method minus the reference's (below 0: the method is the closer).
+    pub dci_difference: Option<f64>,
+    pub dci_interval: Option<Interval>,
 }
 
 /// The name of the row that [`Comparison::paired`] compares every method with: the monitor
@@ -120,6 +127,8 @@ fn paired(rows: &[MethodResult]) -> Vec<PairedDifference> {
             method: r.method.clone(),
             difference: r.iou_pooled.zip(reference.iou_pooled).map(|(x, y)| x - y),
             interval: b.pooled_iou_difference(&r.counts, &reference.counts),
+            dci_difference: r.dci_pooled.zip(reference.dci_pooled).map(|(x, y)| x - y),
+            dci_interval: b.pooled_dci_difference(&r.dci_counts, &reference.dci_counts),
         })
         .collect()
 }
@@ -133,6 +142,7 @@ fn result(
 ) -> MethodResult {
     let r = ShadowReport::of_episodes(data.episodes.iter().zip(flags.iter().map(Vec::as_slice)));
     let counts: Vec<IouCounts> = r.episodes.iter().map(|e| e.iou).collect();
+    let dci_counts: Vec<DciCounts> = r.episodes.iter().map(EpisodeShadow::dci_counts).collect();
     MethodResult {
         method: method.into(),
         thresholds,
@@ -143,7 +153,9 @@ fn result(
         dci: r.dci,
         dci_pooled: r.dci_pooled,
         iou_pooled_interval: Bootstrap::default().pooled_iou(&counts),
+        dci_pooled_interval: Bootstrap::default().pooled_dci(&dci_counts),
         counts,
+        dci_counts,
     }
 }
 
@@ -199,7 +211,8 @@ pub fn calibrated_monitor(
     }
     let mut q = exported.quantized.clone();
     let head = if trees {
-        let aligned = foresight_export::AlignedBytes::new(&exported.bundle_bytes);
+        let bytes = tree_head::view_bundle(&q)?;
+        let aligned = foresight_export::AlignedBytes::new(&bytes);
         let bundle = load(&aligned)?;
         let params = tree_head::TreeHeadParams::default();
         let cands = tree_head::candidates(&tree_head::ViewShape::of(&bundle), true);
@@ -455,8 +468,9 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
     ));
 
     stage("fitting the tree head on the int8 core's tree views of the training episodes", t0);
-    // The calibrated bundle: its tree views are the uncalibrated one's (`tree_head::collect`).
-    let aligned = foresight_export::AlignedBytes::new(&lstm.bundle);
+    // The views do not depend on the thresholds (`tree_head::collect`): the uncalibrated model's.
+    let bytes = tree_head::view_bundle(&calibrated_on)?;
+    let aligned = foresight_export::AlignedBytes::new(&bytes);
     let bundle = load(&aligned)?;
     let shape = tree_head::ViewShape::of(&bundle);
     let params = tree_head::TreeHeadParams::default();

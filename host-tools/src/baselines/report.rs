@@ -14,23 +14,24 @@ fn pct(v: Option<f64>) -> String {
     v.map_or("-".into(), |x| format!("{:.1}%", 100.0 * x))
 }
 
-fn interval(v: Option<Interval>) -> String {
-    v.map_or("-".into(), |i| format!("{:.3}-{:.3}", i.lo, i.hi))
+fn interval(v: Option<Interval>, p: usize) -> String {
+    v.map_or("-".into(), |i| format!("{:.p$}-{:.p$}", i.lo, i.hi))
 }
 
-const HEADER: [&str; 9] =
-    ["method", "IOU(p)", "95 % CI", "IOU", "DCI", "DCI(p)", "val nom.", "alarms", "thresholds"];
-/// Widths of the terminal table's middle columns (`HEADER[1..8]`).
-const WIDTHS: [usize; 7] = [8, 12, 8, 8, 8, 8, 8];
+const HEADER: [&str; 10] =
+    ["method", "IOU(p)", "95 % CI", "IOU", "DCI", "DCI(p)", "95 % CI", "val nom.", "alarms", "thresholds"];
+/// Widths of the terminal table's middle columns (`HEADER[1..9]`).
+const WIDTHS: [usize; 8] = [8, 12, 8, 8, 8, 12, 8, 8];
 
-fn cells(r: &MethodResult) -> [String; 9] {
+fn cells(r: &MethodResult) -> [String; 10] {
     [
         r.method.clone(),
         opt(r.iou_pooled, 3),
-        interval(r.iou_pooled_interval),
+        interval(r.iou_pooled_interval, 3),
         opt(r.iou, 3),
         opt(r.dci, 1),
         opt(r.dci_pooled, 1),
+        interval(r.dci_pooled_interval, 1),
         pct(r.val_nominal_rate),
         pct(Some(r.test_alarm_rate)),
         r.thresholds.clone(),
@@ -40,29 +41,38 @@ fn cells(r: &MethodResult) -> [String; 9] {
 fn paired_caption(c: &Comparison) -> String {
     let b = crate::metrics::Bootstrap::default();
     format!(
-        "IOU(p) by the rule minus {PAIRED_REFERENCE}'s, paired over the {} test episodes ({} bootstrap \
-         resamples; \"ahead\": the share of them where the method's IOU(p) is the higher)",
+        "IOU(p) and DCI(p) by the rule minus {PAIRED_REFERENCE}'s, paired over the {} test episodes \
+         ({} bootstrap resamples; \"ahead\": the share of them where the method's IOU(p) is the \
+         higher; a DCI(p) difference below 0: the method is the closer to the interventions)",
         c.test_episodes, b.resamples
     )
 }
 
-fn paired_cells(p: &PairedDifference) -> (String, String, String, String) {
-    let signed = |x: f64| format!("{x:+.3}");
-    (
+fn paired_cells(p: &PairedDifference) -> [String; 6] {
+    let signed = |x: f64, d: usize| format!("{x:+.d$}");
+    let span = |v: Option<Interval>, d| {
+        v.map_or("-".into(), |i| format!("{} to {}", signed(i.lo, d), signed(i.hi, d)))
+    };
+    [
         p.method.clone(),
-        p.difference.map_or("-".into(), signed),
-        p.interval.map_or("-".into(), |i| format!("{} to {}", signed(i.lo), signed(i.hi))),
+        p.difference.map_or("-".into(), |x| signed(x, 3)),
+        span(p.interval, 3),
         p.interval.map_or("-".into(), |i| format!("{:.0} %", 100.0 * i.above_zero)),
-    )
+        p.dci_difference.map_or("-".into(), |x| signed(x, 1)),
+        span(p.dci_interval, 1),
+    ]
 }
+
+const PAIRED_HEADER: [&str; 6] =
+    ["method", "IOU(p) diff.", "95 % interval", "ahead", "DCI(p) diff.", "95 % interval"];
 
 fn table(rows: &[MethodResult]) -> String {
     let line = |c: &[String]| {
         let mut s = format!("{:<36}", c[0]);
-        for (v, w) in c[1..8].iter().zip(WIDTHS) {
+        for (v, w) in c[1..9].iter().zip(WIDTHS) {
             let _ = write!(s, " {v:>w$}");
         }
-        format!("{s}  {}\n", c[8])
+        format!("{s}  {}\n", c[9])
     };
     let mut s = line(&HEADER.map(String::from));
     for r in rows {
@@ -104,9 +114,12 @@ pub(super) fn render_text(c: &Comparison) -> String {
     s.push_str(&table(&c.by_rule));
     if !c.paired.is_empty() {
         let _ = writeln!(s, "\n{}:", paired_caption(c));
-        let _ = writeln!(s, "{:<60} {:>10} {:>16} {:>8}", "method", "difference", "95 % interval", "ahead");
-        for (m, d, i, a) in c.paired.iter().map(paired_cells) {
-            let _ = writeln!(s, "{m:<60} {d:>10} {i:>16} {a:>8}");
+        let line = |c: &[String]| {
+            format!("{:<60} {:>12} {:>16} {:>6} {:>12} {:>16}\n", c[0], c[1], c[2], c[3], c[4], c[5])
+        };
+        s.push_str(&line(&PAIRED_HEADER.map(String::from)));
+        for p in &c.paired {
+            s.push_str(&line(&paired_cells(p)));
         }
     }
     let _ = writeln!(s, "\nat the int8 monitor's test alarm rate ({:.1} %):", 100.0 * c.equal_rate_target);
@@ -140,9 +153,11 @@ pub(super) fn render_markdown(c: &Comparison) -> String {
     s.push_str(&md_table(&c.by_rule));
     if !c.paired.is_empty() {
         let _ = write!(s, "\n## Paired against the tree head\n\n{}.\n\n", paired_caption(c));
-        s.push_str("| method | difference | 95 % interval | resamples ahead |\n|---|---|---|---|\n");
-        for (m, d, i, a) in c.paired.iter().map(paired_cells) {
-            let _ = writeln!(s, "| {m} | {d} | {i} | {a} |");
+        let line = |c: &[String]| format!("| {} |\n", c.join(" | "));
+        s.push_str(&line(&PAIRED_HEADER.map(String::from)));
+        s.push_str(&line(&vec!["---".to_string(); PAIRED_HEADER.len()]));
+        for p in &c.paired {
+            s.push_str(&line(&paired_cells(p)));
         }
     }
     let _ =

@@ -129,8 +129,8 @@ pub struct BenchSimArgs {
     /// Output directory (data per round, bundles, report, Markdown, plots).
     #[arg(long, default_value = "out/bench-sim")]
     pub out: PathBuf,
-    /// Fewer demonstrations and episodes and a short training schedule (15 minutes on 2 cores,
-    /// measured; see README).
+    /// Fewer demonstrations and episodes and a short training schedule (28 minutes alone on 2
+    /// cores with the tree head and ThriftyDAgger, measured; see README).
     #[arg(long)]
     pub quick: bool,
     /// The supervisor, `module:Class`, importable from the current directory or PYTHONPATH.
