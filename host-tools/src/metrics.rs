@@ -156,7 +156,7 @@ impl ShadowReport {
     pub fn new(episodes: Vec<EpisodeShadow>) -> Self {
         let (iou, iou_episodes) = mean(episodes.iter().filter_map(|e| e.iou.iou()));
         let (dci, dci_episodes) = mean(episodes.iter().filter_map(|e| e.dci()));
-        let (dci_pooled, _) = mean(episodes.iter().flat_map(|e| e.dci_distances.iter().map(|&d| d as f64)));
+        let dci_pooled = pooled_dci(&episodes.iter().map(EpisodeShadow::dci_counts).collect::<Vec<_>>());
         ShadowReport {
             iou,
             iou_pooled: pooled_iou(episodes.iter().map(|e| &e.iou)),
@@ -278,6 +278,11 @@ fn pooled(counts: &[IouCounts], draw: &[usize]) -> Option<f64> {
     pooled_iou(draw.iter().map(|&e| &counts[e]))
 }
 
+/// [`pooled_dci`] of the episodes `draw` indexes.
+fn pooled_distances(counts: &[DciCounts], draw: &[usize]) -> Option<f64> {
+    pooled_dci(draw.iter().map(|&e| &counts[e]))
+}
+
 impl Bootstrap {
     /// The statistic `f` of each resample of `n` episodes' indices, where it is defined.
     fn resampled(&self, n: usize, mut f: impl FnMut(&[usize]) -> Option<f64>) -> Vec<f64> {
@@ -327,8 +332,7 @@ impl Bootstrap {
         if counts.is_empty() {
             return None;
         }
-        let dci = |d: &[usize]| pooled_dci(d.iter().map(|&e| &counts[e]));
-        self.interval(self.resampled(counts.len(), dci))
+        self.interval(self.resampled(counts.len(), |d| pooled_distances(counts, d)))
     }
 
     /// The interval of `pooled DCI(a) - pooled DCI(b)`, paired over the same episodes (below 0:
@@ -337,8 +341,8 @@ impl Bootstrap {
         if a.is_empty() || a.len() != b.len() {
             return None;
         }
-        let dci = |c: &[DciCounts], d: &[usize]| pooled_dci(d.iter().map(|&e| &c[e]));
-        self.interval(self.resampled(a.len(), |d| Some(dci(a, d)? - dci(b, d)?)))
+        let diff = |d: &[usize]| Some(pooled_distances(a, d)? - pooled_distances(b, d)?);
+        self.interval(self.resampled(a.len(), diff))
     }
 }
 

@@ -82,9 +82,10 @@ pub struct Monitor<'a, 's> {
     pub(crate) key: [u32; 2],
     pub(crate) s: Scratch<'s>,
     /// Next history slot to write, and how many pairs the history holds. The history is a ring
-    /// of `max(H, W - C, view history)` slots (`Shape::history_capacity`) in the caller's scratch (`Scratch::hist_e`, `hist_a`), indexed
-    /// here rather than a `heapless` ring: heapless owns its storage with a capacity fixed at
-    /// compile time, and this capacity and its rows' width come from the bundle at load.
+    /// of `max(H, W - C, view history)` slots (`Shape::history_capacity`) in the caller's
+    /// scratch (`Scratch::hist_e`, `hist_a`), indexed here rather than a `heapless` ring:
+    /// heapless owns its storage with a capacity fixed at compile time, and this capacity and its
+    /// rows' width come from the bundle at load.
     pub(crate) hist_next: usize,
     pub(crate) hist_len: usize,
     /// Index of the next accepted sample (the PRNG's tick counter).
@@ -109,11 +110,12 @@ pub struct Monitor<'a, 's> {
 
 impl<'a, 's> Monitor<'a, 's> {
     /// Bytes of scratch memory [`Monitor::new`] needs for `bundle` (any alignment). The sum of
-    /// the regions listed in the source (history `max(H, W - C, view history) (E + A)`; per future the
-    /// condition `(H+1)E`, the decoder input `(H+1)E + Z`, the action, three temporaries of the
-    /// widest layer, the policy LSTM state (3 bytes per unit), `e_{t+l}`, `C` imagined pairs and
-    /// a real pair, the classifier state and features; the LSTM gate scratch; with more than one
-    /// classifier layer two `W x N x 2 Hc` sequences) plus 3 bytes of alignment slack.
+    /// the regions listed in the source (history `max(H, W - C, view history) (E + A)`; per
+    /// future the condition `(H+1)E`, the decoder input `(H+1)E + Z`, the action, three
+    /// temporaries of the widest layer, the policy LSTM state (3 bytes per unit), `e_{t+l}`, `C`
+    /// imagined pairs and a real pair, the classifier state and features; the LSTM gate scratch;
+    /// with more than one classifier layer two `W x N x 2 Hc` sequences) plus 3 bytes of
+    /// alignment slack.
     pub fn scratch_bytes(bundle: &Bundle<'_>) -> usize {
         ScratchLayout::new(bundle.shape()).map(|l| l.total).unwrap_or(usize::MAX)
     }
