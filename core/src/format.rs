@@ -43,7 +43,7 @@ use crate::config::MonitorConfig;
 /// The first four bytes of every bundle.
 pub const MAGIC: [u8; 4] = *b"FSGT";
 /// The format version this build reads and writes. Bump on any change to [`Header`] or [`Model`].
-pub const FORMAT_VERSION: u16 = 4;
+pub const FORMAT_VERSION: u16 = 5;
 /// Alignment of the payload inside the file, and the alignment the whole file must be loaded at.
 pub const PAYLOAD_ALIGN: usize = 16;
 /// Upper bound on the encoded header length (the real header is well under 100 bytes).
@@ -371,6 +371,11 @@ pub struct Bank<'a> {
 /// the trees can see a stop that lasts longer than the dynamics' condition. While the episode has
 /// fewer than `R` pairs, the older pairs of the view read the episode's first pair (a lag
 /// reaching before the start compares the present with where the episode began).
+/// After the `(R + C) (E + A)` pair cells, the view holds the same `R` real steps' quantized
+/// observations, `D` int8 cells each (format 5): cell `(R + C) (E + A) + j D + c` is feature `c`
+/// of the observation of real pair `j`, read the same way (oldest first, the first observation
+/// for steps before the episode's start). The encoder compresses an observation into `E` cells;
+/// a hand or an object that has stopped moving shows in its own coordinates.
 /// Every tree is complete, of depth [`FailureTrees::depth`] `D`: `2^D - 1` splits in heap order (the
 /// children of split `i` are `2 i + 1` and `2 i + 2`), then `2^D` leaves. A split's value is
 /// `cell[a] - cell[b]` (or `cell[a]` when `b` is [`NO_CELL`]), an exact integer in `[-255, 255]`;

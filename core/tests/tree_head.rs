@@ -1,6 +1,6 @@
 //! The tree head (`format::FailureTrees`): a bundle with one votes by its trees over the same
 //! view cells the host reads through `Monitor::tree_view` (the whole real history, then the
-//! imagined pairs of the classifier's window), identically on every kernel path, and a malformed
+//! imagined pairs of the classifier's window, then the real history's quantized observations), identically on every kernel path, and a malformed
 //! head is refused at load.
 
 mod common;
@@ -43,10 +43,23 @@ fn view_real(m: &QuantModel) -> usize {
     usize::from(d.history).max(usize::from(d.classifier_window) - c).max(m.failure_trees.history as usize)
 }
 
-fn view_cells(m: &QuantModel) -> usize {
+/// Pair cells of the view: `(R + C) (E + A)`; the observation cells follow them.
+fn view_pair_cells(m: &QuantModel) -> usize {
     let d = &m.header.dims;
     let c = usize::from(m.header.config.classifier_lookahead);
     (view_real(m) + c) * (d.latent as usize + d.action as usize)
+}
+
+fn view_cells(m: &QuantModel) -> usize {
+    view_pair_cells(m) + view_real(m) * m.header.dims.obs as usize
+}
+
+/// The observation as the core quantizes it (`floor((v - centre) / scale + 1/2)`, clamped).
+fn quantized(m: &QuantModel, o: &[f32]) -> Vec<i8> {
+    let q = |(v, f): (&f32, &foresight_core::format::InputQuant)| {
+        ((v - f.centre) * f.inv_scale + 0.5).clamp(-127.0, 127.0).floor() as i8
+    };
+    o.iter().zip(&m.observation).map(q).collect()
 }
 
 fn with_trees(seed: u64, futures: u16) -> QuantModel {
@@ -164,7 +177,11 @@ fn a_longer_view_history_starts_at_the_episode_s_first_pair_and_is_the_same_hist
             }
             assert!(ms.tree_view(1, &mut vs) && ml.tree_view(1, &mut vl));
             // The last 4 real pairs and the imagined ones are the short view's.
-            assert_eq!(vl[5 * pair..], vs[..], "episode {episode}, tick {t}");
+            let (ps, pl) = (view_pair_cells(&short), view_pair_cells(&long));
+            assert_eq!(vl[5 * pair..pl], vs[..ps], "episode {episode}, tick {t}");
+            // So are the last 4 observations.
+            let obs = d.obs as usize;
+            assert_eq!(vl[pl + 5 * obs..], vs[ps..], "episode {episode}, tick {t}");
             // Pairs older than the episode's t + 1 read its first pair.
             let held = t + 1;
             if t == 3 {
@@ -177,6 +194,50 @@ fn a_longer_view_history_starts_at_the_episode_s_first_pair_and_is_the_same_hist
         ms.reset();
         ml.reset();
     }
+}
+
+#[test]
+fn the_view_s_observation_cells_are_the_quantized_history_from_the_episode_s_first() {
+    let mut m = with_trees(13, 3);
+    m.failure_trees.history = 7;
+    let b = bundle(&m);
+    let b = Bundle::load(&b).unwrap();
+    let d = b.header().dims;
+    let (real, obs, pairs) = (view_real(&m), d.obs as usize, view_pair_cells(&m));
+    assert_eq!((real, b.shape().view_cells), (7, view_cells(&m)));
+    let mut mem = vec![0u8; Monitor::scratch_bytes(&b)];
+    let mut mon = Monitor::new(&b, &mut mem).unwrap();
+    let (mut view, mut other) = (vec![0i8; view_cells(&m)], vec![0i8; view_cells(&m)]);
+    let mut scored = 0;
+    for episode in 0..2 {
+        let mut seen: Vec<Vec<i8>> = Vec::new();
+        for t in 0..20 {
+            let (o, a) = inputs(&d, t + 30 * episode, 0.6);
+            seen.push(quantized(&m, &o));
+            if mon.step(&o, &a).reason == Reason::WarmingUp {
+                continue;
+            }
+            assert!(mon.tree_view(0, &mut view) && mon.tree_view(2, &mut other));
+            // Step j of the view is the episode's step t - (R - 1 - j), or its first.
+            for j in 0..real {
+                let at = (t + 1 + j).saturating_sub(real);
+                let cells = &view[pairs + j * obs..pairs + (j + 1) * obs];
+                assert_eq!(cells, &seen[at][..], "episode {episode}, tick {t}, step {j}");
+            }
+            // Every future shares them.
+            assert_eq!(view[pairs..], other[pairs..]);
+            scored += 1;
+        }
+        mon.reset();
+    }
+    assert!(scored > 30, "{scored} ticks scored");
+    // A split on an observation cell is loaded and voted on; one past them is refused.
+    let cells = view_cells(&m) as u32;
+    let mut on_obs = m.clone();
+    on_obs.failure_trees.cells[0] = cells - 1;
+    assert!(Bundle::load(&bundle(&on_obs)).is_ok());
+    on_obs.failure_trees.cells[0] = cells;
+    assert!(Bundle::load(&bundle(&on_obs)).is_err());
 }
 
 #[test]

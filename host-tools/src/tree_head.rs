@@ -2,13 +2,15 @@
 //! frozen into the bundle (`format::FailureTrees`), voting in place of the BiLSTM classifier.
 //!
 //! Each tick, the core's tree view of a future is the whole real history of (latent, action)
-//! pairs and the future's `C` imagined ones of the classifier's window. The candidate features
-//! ([`candidates`]) are cells of that view or the difference of two, as the float tree rows of
-//! `foresight compare` read them
-//! ([`crate::baselines::imagined_trees`]): the present latent and action, for each lag `L` in
-//! [`LAGS`] the latent's change `e_t - e_{t-L}` and the action `a_{t-L}`, and for each imagined
-//! step `k` in [`AHEAD`] the imagined latent's change from the present `e^_{t+k} - e_t` and the
-//! imagined action. The features are read from the core itself ([`Monitor::tree_view`], every
+//! pairs, the future's `C` imagined ones of the classifier's window, and the real history's
+//! quantized observations. The candidate features ([`candidates`]) are cells of that view or
+//! the difference of two: those of the float tree rows of `foresight compare`
+//! ([`crate::baselines::imagined_trees`]), the present latent and action and for each lag `L` in
+//! [`LAGS`] the latent's change `e_t - e_{t-L}` and the action `a_{t-L}`; the lag trees'
+//! ([`crate::baselines::lags`]), the present observation and its change `o_t - o_{t-L}` at each
+//! lag; and, the float rows' again, for each imagined step `k` in
+//! [`AHEAD`] the imagined latent's change from the present `e^_{t+k} - e_t` and the imagined
+//! action. The features are read from the core itself ([`Monitor::tree_view`], every
 //! training episode shadowed by the exported bundle), so the trees train on exactly the integers
 //! they will judge: every split compares an exact integer with an integer threshold, and the
 //! core's vote differs from the host's float logit only by the Q16 rounding of each leaf.
@@ -18,7 +20,11 @@
 //! 0.180 with lags 1 and 3 only, all a window of `W - C = 5` real pairs holds (the same split and
 //! model; README, "The tree head"). The history reaches [`VIEW_HISTORY`] pairs (bundle format 4)
 //! so that lags 30 and 60 can see the policy stop: a stop of a few seconds looks, over 10 steps,
-//! like the pauses of a nominal grasp (README, "The history's reach").
+//! like the pauses of a nominal grasp (README, "The history's reach"). The view holds the
+//! observations too (bundle format 5) because the stop shows in the hand's and the nut's own
+//! coordinates, which the encoder's few latents blur: on the Nut Assembly development data the
+//! lag trees on the raw observations scored IOU(p) 0.545 against 0.47-0.50 for the float trees
+//! on the latents (README, "Format 5: the observations in the view").
 //!
 //! Rows: every scored step of the training episodes, one per future for the first
 //! [`TreeHeadParams::futures`] futures, labelled pre-intervention or not, with the lag trees'
@@ -72,24 +78,36 @@ impl Default for TreeHeadParams {
 }
 
 /// The tree view's shape: `real` pairs of `E + A` cells from the history, then `lookahead`
-/// imagined ones.
+/// imagined ones, then the `real` steps' observations of `obs` cells.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ViewShape {
     pub real: usize,
     pub lookahead: usize,
     pub latent: usize,
     pub action: usize,
+    pub obs: usize,
 }
 
 impl ViewShape {
     /// The shape of `bundle`'s tree view.
     pub fn of(bundle: &Bundle<'_>) -> Self {
         let s = bundle.shape();
-        Self { real: s.history_capacity, lookahead: s.lookahead, latent: s.latent, action: s.action }
+        Self {
+            real: s.history_capacity,
+            lookahead: s.lookahead,
+            latent: s.latent,
+            action: s.action,
+            obs: s.obs,
+        }
+    }
+
+    /// Cells before the observations.
+    fn pair_cells(&self) -> usize {
+        (self.real + self.lookahead) * (self.latent + self.action)
     }
 
     fn cells(&self) -> usize {
-        (self.real + self.lookahead) * (self.latent + self.action)
+        self.pair_cells() + self.real * self.obs
     }
 }
 
@@ -100,10 +118,17 @@ pub fn candidates(w: &ViewShape, imagination: bool) -> Vec<(u32, u32)> {
     let (e, a) = (w.latent, w.action);
     let cell = |j: usize, c: usize| (j * (e + a) + c) as u32;
     let Some(present) = w.real.checked_sub(1) else { return Vec::new() };
+    let (d, obs0) = (w.obs, w.pair_cells());
+    let obs = |j: usize, c: usize| (obs0 + j * d + c) as u32;
+    let lags = || LAGS.into_iter().filter(|&l| l <= present);
     let mut out: Vec<(u32, u32)> = (0..e + a).map(|c| (cell(present, c), NO_CELL)).collect();
-    for lag in LAGS.into_iter().filter(|&l| l <= present) {
+    for lag in lags() {
         out.extend((0..e).map(|c| (cell(present, c), cell(present - lag, c))));
         out.extend((e..e + a).map(|c| (cell(present - lag, c), NO_CELL)));
+    }
+    out.extend((0..d).map(|c| (obs(present, c), NO_CELL)));
+    for lag in lags() {
+        out.extend((0..d).map(|c| (obs(present, c), obs(present - lag, c))));
     }
     if imagination {
         for k in AHEAD.into_iter().filter(|&k| k <= w.lookahead) {
@@ -128,7 +153,7 @@ pub struct Features {
 
 /// Shadows every episode of `data` with `bundle` and reads the features of each scored tick
 /// from the core's tree views (split over the machine's cores; the result does not depend on
-/// how many). The views hold latents, actions and imagined steps only, so the bundle's
+/// how many). The views hold latents, actions, imagined steps and observations only, so the bundle's
 /// thresholds and classifier do not change them.
 pub fn collect(
     bundle: &Bundle<'_>,
@@ -265,28 +290,37 @@ mod tests {
 
     #[test]
     fn the_candidates_are_the_float_rows_features_as_view_cells() {
-        // 10 real pairs, C = 5: the present is pair 9; one latent and one action cell per pair.
-        let w = ViewShape { real: 10, lookahead: 5, latent: 1, action: 1 };
+        // 10 real pairs, C = 5: the present is pair 9; one latent and one action cell per pair,
+        // one observation cell per real step after the 15 pairs' 30 cells.
+        let w = ViewShape { real: 10, lookahead: 5, latent: 1, action: 1, obs: 1 };
         let c = candidates(&w, true);
         let cell = |j: u32, col: u32| 2 * j + col;
+        let obs = |j: u32| 30 + j;
         let mut expected = vec![(cell(9, 0), NO_CELL), (cell(9, 1), NO_CELL)];
         for lag in [1, 3, 5, 9] {
             expected.extend([(cell(9, 0), cell(9 - lag, 0)), (cell(9 - lag, 1), NO_CELL)]);
         }
+        expected.push((obs(9), NO_CELL));
+        expected.extend([1, 3, 5, 9].map(|lag| (obs(9), obs(9 - lag))));
         for k in [1, 3, 5] {
             expected.extend([(cell(9 + k, 0), cell(9, 0)), (cell(9 + k, 1), NO_CELL)]);
         }
         assert_eq!(c, expected);
-        assert_eq!(candidates(&w, false), expected[..10]);
+        assert_eq!(candidates(&w, false), expected[..15]);
+        assert!(
+            c.iter().all(|&(x, y)| (x as usize) < w.cells() && (y == NO_CELL || (y as usize) < w.cells()))
+        );
         // The view history's 61 pairs: the present is pair 60, and lags 30 and 60 join.
         let long = ViewShape { real: VIEW_HISTORY as usize, ..w };
         let c = candidates(&long, false);
-        assert_eq!(c.len(), 2 * (1 + LAGS.len()));
-        assert_eq!(c[c.len() - 2..], [(cell(60, 0), cell(0, 0)), (cell(0, 1), NO_CELL)]);
+        assert_eq!(c.len(), 3 * (1 + LAGS.len()));
+        let obs = |j: u32| 2 * (61 + 5) + j;
+        assert_eq!(c[2 * LAGS.len()..2 * LAGS.len() + 2], [(cell(60, 0), cell(0, 0)), (cell(0, 1), NO_CELL)]);
+        assert_eq!(c[c.len() - 2..], [(obs(60), obs(30)), (obs(60), obs(0))]);
         // A short history keeps the lags and steps it has.
-        let short = ViewShape { real: 3, lookahead: 3, latent: 1, action: 1 };
+        let short = ViewShape { real: 3, lookahead: 3, latent: 1, action: 1, obs: 2 };
         // The present is pair 2: lag 1 only; imagined steps 1 and 3.
-        assert_eq!(candidates(&short, true).len(), 2 * (1 + 1 + 2));
+        assert_eq!(candidates(&short, true).len(), 2 * (1 + 1 + 2) + 2 * (1 + 1));
     }
 
     /// Three episodes of 400 steps, two futures a step, three integer features each; a step is

@@ -59,6 +59,9 @@ pub struct Shape {
     /// Pairs of the tree head's view: the `history_capacity` real pairs, then the `C` imagined
     /// ones of the classifier's window (`format::FailureTrees`).
     pub tree_view: usize,
+    /// Cells of the tree view: `tree_view (E + A)` pair cells, then `history_capacity D`
+    /// observation cells (`format::FailureTrees`).
+    pub view_cells: usize,
     /// Trees of the tree head (0: the BiLSTM classifier votes).
     pub trees: usize,
     /// Depth of every tree (0 without a tree head).

@@ -395,7 +395,9 @@ pub(super) fn validate(header: &Header, m: &ArchivedModel<'_>, limits: &Limits) 
     check_range(Part::FailureTrees, view_history as usize, 0, MAX_VIEW_HISTORY as usize)?;
     let history_capacity = history.max(window - lookahead).max(view_history as usize);
     let tree_view = history_capacity + lookahead;
-    let (trees, tree_depth) = check_trees(&m.failure_trees, tree_view.saturating_mul(latent + action))?;
+    let view_cells =
+        tree_view.saturating_mul(latent + action).saturating_add(history_capacity.saturating_mul(obs));
+    let (trees, tree_depth) = check_trees(&m.failure_trees, view_cells)?;
 
     let shape = Shape {
         obs,
@@ -425,6 +427,7 @@ pub(super) fn validate(header: &Header, m: &ArchivedModel<'_>, limits: &Limits) 
         lstm_scratch: lstm_scr,
         history_capacity,
         tree_view,
+        view_cells,
         trees,
         tree_depth,
     };

@@ -83,9 +83,9 @@ pub struct Monitor<'a, 's> {
     pub(crate) s: Scratch<'s>,
     /// Next history slot to write, and how many pairs the history holds. The history is a ring
     /// of `max(H, W - C, view history)` slots (`Shape::history_capacity`) in the caller's
-    /// scratch (`Scratch::hist_e`, `hist_a`), indexed here rather than a `heapless` ring:
-    /// heapless owns its storage with a capacity fixed at compile time, and this capacity and its
-    /// rows' width come from the bundle at load.
+    /// scratch (`Scratch::hist_e`, `hist_a`, and the quantized observations `hist_o`), indexed
+    /// here rather than a `heapless` ring: heapless owns its storage with a capacity fixed at
+    /// compile time, and this capacity and its rows' width come from the bundle at load.
     pub(crate) hist_next: usize,
     pub(crate) hist_len: usize,
     /// Index of the next accepted sample (the PRNG's tick counter).
@@ -181,14 +181,13 @@ impl<'a, 's> Monitor<'a, 's> {
     }
 
     /// Future `f`'s tree view of the last scored tick (the tick that returned the latest verdict
-    /// with scores): its [`Shape::tree_view`] `x (E + A)` int8 cells, as `format::FailureTrees`
-    /// numbers them, into `out`. False, with `out` untouched, when no tick has been scored since
+    /// with scores): its [`Shape::view_cells`] int8 cells, as `format::FailureTrees` numbers
+    /// them, into `out`. False, with `out` untouched, when no tick has been scored since
     /// the last `begin` or `reset`, `f >= N`, or `out` is shorter. A host fits a tree head on
     /// these cells, so that the head it exports sees exactly what it was trained on.
-    /// O(view x (E + A)).
+    /// O(view cells).
     pub fn tree_view(&self, f: usize, out: &mut [i8]) -> bool {
-        let cells = self.sh.tree_view * (self.sh.latent + self.sh.action);
-        let Some(out) = out.get_mut(..cells) else { return false };
+        let Some(out) = out.get_mut(..self.sh.view_cells) else { return false };
         if !self.scored || f >= self.sh.futures {
             return false;
         }
@@ -368,9 +367,10 @@ impl<'a, 's> Monitor<'a, 's> {
         }
     }
 
-    /// `e_t = E(o_t)` into the next history slot, with `a_t`. Cost: the encoder for one vector.
+    /// `e_t = E(o_t)` into the next history slot, with `a_t` and the quantized `o_t`. Cost: the
+    /// encoder for one vector.
     fn encode_and_push(&mut self) {
-        let (e, a) = (self.sh.latent, self.sh.action);
+        let (e, a, d) = (self.sh.latent, self.sh.action, self.sh.obs);
         let layers = &self.bundle.model().encoder.layers;
         let last = layers.len().saturating_sub(1);
         let k = self.kernels;
@@ -393,6 +393,7 @@ impl<'a, 's> Monitor<'a, 's> {
         let slot = self.hist_next;
         copy(rows_mut(s.hist_e, slot, 1, e), rows(out, 0, 1, e));
         copy(rows_mut(s.hist_a, slot, 1, a), rows(s.act_q, 0, 1, a));
+        copy(rows_mut(s.hist_o, slot, 1, d), rows(s.obs_q, 0, 1, d));
         self.hist_next = if slot + 1 >= self.sh.history_capacity { 0 } else { slot + 1 };
         self.hist_len = (self.hist_len + 1).min(self.sh.history_capacity);
     }

@@ -20,24 +20,33 @@ impl Monitor<'_, '_> {
     }
 
     /// Cell `k` of future `f`'s tree view (see [`crate::format::FailureTrees`]: the whole real
-    /// history, then the imagined pairs of the classifier's window), after the tick's
-    /// imagination; 0 for [`NO_CELL`] or a cell outside the view. A real pair older than the
-    /// episode's first (the history not full yet) reads that first pair. Which branch runs
-    /// depends on `k` only (the bundle), never on the values. O(1).
+    /// history, then the imagined pairs of the classifier's window, then the real history's
+    /// observations), after the tick's imagination; 0 for [`NO_CELL`] or a cell outside the
+    /// view. A real step older than the episode's first (the history not full yet) reads that
+    /// first step. Which branch runs depends on `k` only (the bundle), never on the values. O(1).
     pub(crate) fn view_cell(&self, f: usize, k: u32) -> i32 {
         let sh = self.sh;
-        let (e, a, pair) = (sh.latent, sh.action, sh.latent + sh.action);
+        let (e, a, d, pair) = (sh.latent, sh.action, sh.obs, sh.latent + sh.action);
         let real = sh.history_capacity;
         if k == NO_CELL || pair == 0 {
             return 0;
         }
-        let (j, c) = (k as usize / pair, k as usize % pair);
-        let v = if j < real {
-            // The oldest held pair is `real - hist_len` of the view (the tick runs with one at least).
-            let slot = self.hist_slot(real, j.max(real.saturating_sub(self.hist_len)));
-            if c < e { self.s.hist_e.get(slot * e + c) } else { self.s.hist_a.get(slot * a + c - e) }
+        // The oldest held step is `real - hist_len` of the view (the tick runs with one at least).
+        let slot = |j: usize| self.hist_slot(real, j.max(real.saturating_sub(self.hist_len)));
+        let pairs = sh.tree_view * pair;
+        let k = k as usize;
+        let v = if k >= pairs {
+            let (j, c) = ((k - pairs) / d.max(1), (k - pairs) % d.max(1));
+            if j < real { self.s.hist_o.get(slot(j) * d + c) } else { None }
         } else {
-            self.s.x_imag.get((j - real) * sh.futures * pair + f * pair + c)
+            let (j, c) = (k / pair, k % pair);
+            if j >= real {
+                self.s.x_imag.get((j - real) * sh.futures * pair + f * pair + c)
+            } else if c < e {
+                self.s.hist_e.get(slot(j) * e + c)
+            } else {
+                self.s.hist_a.get(slot(j) * a + c - e)
+            }
         };
         v.copied().map_or(0, i32::from)
     }

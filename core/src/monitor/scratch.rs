@@ -41,16 +41,16 @@ impl ScratchLayout {
             m(n, s.tmp_width)?,               // temporaries
             m(n, s.tmp_width)?,
             m(n, s.tmp_width)?,
-            m(n, s.policy_hidden_sum)?,   // policy h
-            s.lstm_scratch,               // LSTM gate scratch
-            m(n, s.latent)?,              // e_{t+l} per future (OOD queries)
-            m(m(s.lookahead, n)?, pair)?, // imagined classifier pairs, time-major
-            m(n, pair)?,                  // broadcast real pairs
-            seq,                          // classifier layer outputs (ping)
-            seq,                          // (pong)
-            m(n, s.cls_hidden_max)?,      // classifier h
-            m(n, s.feature)?,             // classifier features
-            0,
+            m(n, s.policy_hidden_sum)?,    // policy h
+            s.lstm_scratch,                // LSTM gate scratch
+            m(n, s.latent)?,               // e_{t+l} per future (OOD queries)
+            m(m(s.lookahead, n)?, pair)?,  // imagined classifier pairs, time-major
+            m(n, pair)?,                   // broadcast real pairs
+            seq,                           // classifier layer outputs (ping)
+            seq,                           // (pong)
+            m(n, s.cls_hidden_max)?,       // classifier h
+            m(n, s.feature)?,              // classifier features
+            m(s.history_capacity, s.obs)?, // history observations (the tree view's)
             0,
         ];
         let mut total = 3usize;
@@ -116,6 +116,7 @@ pub(crate) struct Scratch<'s> {
     pub seq_b: &'s mut [i8],
     pub cls_h: &'s mut [i8],
     pub feature: &'s mut [i8],
+    pub hist_o: &'s mut [i8],
 }
 
 impl<'s> Scratch<'s> {
@@ -123,7 +124,7 @@ impl<'s> Scratch<'s> {
         let mut a = Arena { rest: mem };
         let [z, k] = l.u32s;
         let [r, pc, cc] = l.i16s;
-        let [he, ha, oq, aq, co, di, ac, t0, t1, t2, ph, ls, el, xi, rr, sa, sb, ch, fe, _, _] = l.i8s;
+        let [he, ha, oq, aq, co, di, ac, t0, t1, t2, ph, ls, el, xi, rr, sa, sb, ch, fe, ho, _] = l.i8s;
         Self {
             zdraws: a.take(z),
             knn: a.take(k),
@@ -149,6 +150,7 @@ impl<'s> Scratch<'s> {
             seq_b: a.take(sb),
             cls_h: a.take(ch),
             feature: a.take(fe),
+            hist_o: a.take(ho),
         }
     }
 }

@@ -4,7 +4,9 @@
 //! The monitor is a two-test method, so it splits the rate: for each share of
 //! [`FIRST_TEST_SHARES`] its OOD test gets, alpha is the exporter's (from held-out
 //! demonstrations), raised where needed so that the test alone alarms on at most that share of
-//! the rate of nominal validation steps ([`ood_by_rule`]). Then, for each offset of
+//! the rate of nominal validation steps ([`ood_by_rule`]; at a share of 0, above every nominal
+//! validation step's score, so the test still guards states farther from the demonstrations
+//! than any of them). Then, for each offset of
 //! [`FAILURE_LOGIT_OFFSETS`] in turn, the failure logit is lowered in a copy of the bundle, the
 //! validation episodes are shadowed (once per offset, for every share), and the gate is
 //! calibrated for the verdict the monitor deploys (OOD or gated failure), which must keep the

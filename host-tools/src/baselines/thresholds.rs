@@ -10,9 +10,13 @@
 //! between them: each share of [`FIRST_TEST_SHARES`] is tried for its first test, the second
 //! gets the rest, and the split whose alarms have the highest pooled IOU on the validation
 //! episodes is kept (ties: the earlier share, so half and half when nothing tells them apart).
-//! Each test keeps at least a tenth of the rate, so neither is switched off. A test that alarms
-//! on nominal steps without finding failures would otherwise spend half the budget: on the Nut
-//! Assembly development data the monitor's OOD test took half and scored IOU 0.04-0.05.
+//! A test given none of the rate is not switched off: its threshold is the highest score of any
+//! nominal validation step, so it still alarms on a step beyond every nominal one (for the
+//! monitor's OOD test, a state farther from the demonstrations than any the validation episodes
+//! went through without trouble). A test that alarms on nominal steps without finding failures
+//! would otherwise spend a share of the budget: on the Nut Assembly development data the
+//! monitor's OOD test took half and scored IOU 0.04-0.05, and with a tenth it still cost the
+//! monitor 0.10 of test IOU (README, "The OOD test's share").
 //! No test episode and no test label is ever read here.
 //!
 //! **The monitor's gate.** The failure score is the fraction of imagined futures the classifier
@@ -103,8 +107,9 @@ pub fn alarm_rate(flags: &[Vec<bool>]) -> f64 {
 }
 
 /// The shares of the rate a two-test method's first test is given in turn ([the rule](self));
-/// the second test gets the rest.
-pub const FIRST_TEST_SHARES: [f64; 5] = [0.5, 0.25, 0.1, 0.75, 0.9];
+/// the second test gets the rest. At 0 or 1 one test alarms only above every nominal
+/// validation score.
+pub const FIRST_TEST_SHARES: [f64; 7] = [0.5, 0.25, 0.1, 0.75, 0.9, 0.0, 1.0];
 
 /// Pooled IOU of `flags` on the validation episodes (`None` without an alarm or a
 /// pre-intervention step).
@@ -380,12 +385,40 @@ mod tests {
         assert_eq!(threshold_at_rate(&[f32::NAN, 1.0, 2.0], 0.5), 1.0);
     }
 
-    #[test]
-    fn a_two_test_method_gives_the_rate_to_the_test_that_finds_failures() {
-        // 200 robot steps, then human control: steps 185..200 are pre-intervention.
+    /// 200 robot steps, then human control: steps 185..200 are pre-intervention.
+    fn one_takeover() -> Episode {
         let mut modes = vec![action_mode::ROBOT; 200];
         modes.extend([action_mode::HUMAN; 20]);
-        let ep = episode(modes);
+        episode(modes)
+    }
+
+    /// One channel's scores over [`one_takeover`]'s 220 steps.
+    fn over_steps(score: impl Fn(usize) -> f32) -> Scores {
+        vec![(0..220).map(score).collect()]
+    }
+
+    #[test]
+    fn a_test_that_only_costs_gets_none_of_the_rate_and_alarms_only_beyond_every_nominal_score() {
+        let ep = one_takeover();
+        // Noise, distinct on every nominal step; the useful test is 0 on nominal steps but one in
+        // forty (1 there) and 50 before the intervention: more rate buys it no alarm.
+        let noise = over_steps(|t| ((t * 37) % 211) as f32);
+        let useful =
+            over_steps(|t| if (185..200).contains(&t) { 50.0 } else { f32::from(u8::from(t % 40 == 0)) });
+        let c = calibrate(&[&ep], &[noise.clone(), useful.clone()], 0.1);
+        assert_eq!(c.first_share, 0.0, "{c:?}");
+        // The noise keeps a threshold, its highest nominal score: it never alarms here.
+        let top = nominal_scores(&[&ep], &noise).into_iter().fold(f32::MIN, f32::max);
+        assert_eq!(c.thresholds[0], top);
+        let f = alarms(&[noise.clone(), useful.clone()], &c.thresholds);
+        assert_eq!(f, alarms(&[useful.clone()], &c.thresholds[1..]));
+        // Swapped, the useful test (now first) gets the whole rate.
+        assert_eq!(calibrate(&[&ep], &[useful, noise], 0.1).first_share, 1.0);
+    }
+
+    #[test]
+    fn a_two_test_method_gives_the_rate_to_the_test_that_finds_failures() {
+        let ep = one_takeover();
         // The first test's score is noise; the second rises before the intervention, with
         // nominal steps scattered above and below its pre-intervention level.
         let noise: Scores = vec![(0..220).map(|t| ((t * 37) % 101) as f32).collect()];
