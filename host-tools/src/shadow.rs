@@ -171,7 +171,7 @@ pub fn shadow_report(data: &Dataset, verdicts: &[EpisodeVerdicts], source: Alarm
 }
 
 /// How early the alarms come relative to the supervisor's interventions.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct LeadTime {
     /// Interventions in the episodes.
     pub interventions: usize,

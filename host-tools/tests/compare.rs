@@ -87,5 +87,12 @@ fn the_monitor_keeps_the_rule_with_both_tests_and_its_bundle_carries_the_choice(
     assert_eq!(always.dci_difference, every.dci_pooled.zip(head.dci_pooled).map(|(x, y)| x - y));
     assert!(always.dci_interval.is_some(), "{text}");
     assert!(text.contains(&format!("minus {PAIRED_REFERENCE}'s")), "{text}");
+    // Every row counts the same takeovers; alarming on every step asks before each of them, its
+    // alarm run starting at the episode's first step.
+    let takeovers = every.lead.interventions;
+    assert!(takeovers > 0 && c.by_rule.iter().all(|r| r.lead.interventions == takeovers), "{text}");
+    assert!(c.by_rule.iter().all(|r| r.lead.anticipated <= takeovers));
+    assert_eq!(every.lead.anticipated, takeovers, "{text}");
+    assert!(text.contains(&format!("{takeovers}/{takeovers}")), "{text}");
     let _ = std::fs::remove_dir_all(&out);
 }

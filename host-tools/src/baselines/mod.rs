@@ -94,6 +94,9 @@ pub struct MethodResult {
     pub iou_pooled_interval: Option<Interval>,
     /// The pooled DCI's, over the same resamples.
     pub dci_pooled_interval: Option<Interval>,
+    /// The takeovers with an alarm in the [`pipeline::LEAD_WINDOW`] steps before them, and how
+    /// long before each the alarm run began ([`shadow::lead_time`], as `demo` reports it).
+    pub lead: shadow::LeadTime,
     /// Per test episode, for the paired intervals of [`Comparison::paired`].
     #[serde(skip)]
     pub counts: Vec<IouCounts>,
@@ -154,6 +157,7 @@ fn result(
         dci_pooled: r.dci_pooled,
         iou_pooled_interval: Bootstrap::default().pooled_iou(&counts),
         dci_pooled_interval: Bootstrap::default().pooled_dci(&dci_counts),
+        lead: shadow::lead_time(&data.episodes, flags, pipeline::LEAD_WINDOW),
         counts,
         dci_counts,
     }

@@ -18,12 +18,33 @@ fn interval(v: Option<Interval>, p: usize) -> String {
     v.map_or("-".into(), |i| format!("{:.p$}-{:.p$}", i.lo, i.hi))
 }
 
-const HEADER: [&str; 10] =
-    ["method", "IOU(p)", "95 % CI", "IOU", "DCI", "DCI(p)", "95 % CI", "val nom.", "alarms", "thresholds"];
-/// Widths of the terminal table's middle columns (`HEADER[1..9]`).
-const WIDTHS: [usize; 8] = [8, 12, 8, 8, 8, 12, 8, 8];
+const HEADER: [&str; 12] = [
+    "method",
+    "IOU(p)",
+    "95 % CI",
+    "IOU",
+    "DCI",
+    "DCI(p)",
+    "95 % CI",
+    "val nom.",
+    "alarms",
+    "asked",
+    "lead",
+    "thresholds",
+];
+/// Widths of the terminal table's middle columns (`HEADER[1..11]`).
+const WIDTHS: [usize; 10] = [8, 12, 8, 8, 8, 12, 8, 8, 7, 6];
 
-fn cells(r: &MethodResult) -> [String; 10] {
+/// What the `asked` and `lead` columns count.
+fn lead_caption() -> String {
+    format!(
+        "asked: takeovers with an alarm in the {} steps before them; lead: mean steps from the start \
+         of that alarm run to the takeover",
+        crate::pipeline::LEAD_WINDOW
+    )
+}
+
+fn cells(r: &MethodResult) -> [String; 12] {
     [
         r.method.clone(),
         opt(r.iou_pooled, 3),
@@ -34,6 +55,8 @@ fn cells(r: &MethodResult) -> [String; 10] {
         interval(r.dci_pooled_interval, 1),
         pct(r.val_nominal_rate),
         pct(Some(r.test_alarm_rate)),
+        format!("{}/{}", r.lead.anticipated, r.lead.interventions),
+        opt(r.lead.mean_lead, 1),
         r.thresholds.clone(),
     ]
 }
@@ -69,10 +92,10 @@ const PAIRED_HEADER: [&str; 6] =
 fn table(rows: &[MethodResult]) -> String {
     let line = |c: &[String]| {
         let mut s = format!("{:<36}", c[0]);
-        for (v, w) in c[1..9].iter().zip(WIDTHS) {
+        for (v, w) in c[1..11].iter().zip(WIDTHS) {
             let _ = write!(s, " {v:>w$}");
         }
-        format!("{s}  {}\n", c[9])
+        format!("{s}  {}\n", c[11])
     };
     let mut s = line(&HEADER.map(String::from));
     for r in rows {
@@ -109,7 +132,8 @@ pub(super) fn render_text(c: &Comparison) -> String {
     }
     let _ = writeln!(
         s,
-        "\nTable III analogue, thresholds by the rule (IOU(p) pooled over steps, IOU and DCI mean per episode):"
+        "\nTable III analogue, thresholds by the rule (IOU(p) pooled over steps, IOU and DCI mean per episode; {}):",
+        lead_caption()
     );
     s.push_str(&table(&c.by_rule));
     if !c.paired.is_empty() {
@@ -144,11 +168,12 @@ fn md_table(rows: &[MethodResult]) -> String {
 
 pub(super) fn render_markdown(c: &Comparison) -> String {
     let mut s = format!(
-        "# Shadowing comparison\n\n{} training, {} validation, {} test episodes. Rule: every threshold is set so that at most {:.1} % of the nominal validation steps alarm (a two-test method splits it between its tests, the split chosen by validation IOU); the monitor's K of P is the candidate with the best validation IOU at that rate.\n\n## Thresholds by the rule\n\n",
+        "# Shadowing comparison\n\n{} training, {} validation, {} test episodes. Rule: every threshold is set so that at most {:.1} % of the nominal validation steps alarm (a two-test method splits it between its tests, the split chosen by validation IOU); the monitor's K of P is the candidate with the best validation IOU at that rate. {}.\n\n## Thresholds by the rule\n\n",
         c.train_episodes,
         c.val_episodes,
         c.test_episodes,
-        100.0 * c.rate
+        100.0 * c.rate,
+        lead_caption()
     );
     s.push_str(&md_table(&c.by_rule));
     if !c.paired.is_empty() {
