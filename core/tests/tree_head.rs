@@ -1,7 +1,7 @@
 //! The tree head (`format::FailureTrees`): a bundle with one votes by its trees over the same
 //! view cells the host reads through `Monitor::tree_view` (the whole real history, then the
-//! imagined pairs of the classifier's window, then the real history's quantized observations), identically on every kernel path, and a malformed
-//! head is refused at load.
+//! imagined pairs of the classifier's window, then the real history's quantized observations),
+//! identically on every kernel path, and a malformed head is refused at load.
 
 mod common;
 

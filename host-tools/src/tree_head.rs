@@ -8,10 +8,10 @@
 //! ([`crate::baselines::imagined_trees`]), the present latent and action and for each lag `L` in
 //! [`LAGS`] the latent's change `e_t - e_{t-L}` and the action `a_{t-L}`; the lag trees'
 //! ([`crate::baselines::lags`]), the present observation and its change `o_t - o_{t-L}` at each
-//! lag; and, the float rows' again, for each imagined step `k` in
-//! [`AHEAD`] the imagined latent's change from the present `e^_{t+k} - e_t` and the imagined
-//! action. The features are read from the core itself ([`Monitor::tree_view`], every
-//! training episode shadowed by the exported bundle), so the trees train on exactly the integers
+//! lag; and, the float rows' again, for each imagined step `k` in [`AHEAD`] the imagined
+//! latent's change from the present `e^_{t+k} - e_t` and the imagined action. The features are
+//! read from the core itself ([`Monitor::tree_view`], every training episode shadowed by the
+//! exported bundle), so the trees train on exactly the integers
 //! they will judge: every split compares an exact integer with an integer threshold, and the
 //! core's vote differs from the host's float logit only by the Q16 rounding of each leaf.
 //!
@@ -106,6 +106,8 @@ impl ViewShape {
         (self.real + self.lookahead) * (self.latent + self.action)
     }
 
+    /// The view's length, the core's `Shape::view_cells` (which `collect` sizes its buffer by).
+    #[cfg(test)]
     fn cells(&self) -> usize {
         self.pair_cells() + self.real * self.obs
     }
@@ -171,7 +173,7 @@ pub fn collect(
     let steps = over_episodes(&episodes, |e| -> Result<Vec<Option<Vec<i16>>>> {
         let mut scratch = vec![0u8; Monitor::scratch_bytes(bundle)];
         let mut monitor = Monitor::new(bundle, &mut scratch).map_err(|e| anyhow!("monitor: {e:?}"))?;
-        let mut view = vec![0i8; shape.cells()];
+        let mut view = vec![0i8; bundle.shape().view_cells];
         let ep = &data.episodes[e];
         let steps = ep.obs.chunks_exact(d).zip(ep.actions.chunks_exact(a));
         Ok(steps

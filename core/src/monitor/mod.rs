@@ -110,7 +110,7 @@ pub struct Monitor<'a, 's> {
 
 impl<'a, 's> Monitor<'a, 's> {
     /// Bytes of scratch memory [`Monitor::new`] needs for `bundle` (any alignment). The sum of
-    /// the regions listed in the source (history `max(H, W - C, view history) (E + A)`; per
+    /// the regions listed in the source (history `max(H, W - C, view history) (E + A + D)`; per
     /// future the condition `(H+1)E`, the decoder input `(H+1)E + Z`, the action, three
     /// temporaries of the widest layer, the policy LSTM state (3 bytes per unit), `e_{t+l}`, `C`
     /// imagined pairs and a real pair, the classifier state and features; the LSTM gate scratch;
