@@ -41,8 +41,10 @@ model = json.load(open(path))
 model["config"]["futures"] = futures
 json.dump(model, open(path, "w"))
 PY
+# The paper's fixed thresholds, as the README's loop figures were measured (the 11 takeovers of
+# 12 deployment runs are too few to fit a tree head and calibrate it on validation runs).
 "$bin/foresight" export --model "$out/model/model.json" --data "$out/data/demos.hdf5" "$out/data/deploy.hdf5" \
-  --out "$out/monitor.fsgt"
+  --out "$out/monitor.fsgt" --monitor paper
 "$bin/foresight" inspect "$out/monitor.fsgt" | head -20
 {
   "$bin/foresight-franka" run --seconds 60

@@ -92,8 +92,12 @@ impl EpisodeVerdicts {
 /// Which part of a verdict counts as "predicted failure" for the metrics.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum AlarmSource {
-    /// The monitor's verdict: OOD or gated failure (the method).
+    /// The monitor's verdict, `ask_for_help`: OOD, gated failure or an input it cannot trust
+    /// (what the controller is told).
     Verdict,
+    /// The verdict's failure prediction: OOD or gated failure on a scored tick (the paper's
+    /// method; an untrusted input is not a prediction).
+    Prediction,
     /// The OOD test alone (the unsupervised baseline).
     OodOnly,
     /// The gated failure test alone (ablation).
@@ -105,6 +109,7 @@ impl AlarmSource {
         let scored = s.ood_score.is_some();
         match self {
             AlarmSource::Verdict => s.ask_for_help,
+            AlarmSource::Prediction => scored && (s.ood || s.gated),
             AlarmSource::OodOnly => scored && s.ood,
             AlarmSource::FailureOnly => scored && s.gated,
         }

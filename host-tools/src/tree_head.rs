@@ -59,6 +59,19 @@ pub fn view_bundle(q: &QuantModel) -> Result<Vec<u8>> {
     q.to_bundle().context("serializing the tree head's view bundle")
 }
 
+/// [`view_bundle`] imagining only its first `futures` futures: the bundle [`collect`] reads the
+/// views from. The core draws each future's noise as a pure function of (seed, tick, future,
+/// step, purpose) and imagines each future on its own, so future `f`'s view is the same as in
+/// the deployed bundle (tested below), and the `N - futures` futures the rows never read are
+/// not imagined: with the controller preset's N = 200 and 4 futures a row, a fiftieth of the
+/// imagination.
+pub fn collection_bundle(q: &QuantModel, futures: usize) -> Result<Vec<u8>> {
+    let mut q = q.clone();
+    let n = q.header.config.futures;
+    q.header.config.futures = u16::try_from(futures.max(1)).unwrap_or(n).min(n);
+    view_bundle(&q)
+}
+
 /// How the tree head is fitted.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TreeHeadParams {
@@ -142,7 +155,7 @@ pub fn candidates(w: &ViewShape, imagination: bool) -> Vec<(u32, u32)> {
 }
 
 /// The candidate features of every step of a data set ([`collect`]).
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct Features {
     /// Candidates per future.
     pub width: usize,
@@ -323,6 +336,37 @@ mod tests {
         let short = ViewShape { real: 3, lookahead: 3, latent: 1, action: 1, obs: 2 };
         // The present is pair 2: lag 1 only; imagined steps 1 and 3.
         assert_eq!(candidates(&short, true).len(), 2 * (1 + 1 + 2) + 2 * (1 + 1));
+    }
+
+    #[test]
+    fn the_collection_bundle_reads_the_same_views_as_the_deployed_one() {
+        use rand::SeedableRng;
+        let mut demos = crate::sim::generate_demos(2, 1, 0.02, crate::sim::HORIZON);
+        for e in &mut demos.episodes {
+            e.action_modes.fill(crate::data::action_mode::DEMO);
+        }
+        let rules = crate::sim::SupervisorRules::default();
+        let deploy = crate::sim::generate_supervised(2, 2, rules, crate::sim::HORIZON);
+        let data = crate::pipeline::concat(&[&demos, &deploy]).unwrap();
+        let sizes = crate::train::TrainConfig::tiny().sizes;
+        let rng = &mut rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let (mut model, _) = crate::train::random_model(&sizes, &data.obs_keys, data.action_dim, rng);
+        model.config.futures = 9;
+        let options = foresight_export::ExportOptions { bank_size: 64, parity: None, ..Default::default() };
+        let q = crate::pipeline::export_from_dataset(&model, &data, &options).unwrap().quantized;
+        let read = |bytes: Vec<u8>, futures: usize| {
+            let aligned = foresight_export::AlignedBytes::new(&bytes);
+            let bundle = Bundle::load(aligned.as_slice()).unwrap();
+            let cands = candidates(&ViewShape::of(&bundle), true);
+            (bundle.shape().futures, collect(&bundle, &data, &cands, futures).unwrap())
+        };
+        let (n, deployed) = read(view_bundle(&q).unwrap(), 3);
+        let (m, collected) = read(collection_bundle(&q, 3).unwrap(), 3);
+        assert_eq!((n, m), (9, 3));
+        assert!(deployed.steps.iter().flatten().filter(|s| s.is_some()).count() > 50, "steps scored");
+        assert_eq!(deployed, collected);
+        // More futures than the bundle imagines: all of them.
+        assert_eq!(read(collection_bundle(&q, 20).unwrap(), 3).0, 9);
     }
 
     /// Three episodes of 400 steps, two futures a step, three integer features each; a step is

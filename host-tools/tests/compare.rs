@@ -94,5 +94,18 @@ fn the_monitor_keeps_the_rule_with_both_tests_and_its_bundle_carries_the_choice(
     assert!(c.by_rule.iter().all(|r| r.lead.anticipated <= takeovers));
     assert_eq!(every.lead.anticipated, takeovers, "{text}");
     assert!(text.contains(&format!("{takeovers}/{takeovers}")), "{text}");
+    // The tree head's verdict row is its failure prediction (OOD or gated failure); its "every
+    // request" row is what the bundle tells the controller, an untrusted input included: both as
+    // the saved test verdicts count them.
+    let saved = foresight_host::shadow::read_csv(&out.join("verdicts_int8_trees.csv")).unwrap();
+    let rate_of = |source| {
+        let flags: Vec<Vec<bool>> = saved.iter().map(|v| v.flags(source)).collect();
+        foresight_host::baselines::thresholds::alarm_rate(&flags)
+    };
+    let row = |name: &str| c.by_rule.iter().find(|r| r.method == name).unwrap().test_alarm_rate;
+    use foresight_host::shadow::AlarmSource;
+    assert_eq!(row(PAIRED_REFERENCE), rate_of(AlarmSource::Prediction), "{text}");
+    assert_eq!(row(&format!("{PAIRED_REFERENCE}, every request")), rate_of(AlarmSource::Verdict), "{text}");
+    assert!(rate_of(AlarmSource::Verdict) >= rate_of(AlarmSource::Prediction));
     let _ = std::fs::remove_dir_all(&out);
 }

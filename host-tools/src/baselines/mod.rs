@@ -215,10 +215,10 @@ pub fn calibrated_monitor(
     }
     let mut q = exported.quantized.clone();
     let head = if trees {
-        let bytes = tree_head::view_bundle(&q)?;
+        let params = tree_head::TreeHeadParams::default();
+        let bytes = tree_head::collection_bundle(&q, params.futures)?;
         let aligned = foresight_export::AlignedBytes::new(&bytes);
         let bundle = load(&aligned)?;
-        let params = tree_head::TreeHeadParams::default();
         let cands = tree_head::candidates(&tree_head::ViewShape::of(&bundle), true);
         let features = tree_head::collect(&bundle, data, &cands, params.futures)?;
         let head = tree_head::fit(data, &features, &cands, &split.train, &split.val, &params, progress)?;
@@ -245,6 +245,32 @@ pub fn calibrated_monitor(
     Ok(CalibratedMonitor { bundle: model.to_bundle()?, model, summary })
 }
 
+/// The episode split `report` recorded, checked against `data`, which must hold the episodes
+/// `foresight train` read, in its order: the split is a list of episode indices. Fails when it
+/// cannot be the same data (another episode count), or when the validation episodes hold no
+/// pre-intervention step, which leaves the rule nothing to calibrate a failure test on.
+pub fn training_split(report: &TrainReport, data: &Dataset) -> Result<Split> {
+    let split = report.split.clone().context("the training report has no split")?;
+    let n = data.episodes.len();
+    if split.train.len() + split.val.len() != n || split.train.iter().chain(&split.val).any(|&i| i >= n) {
+        bail!(
+            "the model was trained on {} episodes and the data has {n}: give the files `foresight train` read, in the same order",
+            split.train.len() + split.val.len()
+        );
+    }
+    if split.val.is_empty() {
+        bail!("the training split has no validation episodes (val_fraction 0): nothing to calibrate on");
+    }
+    let pre = |&i: &usize| data.episodes[i].classes.contains(&crate::data::StepClass::PreIntervention);
+    if !split.val.iter().any(pre) {
+        bail!(
+            "the {} validation episodes have no pre-intervention step (no supervisor took over): nothing to calibrate a failure test on",
+            split.val.len()
+        );
+    }
+    Ok(split)
+}
+
 /// The bundle in `aligned`, loaded and validated.
 fn load(aligned: &foresight_export::AlignedBytes) -> Result<foresight_core::bundle::Bundle<'_>> {
     foresight_core::bundle::Bundle::load(aligned.as_slice())
@@ -257,6 +283,11 @@ fn subset(data: &Dataset, idx: &[usize]) -> Dataset {
 
 fn ood_flags(v: &[EpisodeVerdicts]) -> Vec<Vec<bool>> {
     v.iter().map(|e| e.flags(AlarmSource::OodOnly)).collect()
+}
+
+fn untrusted_flags(v: &[EpisodeVerdicts]) -> Vec<Vec<bool>> {
+    let untrusted = |s: &shadow::StepVerdict| s.reason == foresight_core::monitor::Reason::UntrustedInput;
+    v.iter().map(|e| e.steps.iter().map(untrusted).collect()).collect()
 }
 
 fn source_flags(v: &[EpisodeVerdicts], s: AlarmSource) -> Vec<Vec<bool>> {
@@ -395,7 +426,7 @@ impl Int8Monitor {
             result(
                 name,
                 format!("{alpha_text}; {gate_text}"),
-                val_rate(&thresholds::any(&[cal.val_ood.clone(), val_gated])),
+                val_rate(&thresholds::any(&[cal.val_ood.clone(), val_gated.clone()])),
                 test,
                 &verdict_test,
             ),
@@ -406,6 +437,19 @@ impl Int8Monitor {
                 Some(alone.nominal_rate),
                 test,
                 &alone_test,
+            ),
+            // What the bundle tells the controller: the verdict, and a request on every input
+            // it cannot trust (which does not depend on the thresholds).
+            result(
+                &format!("{name}, every request"),
+                "the verdict, or an untrusted input".into(),
+                val_rate(&thresholds::any(&[
+                    cal.val_ood.clone(),
+                    val_gated.clone(),
+                    untrusted_flags(&cal.val_verdicts),
+                ])),
+                test,
+                &source_flags(&verdicts, AlarmSource::Verdict),
             ),
         ];
         Ok(Self { cal, deployed, bundle, test: verdicts, verdict_test, gate_text, alpha_text, rows })
@@ -422,10 +466,7 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
     }
     stage("the monitor's model (trained, or read from --model)", t0);
     let (mut model, report) = monitor_model(o)?;
-    let split: Split = report.split.clone().context("the training report has no split")?;
-    if split.val.is_empty() {
-        bail!("the training split has no validation episodes (val_fraction 0): nothing to calibrate on");
-    }
+    let split = training_split(&report, &o.train_data)?;
     let val_data = subset(&o.train_data, &split.val);
     let val_eps: Vec<&Episode> = val_data.episodes.iter().collect();
 
@@ -473,11 +514,11 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
 
     stage("fitting the tree head on the int8 core's tree views of the training episodes", t0);
     // The views do not depend on the thresholds (`tree_head::collect`): the uncalibrated model's.
-    let bytes = tree_head::view_bundle(&calibrated_on)?;
+    let params = tree_head::TreeHeadParams::default();
+    let bytes = tree_head::collection_bundle(&calibrated_on, params.futures)?;
     let aligned = foresight_export::AlignedBytes::new(&bytes);
     let bundle = load(&aligned)?;
     let shape = tree_head::ViewShape::of(&bundle);
-    let params = tree_head::TreeHeadParams::default();
     let all = tree_head::candidates(&shape, true);
     let features = tree_head::collect(&bundle, &o.train_data, &all, params.futures)?;
     for (imagination, name) in
@@ -501,6 +542,9 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
         }
         rows.push(m.rows[0].clone());
         rows.push(m.rows[2].clone());
+        if imagination {
+            rows.push(m.rows[3].clone());
+        }
     }
 
     stage("training the baselines on the same training episodes", t0);
@@ -685,4 +729,45 @@ pub fn read(path: &Path, keys: Option<Vec<String>>) -> Result<Dataset> {
         ..Default::default()
     };
     Ok(crate::data::hdf5::read(path, &opts)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::action_mode;
+    use crate::labels;
+
+    fn episode(modes: Vec<i8>) -> Episode {
+        let classes = labels::classes_from_action_modes(&modes);
+        Episode { name: "e".into(), action_modes: modes, classes, ..Default::default() }
+    }
+
+    fn data(episodes: Vec<Episode>) -> Dataset {
+        Dataset { obs_keys: Vec::new(), action_dim: 0, episodes, env_args: String::new() }
+    }
+
+    fn report(train: Vec<usize>, val: Vec<usize>) -> TrainReport {
+        TrainReport { split: Some(Split { train, val }), ..Default::default() }
+    }
+
+    #[test]
+    fn the_training_split_must_fit_the_data_and_leave_a_takeover_to_calibrate_on() {
+        let nominal = || episode(vec![action_mode::ROBOT; 30]);
+        let takeover = || {
+            let mut modes = vec![action_mode::ROBOT; 30];
+            modes.extend([action_mode::HUMAN; 5]);
+            episode(modes)
+        };
+        let d = data(vec![nominal(), takeover(), nominal()]);
+        assert_eq!(training_split(&report(vec![0, 2], vec![1]), &d).unwrap().val, vec![1]);
+        // Another episode count, or an index past the data: not the episodes it was trained on.
+        let e = training_split(&report(vec![0], vec![1]), &d).unwrap_err().to_string();
+        assert!(e.contains("trained on 2 episodes and the data has 3"), "{e}");
+        assert!(training_split(&report(vec![0, 1], vec![3]), &d).is_err());
+        // Validation episodes without a takeover leave nothing to calibrate on.
+        let e = training_split(&report(vec![0, 1], vec![2]), &d).unwrap_err().to_string();
+        assert!(e.contains("no pre-intervention step"), "{e}");
+        assert!(training_split(&report(vec![0, 1, 2], vec![]), &d).is_err());
+        assert!(training_split(&TrainReport::default(), &d).is_err());
+    }
 }

@@ -291,17 +291,56 @@ pub fn export(a: ExportArgs) -> Result<()> {
     let keys = model.obs_keys.iter().map(|k| k.name.clone()).collect();
     let data = read_all(&a.data, Some(keys))?;
     if !(0.0..=1.0).contains(&a.ood_quantile) {
-        anyhow::bail!("--ood-quantile {} is not in [0, 1]", a.ood_quantile);
+        bail!("--ood-quantile {} is not in [0, 1]", a.ood_quantile);
     }
+    let by_rule = match a.monitor {
+        MonitorArg::Paper => None,
+        MonitorArg::Calibrated => Some((a.rate, false)),
+        MonitorArg::Trees => Some((a.rate, true)),
+    };
+    // Read before the long export, so that a missing or mismatched report fails at once.
+    let split = match by_rule {
+        Some((rate, _)) => {
+            if !(rate > 0.0 && rate < 1.0) {
+                bail!("--rate {rate} is not in (0, 1)");
+            }
+            let path = a.model.with_file_name("train_report.json");
+            let text = std::fs::read_to_string(&path).with_context(|| {
+                format!("reading {} (--monitor paper needs no training report)", path.display())
+            })?;
+            let report: crate::train::TrainReport = serde_json::from_str(&text)
+                .with_context(|| format!("{}: not a training report", path.display()))?;
+            Some(crate::baselines::training_split(&report, &data).map_err(|e| {
+                anyhow!("{}: {e} (--monitor paper keeps the paper's fixed thresholds)", path.display())
+            })?)
+        }
+        None => None,
+    };
     let ood_threshold = if a.ood_quantile > 0.0 {
         OodThreshold::InDistribution { quantile: a.ood_quantile }
     } else {
         OodThreshold::Configured
     };
     let options = ExportOptions { bank_size: a.bank, ood_threshold, ..pipeline::default_export_options() };
-    let out = pipeline::export_from_dataset(&model, &data, &options)?;
-    let report = out.save(&a.out)?;
+    let mut out = pipeline::export_from_dataset(&model, &data, &options)?;
     println!("{}", out.report);
+    if let (Some((rate, trees)), Some(split)) = (by_rule, &split) {
+        let m = crate::baselines::calibrated_monitor(&out, &data, split, rate, trees, true)?;
+        println!("deployed: {}", m.summary);
+        println!(
+            "(the parity report compares the int8 networks with the float ones, the BiLSTM classifier's verdicts included{})",
+            if trees {
+                "; the tree head is fitted on the core's own integers and has no float twin"
+            } else {
+                ""
+            }
+        );
+        out.bundle_bytes = m.bundle;
+        let mut note = a.out.as_os_str().to_owned();
+        note.push(".calibration.txt");
+        shadow::write_text(Path::new(&note), &format!("{}\n", m.summary))?;
+    }
+    let report = out.save(&a.out)?;
     println!("wrote {} and {}", a.out.display(), report.display());
     Ok(())
 }
@@ -340,7 +379,8 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     let aligned: Vec<_> = pairs.iter().map(|(_, v)| v.clone()).collect();
     std::fs::create_dir_all(a.out.join("plots")).with_context(|| format!("creating {}", a.out.display()))?;
     let rows: Vec<pipeline::MethodRow> = [
-        ("monitor verdict", AlarmSource::Verdict),
+        ("ask_for_help", AlarmSource::Verdict),
+        ("OOD or gated failure", AlarmSource::Prediction),
         ("OOD test alone", AlarmSource::OodOnly),
         ("failure gate alone", AlarmSource::FailureOnly),
     ]

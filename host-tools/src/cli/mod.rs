@@ -25,7 +25,8 @@ pub enum Command {
     Generate(GenerateArgs),
     /// Train the four networks on HDF5 data and save the float model.
     Train(TrainArgs),
-    /// Quantize a trained float model into an int8 bundle (with a parity report).
+    /// Quantize a trained float model into an int8 bundle (with a parity report); by default
+    /// fit the tree head and set every threshold by the rule on the validation episodes.
     Export(ExportArgs),
     /// Print a bundle's header, shapes, sizes and validation result.
     Inspect(InspectArgs),
@@ -112,7 +113,7 @@ pub enum PolicyModeArg {
     Sampled,
 }
 
-/// The monitor the rounds deploy.
+/// The monitor a bundle deploys (`export`, `rounds`, `bench-sim`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum MonitorArg {
     /// The BiLSTM classifier at the paper's beta 0.6 and 5 of 10.
@@ -272,6 +273,14 @@ pub struct ExportArgs {
     /// paper's 0.06); 0 keeps the configured alpha as is.
     #[arg(long, default_value_t = 0.99)]
     pub ood_quantile: f32,
+    /// The monitor the bundle deploys. `trees` and `calibrated` need supervised deployment
+    /// episodes in `--data` (the files `foresight train` read, in the same order) and the
+    /// training report next to the model, whose validation episodes calibrate the thresholds.
+    #[arg(long, value_enum, default_value_t = MonitorArg::Trees)]
+    pub monitor: MonitorArg,
+    /// The rule's false-alarm rate on nominal validation steps (`trees`, `calibrated`).
+    #[arg(long, default_value_t = crate::baselines::thresholds::RULE_RATE)]
+    pub rate: f64,
 }
 
 #[derive(Debug, Args)]

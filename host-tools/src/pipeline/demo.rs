@@ -126,6 +126,21 @@ pub fn run_demo(out: &Path, plan: &DemoPlan) -> Result<String> {
     let ticks: usize = int8.iter().map(|v| v.steps.len()).sum();
     shadow::write_csv(&out.join("verdicts_int8.csv"), &held_out, &int8)?;
 
+    // The monitor `foresight export` deploys by default: the tree head, every threshold by the
+    // rule on the training split's validation episodes (none of the held-out ones).
+    stage("fitting the tree head on the core's tree views, thresholds by the rule (validation episodes)", t0);
+    let deployed = match crate::baselines::training_split(&trained.report, &train_data) {
+        Ok(split) => {
+            let rate = crate::baselines::thresholds::RULE_RATE;
+            let m = crate::baselines::calibrated_monitor(&exported, &train_data, &split, rate, true, true)?;
+            foresight_export::write_bundle_atomic(&out.join("monitor_trees.fsb"), &m.bundle)?;
+            let v = shadow::run_int8(&m.bundle, &held_out)?;
+            shadow::write_csv(&out.join("verdicts_int8_trees.csv"), &held_out, &v)?;
+            Ok((m.summary, v))
+        }
+        Err(e) => Err(e.to_string()),
+    };
+
     stage("shadowing the first held-out episodes with the float monitor", t0);
     let n_float = plan.float_episodes.min(held_out.episodes.len());
     let float_subset = Dataset {
@@ -146,7 +161,7 @@ pub fn run_demo(out: &Path, plan: &DemoPlan) -> Result<String> {
 
     stage("metrics and plots", t0);
     let verdict_flags: Vec<Vec<bool>> = int8.iter().map(|v| v.flags(AlarmSource::Verdict)).collect();
-    let rows = vec![
+    let mut rows = vec![
         method_row("foresight int8", &held_out, &verdict_flags),
         method_row(
             "OOD test alone (baseline)",
@@ -160,6 +175,14 @@ pub fn run_demo(out: &Path, plan: &DemoPlan) -> Result<String> {
         ),
         method_row("random, same alarm count", &held_out, &random_flags(&verdict_flags, plan.seed)),
     ];
+    if let Ok((_, v)) = &deployed {
+        for (name, source) in [
+            ("tree head by the rule", AlarmSource::Verdict),
+            ("... failure gate alone", AlarmSource::FailureOnly),
+        ] {
+            rows.push(method_row(name, &held_out, &v.iter().map(|e| e.flags(source)).collect::<Vec<_>>()));
+        }
+    }
     let float_rows = vec![
         method_row(
             "foresight int8",
@@ -242,6 +265,12 @@ pub fn run_demo(out: &Path, plan: &DemoPlan) -> Result<String> {
         1e3 * int8_s / ticks.max(1) as f64
     );
     report.push_str(&format_table(&rows));
+    let _ = match &deployed {
+        Ok((summary, _)) => {
+            writeln!(report, "tree head (monitor_trees.fsb, what `foresight export` deploys): {summary}")
+        }
+        Err(why) => writeln!(report, "tree head: not fitted ({why})"),
+    };
     let float_ticks: usize = float.iter().map(|v| v.steps.len()).sum();
     let _ = writeln!(
         report,
@@ -267,6 +296,9 @@ pub fn run_demo(out: &Path, plan: &DemoPlan) -> Result<String> {
     let _ = writeln!(report, "\nfiles in {}:", out.display());
     let _ =
         writeln!(report, "  {} (float model), {} (int8 bundle)", model_path.display(), bundle_path.display());
+    if deployed.is_ok() {
+        let _ = writeln!(report, "  monitor_trees.fsb (the tree head by the rule), verdicts_int8_trees.csv");
+    }
     let _ = writeln!(report, "  {} (held-out data), verdicts_int8.csv, report.txt", held_path.display());
     for p in &plotted {
         let _ = writeln!(report, "  {}", p.display());
