@@ -365,6 +365,14 @@ mod tests {
         assert_eq!((n, m), (9, 3));
         assert!(deployed.steps.iter().flatten().filter(|s| s.is_some()).count() > 50, "steps scored");
         assert_eq!(deployed, collected);
+        // The futures imagine apart: their rows differ on some step, so equal features are not
+        // the futures collapsed into one.
+        let width = deployed.width;
+        let apart = deployed.steps.iter().flatten().flatten().any(|row| {
+            let mut rows = row.chunks_exact(width);
+            rows.next().is_some_and(|first| rows.any(|r| r != first))
+        });
+        assert!(apart, "every future's view is the same");
         // More futures than the bundle imagines: all of them.
         assert_eq!(read(collection_bundle(&q, 20).unwrap(), 3).0, 9);
     }

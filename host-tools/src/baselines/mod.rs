@@ -247,15 +247,31 @@ pub fn calibrated_monitor(
 
 /// The episode split `report` recorded, checked against `data`, which must hold the episodes
 /// `foresight train` read, in its order: the split is a list of episode indices. Fails when it
-/// cannot be the same data (another episode count), or when the validation episodes hold no
-/// pre-intervention step, which leaves the rule nothing to calibrate a failure test on.
+/// cannot be the same data (another episode count, an index twice or past the data, or, where
+/// the report keeps them, other step counts episode by episode), or when the validation
+/// episodes hold no pre-intervention step, which leaves the rule nothing to calibrate a failure
+/// test on.
 pub fn training_split(report: &TrainReport, data: &Dataset) -> Result<Split> {
     let split = report.split.clone().context("the training report has no split")?;
     let n = data.episodes.len();
-    if split.train.len() + split.val.len() != n || split.train.iter().chain(&split.val).any(|&i| i >= n) {
+    let mut seen = vec![false; n];
+    let indices_fit =
+        split.train.iter().chain(&split.val).all(|&i| i < n && !std::mem::replace(&mut seen[i], true));
+    if split.train.len() + split.val.len() != n || !indices_fit {
         bail!(
             "the model was trained on {} episodes and the data has {n}: give the files `foresight train` read, in the same order",
             split.train.len() + split.val.len()
+        );
+    }
+    let steps: Vec<usize> = data.episodes.iter().map(|e| e.len()).collect();
+    let differs = |i: &usize| split.steps.get(*i) != Some(&steps[*i]);
+    if !split.steps.is_empty()
+        && let Some(i) = (0..n).find(differs)
+    {
+        bail!(
+            "episode {i} of the data has {} steps where the model's training episode had {}: give the files `foresight train` read, in the same order",
+            steps[i],
+            split.steps.get(i).map_or("none".into(), |s| s.to_string())
         );
     }
     if split.val.is_empty() {
@@ -374,7 +390,7 @@ struct Baseline {
 }
 
 /// An int8 monitor calibrated by the rule on the validation episodes and shadowed on the test
-/// ones: its verdict, its OOD test alone and its failure test alone.
+/// ones: its verdict, its OOD test alone, its failure test alone and every request it makes.
 struct Int8Monitor {
     cal: calibrate::MonitorCalibration,
     /// The calibrated model (thresholds in the header, the failure logit lowered) and its bundle.
@@ -385,7 +401,7 @@ struct Int8Monitor {
     verdict_test: Vec<Vec<bool>>,
     gate_text: String,
     alpha_text: String,
-    /// `name`, `name, OOD only`, `name, failure only`.
+    /// `name`, `name, OOD only`, `name, failure only`, `name, every request`.
     rows: Vec<MethodResult>,
 }
 
@@ -747,7 +763,7 @@ mod tests {
     }
 
     fn report(train: Vec<usize>, val: Vec<usize>) -> TrainReport {
-        TrainReport { split: Some(Split { train, val }), ..Default::default() }
+        TrainReport { split: Some(Split { train, val, steps: Vec::new() }), ..Default::default() }
     }
 
     #[test]
@@ -769,5 +785,18 @@ mod tests {
         assert!(e.contains("no pre-intervention step"), "{e}");
         assert!(training_split(&report(vec![0, 1, 2], vec![]), &d).is_err());
         assert!(training_split(&TrainReport::default(), &d).is_err());
+        // An index twice is not a split of this data.
+        assert!(training_split(&report(vec![0, 1], vec![1]), &d).is_err());
+        // Where the report keeps the step counts, the same count in another order is refused.
+        let with_steps = |steps: Vec<usize>| TrainReport {
+            split: Some(Split { train: vec![0, 2], val: vec![1], steps }),
+            ..Default::default()
+        };
+        assert!(training_split(&with_steps(vec![30, 35, 30]), &d).is_ok());
+        let e = training_split(&with_steps(vec![35, 30, 30]), &d).unwrap_err().to_string();
+        assert!(
+            e.contains("episode 0 of the data has 30 steps where the model's training episode had 35"),
+            "{e}"
+        );
     }
 }

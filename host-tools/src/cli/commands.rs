@@ -104,15 +104,31 @@ pub fn rounds(a: RoundsArgs) -> Result<()> {
 }
 
 fn monitor_kind(m: MonitorArg) -> crate::rounds::MonitorKind {
+    monitor_at(m, crate::baselines::thresholds::RULE_RATE)
+}
+
+/// `m` with the rule at false-alarm `rate`.
+fn monitor_at(m: MonitorArg, rate: f64) -> crate::rounds::MonitorKind {
     match m {
         MonitorArg::Paper => crate::rounds::MonitorKind::Paper,
-        MonitorArg::Calibrated => {
-            crate::rounds::MonitorKind::Calibrated { rate: crate::baselines::thresholds::RULE_RATE }
-        }
-        MonitorArg::Trees => {
-            crate::rounds::MonitorKind::TreeHead { rate: crate::baselines::thresholds::RULE_RATE }
-        }
+        MonitorArg::Calibrated => crate::rounds::MonitorKind::Calibrated { rate },
+        MonitorArg::Trees => crate::rounds::MonitorKind::TreeHead { rate },
     }
+}
+
+/// Refuses a false-alarm rate outside (0, 1).
+fn check_rate(rate: f64) -> Result<()> {
+    if !(rate > 0.0 && rate < 1.0) {
+        bail!("--rate {rate} is not in (0, 1)");
+    }
+    Ok(())
+}
+
+/// The training report `foresight train` wrote next to the model at `model_path`.
+fn read_train_report(model_path: &Path) -> Result<crate::train::TrainReport> {
+    let path = model_path.with_file_name("train_report.json");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not a training report", path.display()))
 }
 
 fn mode_rule(m: PolicyModeArg) -> crate::policy::ModeRule {
@@ -248,9 +264,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
 
 pub fn compare(a: CompareArgs) -> Result<()> {
     let cfg = train_config(a.config.as_deref(), &a.preset, a.seed)?;
-    if !(a.rate > 0.0 && a.rate < 1.0) {
-        bail!("--rate {} is not in (0, 1)", a.rate);
-    }
+    check_rate(a.rate)?;
     let read = |k| crate::baselines::read(&a.train, k);
     let (train_data, keys) = match &a.model {
         // A trained model reads the keys it was trained on (sign-free quaternions included).
@@ -293,25 +307,18 @@ pub fn export(a: ExportArgs) -> Result<()> {
     if !(0.0..=1.0).contains(&a.ood_quantile) {
         bail!("--ood-quantile {} is not in [0, 1]", a.ood_quantile);
     }
-    let by_rule = match a.monitor {
-        MonitorArg::Paper => None,
-        MonitorArg::Calibrated => Some((a.rate, false)),
-        MonitorArg::Trees => Some((a.rate, true)),
-    };
+    let by_rule = monitor_at(a.monitor, a.rate).by_rule();
     // Read before the long export, so that a missing or mismatched report fails at once.
     let split = match by_rule {
         Some((rate, _)) => {
-            if !(rate > 0.0 && rate < 1.0) {
-                bail!("--rate {rate} is not in (0, 1)");
-            }
-            let path = a.model.with_file_name("train_report.json");
-            let text = std::fs::read_to_string(&path).with_context(|| {
-                format!("reading {} (--monitor paper needs no training report)", path.display())
+            check_rate(rate)?;
+            let report = read_train_report(&a.model).map_err(|e| {
+                anyhow!(
+                    "{e:#} (--monitor paper keeps the paper's fixed thresholds and needs no training report)"
+                )
             })?;
-            let report: crate::train::TrainReport = serde_json::from_str(&text)
-                .with_context(|| format!("{}: not a training report", path.display()))?;
             Some(crate::baselines::training_split(&report, &data).map_err(|e| {
-                anyhow!("{}: {e} (--monitor paper keeps the paper's fixed thresholds)", path.display())
+                anyhow!("{}: {e} (--monitor paper keeps the paper's fixed thresholds)", a.model.display())
             })?)
         }
         None => None,
@@ -324,21 +331,32 @@ pub fn export(a: ExportArgs) -> Result<()> {
     let options = ExportOptions { bank_size: a.bank, ood_threshold, ..pipeline::default_export_options() };
     let mut out = pipeline::export_from_dataset(&model, &data, &options)?;
     println!("{}", out.report);
+    let mut note = a.out.as_os_str().to_owned();
+    note.push(".calibration.txt");
+    let note = std::path::PathBuf::from(note);
     if let (Some((rate, trees)), Some(split)) = (by_rule, &split) {
         let m = crate::baselines::calibrated_monitor(&out, &data, split, rate, trees, true)?;
-        println!("deployed: {}", m.summary);
-        println!(
-            "(the parity report compares the int8 networks with the float ones, the BiLSTM classifier's verdicts included{})",
+        let text = format!(
+            "deployed: {}\nthe parity report ({}.parity.json) checks the int8 networks against the float ones as exported, before this calibration: the BiLSTM classifier's verdicts at alpha {:.4}, beta {} and K {} of P {}{}\n",
+            m.summary,
+            a.out.display(),
+            out.quantized.header.config.ood_threshold,
+            out.quantized.header.config.failure_threshold,
+            out.quantized.header.config.gate_count,
+            out.quantized.header.config.gate_window,
             if trees {
                 "; the tree head is fitted on the core's own integers and has no float twin"
             } else {
                 ""
             }
         );
+        print!("{text}");
+        shadow::write_text(&note, &text)?;
         out.bundle_bytes = m.bundle;
-        let mut note = a.out.as_os_str().to_owned();
-        note.push(".calibration.txt");
-        shadow::write_text(Path::new(&note), &format!("{}\n", m.summary))?;
+        out.quantized = m.model;
+    } else if note.exists() {
+        // A note of an earlier export to the same path would describe another bundle.
+        std::fs::remove_file(&note).with_context(|| format!("removing {}", note.display()))?;
     }
     let report = out.save(&a.out)?;
     println!("wrote {} and {}", a.out.display(), report.display());

@@ -119,7 +119,7 @@ pub enum MonitorArg {
     /// The BiLSTM classifier at the paper's beta 0.6 and 5 of 10.
     Paper,
     /// The BiLSTM classifier, with alpha, the failure logit's offset, beta and K of P by the rule
-    /// (5 % false alarms on nominal validation steps).
+    /// (at most the rule's rate of false alarms on nominal validation steps, 5 % by default).
     Calibrated,
     /// The tree head, calibrated by the same rule.
     Trees,

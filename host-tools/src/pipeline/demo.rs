@@ -129,17 +129,17 @@ pub fn run_demo(out: &Path, plan: &DemoPlan) -> Result<String> {
     // The monitor `foresight export` deploys by default: the tree head, every threshold by the
     // rule on the training split's validation episodes (none of the held-out ones).
     stage("fitting the tree head on the core's tree views, thresholds by the rule (validation episodes)", t0);
-    let deployed = match crate::baselines::training_split(&trained.report, &train_data) {
-        Ok(split) => {
-            let rate = crate::baselines::thresholds::RULE_RATE;
-            let m = crate::baselines::calibrated_monitor(&exported, &train_data, &split, rate, true, true)?;
-            foresight_export::write_bundle_atomic(&out.join("monitor_trees.fsb"), &m.bundle)?;
-            let v = shadow::run_int8(&m.bundle, &held_out)?;
-            shadow::write_csv(&out.join("verdicts_int8_trees.csv"), &held_out, &v)?;
-            Ok((m.summary, v))
-        }
-        Err(e) => Err(e.to_string()),
+    let fit_deployed = || -> Result<(String, Vec<EpisodeVerdicts>)> {
+        let split = crate::baselines::training_split(&trained.report, &train_data)?;
+        let rate = crate::baselines::thresholds::RULE_RATE;
+        let m = crate::baselines::calibrated_monitor(&exported, &train_data, &split, rate, true, true)?;
+        foresight_export::write_bundle_atomic(&out.join("monitor_trees.fsb"), &m.bundle)?;
+        let v = shadow::run_int8(&m.bundle, &held_out)?;
+        shadow::write_csv(&out.join("verdicts_int8_trees.csv"), &held_out, &v)?;
+        Ok((m.summary, v))
     };
+    // The rest of the demo does not need it: a failure is reported, not fatal.
+    let deployed = fit_deployed().map_err(|e| format!("{e:#}"));
 
     stage("shadowing the first held-out episodes with the float monitor", t0);
     let n_float = plan.float_episodes.min(held_out.episodes.len());

@@ -101,7 +101,7 @@ pub enum MonitorKind {
 impl MonitorKind {
     /// The rule's false-alarm rate and whether the tree head replaces the classifier, for the
     /// calibrated monitors; None for the paper's.
-    fn by_rule(self) -> Option<(f64, bool)> {
+    pub fn by_rule(self) -> Option<(f64, bool)> {
         match self {
             MonitorKind::Paper => None,
             MonitorKind::Calibrated { rate } => Some((rate, false)),
@@ -473,8 +473,8 @@ fn export_monitor(
     let Some((rate, trees)) = plan.monitor.by_rule() else {
         return Ok((exported.bundle_bytes, None));
     };
-    let split = trained.report.split.as_ref().context("the training report has no split")?;
-    let m = crate::baselines::calibrated_monitor(&exported, data, split, rate, trees, true)?;
+    let split = crate::baselines::training_split(&trained.report, data)?;
+    let m = crate::baselines::calibrated_monitor(&exported, data, &split, rate, trees, true)?;
     Ok((m.bundle, Some(m.summary)))
 }
 

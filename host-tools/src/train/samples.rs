@@ -13,6 +13,10 @@ use crate::data::{Dataset, StepClass, action_mode};
 pub struct Split {
     pub train: Vec<usize>,
     pub val: Vec<usize>,
+    /// Every episode's step count, in the data's order: what `export` checks its data against
+    /// (`baselines::training_split`). Empty in reports written before it was kept.
+    #[serde(default)]
+    pub steps: Vec<usize>,
 }
 
 /// Splits by episode, stratified by whether an episode has any intervention step (so that the
@@ -22,7 +26,8 @@ pub struct Split {
 pub fn split_episodes(data: &Dataset, val_fraction: f64, rng: &mut impl Rng) -> Split {
     let (mut with, mut without): (Vec<usize>, Vec<usize>) =
         (0..data.episodes.len()).partition(|&i| data.episodes[i].classes.contains(&StepClass::Intervention));
-    let mut split = Split { train: Vec::new(), val: Vec::new() };
+    let steps = data.episodes.iter().map(|e| e.len()).collect();
+    let mut split = Split { train: Vec::new(), val: Vec::new(), steps };
     for stratum in [&mut with, &mut without] {
         stratum.shuffle(rng);
         let n = stratum.len();
