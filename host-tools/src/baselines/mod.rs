@@ -323,9 +323,7 @@ fn monitor_model(o: &CompareOptions) -> Result<(FloatModel, TrainReport)> {
                 .with_context(|| format!("reading {}", dir.display()))?,
         )?;
         model.check()?;
-        let report: TrainReport =
-            serde_json::from_str(&std::fs::read_to_string(dir.join("train_report.json"))?)?;
-        return Ok((model, report));
+        return Ok((model, TrainReport::read(dir)?));
     }
     let dir = o.out.join("model");
     let opts = TrainOptions {
@@ -419,8 +417,7 @@ impl Int8Monitor {
         let bundle = deployed.to_bundle()?;
         let verdicts = shadow::run_int8(&bundle, test)?;
         let ood_test = ood_flags(&verdicts);
-        let gated_test = source_flags(&verdicts, AlarmSource::FailureOnly);
-        let verdict_test = thresholds::any(&[ood_test.clone(), gated_test]);
+        let verdict_test = source_flags(&verdicts, AlarmSource::Prediction);
         // The failure test alone, with its own gate (and, where it differs, its own offset).
         let alone = cal.failure_alone.gate;
         let alone_scores = if alone.logit_offset == gate.logit_offset {

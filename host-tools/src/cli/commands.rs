@@ -124,13 +124,6 @@ fn check_rate(rate: f64) -> Result<()> {
     Ok(())
 }
 
-/// The training report `foresight train` wrote next to the model at `model_path`.
-fn read_train_report(model_path: &Path) -> Result<crate::train::TrainReport> {
-    let path = model_path.with_file_name("train_report.json");
-    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}: not a training report", path.display()))
-}
-
 fn mode_rule(m: PolicyModeArg) -> crate::policy::ModeRule {
     match m {
         PolicyModeArg::Likely => crate::policy::ModeRule::MostLikely,
@@ -307,19 +300,21 @@ pub fn export(a: ExportArgs) -> Result<()> {
     if !(0.0..=1.0).contains(&a.ood_quantile) {
         bail!("--ood-quantile {} is not in [0, 1]", a.ood_quantile);
     }
-    let by_rule = monitor_at(a.monitor, a.rate).by_rule();
-    // Read before the long export, so that a missing or mismatched report fails at once.
-    let split = match by_rule {
-        Some((rate, _)) => {
+    // The rule's rate, the tree head or not, and the split to calibrate on; read before the long
+    // export, so that a missing or mismatched report fails at once.
+    let by_rule = match monitor_at(a.monitor, a.rate).by_rule() {
+        Some((rate, trees)) => {
             check_rate(rate)?;
-            let report = read_train_report(&a.model).map_err(|e| {
+            let dir = a.model.parent().unwrap_or(Path::new("."));
+            let report = crate::train::TrainReport::read(dir).map_err(|e| {
                 anyhow!(
                     "{e:#} (--monitor paper keeps the paper's fixed thresholds and needs no training report)"
                 )
             })?;
-            Some(crate::baselines::training_split(&report, &data).map_err(|e| {
+            let split = crate::baselines::training_split(&report, &data).map_err(|e| {
                 anyhow!("{}: {e} (--monitor paper keeps the paper's fixed thresholds)", a.model.display())
-            })?)
+            })?;
+            Some((rate, trees, split))
         }
         None => None,
     };
@@ -334,17 +329,18 @@ pub fn export(a: ExportArgs) -> Result<()> {
     let mut note = a.out.as_os_str().to_owned();
     note.push(".calibration.txt");
     let note = std::path::PathBuf::from(note);
-    if let (Some((rate, trees)), Some(split)) = (by_rule, &split) {
-        let m = crate::baselines::calibrated_monitor(&out, &data, split, rate, trees, true)?;
+    if let Some((rate, trees, split)) = &by_rule {
+        let m = crate::baselines::calibrated_monitor(&out, &data, split, *rate, *trees, true)?;
+        let exported = out.quantized.header.config;
         let text = format!(
             "deployed: {}\nthe parity report ({}.parity.json) checks the int8 networks against the float ones as exported, before this calibration: the BiLSTM classifier's verdicts at alpha {:.4}, beta {} and K {} of P {}{}\n",
             m.summary,
             a.out.display(),
-            out.quantized.header.config.ood_threshold,
-            out.quantized.header.config.failure_threshold,
-            out.quantized.header.config.gate_count,
-            out.quantized.header.config.gate_window,
-            if trees {
+            exported.ood_threshold,
+            exported.failure_threshold,
+            exported.gate_count,
+            exported.gate_window,
+            if *trees {
                 "; the tree head is fitted on the core's own integers and has no float twin"
             } else {
                 ""

@@ -118,6 +118,15 @@ pub struct TrainReport {
     pub latents: Option<LatentStats>,
 }
 
+impl TrainReport {
+    /// The report `foresight train` wrote into `dir` (`train_report.json`, beside `model.json`).
+    pub fn read(dir: &std::path::Path) -> Result<Self> {
+        let path = dir.join("train_report.json");
+        let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+        serde_json::from_str(&text).with_context(|| format!("{}: not a training report", path.display()))
+    }
+}
+
 /// The trained model and how training went.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TrainOutput {
