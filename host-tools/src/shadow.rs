@@ -120,6 +120,17 @@ impl AlarmSource {
 /// over the machine's cores, a monitor each (every episode starts from a reset monitor, so the
 /// verdicts do not depend on how many).
 pub fn run_int8(bundle_bytes: &[u8], data: &Dataset) -> Result<Vec<EpisodeVerdicts>> {
+    Ok(run_int8_reading(bundle_bytes, data, |_, _| ())?.into_iter().map(|(v, _)| v).collect())
+}
+
+/// [`run_int8`], also reading `read(monitor, verdict)` after every step (e.g. the tree views of
+/// a scored tick, [`Monitor::tree_view`]): per episode, its verdicts and what was read at each
+/// step.
+pub fn run_int8_reading<T: Send>(
+    bundle_bytes: &[u8],
+    data: &Dataset,
+    read: impl Fn(&Monitor, &StepVerdict) -> T + Sync,
+) -> Result<Vec<(EpisodeVerdicts, Vec<T>)>> {
     let aligned = AlignedBytes::new(bundle_bytes);
     let bundle = Bundle::load(aligned.as_slice()).map_err(|e| anyhow!("bundle does not load: {e:?}"))?;
     check_widths(&bundle, data)?;
@@ -129,13 +140,17 @@ pub fn run_int8(bundle_bytes: &[u8], data: &Dataset) -> Result<Vec<EpisodeVerdic
         let mut scratch = vec![0u8; Monitor::scratch_bytes(&bundle)];
         let mut monitor = Monitor::new(&bundle, &mut scratch).map_err(|e| anyhow!("monitor: {e:?}"))?;
         let ep = &data.episodes[e];
-        let steps = ep
+        let (steps, reads) = ep
             .obs
             .chunks_exact(d)
             .zip(ep.actions.chunks_exact(a))
-            .map(|(o, act)| StepVerdict::of_core(&monitor.step(o, act)))
-            .collect();
-        Ok(EpisodeVerdicts { name: ep.name.clone(), steps })
+            .map(|(o, act)| {
+                let v = StepVerdict::of_core(&monitor.step(o, act));
+                let r = read(&monitor, &v);
+                (v, r)
+            })
+            .unzip();
+        Ok((EpisodeVerdicts { name: ep.name.clone(), steps }, reads))
     })
     .into_iter()
     .collect()

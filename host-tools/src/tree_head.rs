@@ -72,6 +72,19 @@ pub fn collection_bundle(q: &QuantModel, futures: usize) -> Result<Vec<u8>> {
     view_bundle(&q)
 }
 
+/// Every candidate feature ([`candidates`], imagined cells included) of every scored step of
+/// `data`, read from [`collection_bundle`]`(q, futures)`'s core ([`collect`]), with the view's
+/// shape: what a tree head of `q` is fitted on, with or without imagination (a subset of the
+/// same candidates).
+pub fn collect_views(q: &QuantModel, data: &Dataset, futures: usize) -> Result<(ViewShape, Features)> {
+    let bytes = collection_bundle(q, futures)?;
+    let aligned = foresight_export::AlignedBytes::new(&bytes);
+    let bundle = Bundle::load(aligned.as_slice())
+        .map_err(|e| anyhow!("the collection bundle does not load: {e:?}"))?;
+    let shape = ViewShape::of(&bundle);
+    Ok((shape, collect(&bundle, data, &candidates(&shape, true), futures)?))
+}
+
 /// How the tree head is fitted.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TreeHeadParams {
@@ -168,8 +181,8 @@ pub struct Features {
 
 /// Shadows every episode of `data` with `bundle` and reads the features of each scored tick
 /// from the core's tree views (split over the machine's cores; the result does not depend on
-/// how many). The views hold latents, actions, imagined steps and observations only, so the bundle's
-/// thresholds and classifier do not change them.
+/// how many). The views hold latents, actions, imagined steps and observations only, so the
+/// bundle's thresholds and classifier do not change them.
 pub fn collect(
     bundle: &Bundle<'_>,
     data: &Dataset,
@@ -300,7 +313,7 @@ fn node(n: &gbt::Node, cands: &[(u32, u32)]) -> TreeNode {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     #[test]
@@ -338,8 +351,9 @@ mod tests {
         assert_eq!(candidates(&short, true).len(), 2 * (1 + 1 + 2) + 2 * (1 + 1));
     }
 
-    #[test]
-    fn the_collection_bundle_reads_the_same_views_as_the_deployed_one() {
+    /// Two demonstrations and two supervised episodes of the built-in task, and a random tiny
+    /// model imagining `futures` futures, exported from them.
+    pub(crate) fn tiny_exported(futures: u16) -> (Dataset, QuantModel) {
         use rand::SeedableRng;
         let mut demos = crate::sim::generate_demos(2, 1, 0.02, crate::sim::HORIZON);
         for e in &mut demos.episodes {
@@ -351,9 +365,15 @@ mod tests {
         let sizes = crate::train::TrainConfig::tiny().sizes;
         let rng = &mut rand_chacha::ChaCha8Rng::seed_from_u64(5);
         let (mut model, _) = crate::train::random_model(&sizes, &data.obs_keys, data.action_dim, rng);
-        model.config.futures = 9;
+        model.config.futures = futures;
         let options = foresight_export::ExportOptions { bank_size: 64, parity: None, ..Default::default() };
         let q = crate::pipeline::export_from_dataset(&model, &data, &options).unwrap().quantized;
+        (data, q)
+    }
+
+    #[test]
+    fn the_collection_bundle_reads_the_same_views_as_the_deployed_one() {
+        let (data, q) = tiny_exported(9);
         let read = |bytes: Vec<u8>, futures: usize| {
             let aligned = foresight_export::AlignedBytes::new(&bytes);
             let bundle = Bundle::load(aligned.as_slice()).unwrap();

@@ -6,26 +6,27 @@
 //! demonstrations), raised where needed so that the test alone alarms on at most that share of
 //! the rate of nominal validation steps ([`ood_by_rule`]; at a share of 0, above every nominal
 //! validation step's score, so the test still guards states farther from the demonstrations
-//! than any of them). Then, for each offset of
-//! [`FAILURE_LOGIT_OFFSETS`] in turn, the failure logit is lowered in a copy of the bundle, the
-//! validation episodes are shadowed (once per offset, for every share), and the gate is
-//! calibrated for the verdict the monitor deploys (OOD or gated failure), which must keep the
-//! whole rate. Each share keeps the smallest offset at which its gate meets the rate (when none
-//! does, the lowest rate), and the share whose verdict has the best validation IOU is kept, as
-//! for every two-test method. Not the best validation IOU over offsets: with 15 validation
+//! than any of them). Then, for each offset of [`FAILURE_LOGIT_OFFSETS`] in turn, the failure
+//! logit is lowered in a copy of the bundle, the validation episodes are shadowed (once per
+//! offset, for every share; for a tree head, one pass gives every offset's votes, see
+//! [`Passes`]), and the gate is calibrated for the verdict the monitor deploys (OOD or gated
+//! failure), which must keep the whole rate. Each share keeps the smallest offset at which its
+//! gate meets the rate (when none does, the lowest rate), and the share whose verdict has the
+//! best validation IOU is kept, as for every two-test method. Not the best validation IOU over offsets: with 15 validation
 //! episodes that choice overfits them (on the Nut Assembly development data it raised the
 //! validation IOU from 0.192 to 0.224 and lowered the test IOU).
 //!
 //! The failure test alone, a one-test ablation like the window classifier, is calibrated the
 //! same way with the whole rate to itself.
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use foresight_core::format::FAILURE_CLASS;
+use foresight_core::monitor::Monitor;
 use foresight_export::quantize::QuantModel;
 
 use super::thresholds::{self, FAILURE_LOGIT_OFFSETS, FIRST_TEST_SHARES, GateChoice, Scores};
 use crate::data::{Dataset, Episode};
-use crate::shadow::{self, EpisodeVerdicts};
+use crate::shadow::{self, EpisodeVerdicts, StepVerdict};
 
 /// One calibrated gate with the candidates it was chosen from.
 #[derive(Clone, Debug)]
@@ -106,31 +107,125 @@ fn keep(best: &mut Option<Pick>, new: Pick, rate: f64) {
     }
 }
 
-/// The validation episodes shadowed at each failure logit offset, run when first asked for.
+/// Per validation episode and step, a tree head's Q16 logit of every future at the bundle's
+/// bias (`None` where the tick was not scored).
+type TreeLogits = Vec<Vec<Option<Vec<i64>>>>;
+
+/// The validation episodes' failure scores at each failure logit offset, and the core's
+/// verdicts where it ran, each computed when first asked for.
+///
+/// With the BiLSTM classifier every offset is a pass of the core. A tree head's offset lowers
+/// only its bias (`QuantModel::lower_class_logit`), which shifts every future's logit by the
+/// same integer. So the pass at offset 0 also reads each future's logit (the core's own walk,
+/// `FailureTrees::logit_q16`, over the core's tree view), and every other offset's votes and
+/// scores follow exactly as the core makes them (`logit > 0`, `votes / N` in `f32`): one pass
+/// instead of one per offset. The scores at offset 0 are checked against that pass, and the
+/// offset the rule keeps is run by the core again and checked ([`Passes::confirmed`]).
 struct Passes<'a> {
     q: &'a QuantModel,
     val: &'a Dataset,
     runs: Vec<Option<Vec<EpisodeVerdicts>>>,
+    scores: Vec<Option<Vec<Vec<Option<f32>>>>>,
+    logits: Option<TreeLogits>,
 }
 
-impl Passes<'_> {
-    fn at(&mut self, i: usize) -> Result<&[EpisodeVerdicts]> {
+impl<'a> Passes<'a> {
+    fn new(q: &'a QuantModel, val: &'a Dataset) -> Self {
+        let n = FAILURE_LOGIT_OFFSETS.len();
+        Self { q, val, runs: vec![None; n], scores: vec![None; n], logits: None }
+    }
+
+    fn trees(&self) -> bool {
+        !self.q.failure_trees.is_empty()
+    }
+
+    /// The core's verdicts at offset `i` (a tree head's logits too, at offset 0).
+    fn verdicts(&mut self, i: usize) -> Result<&[EpisodeVerdicts]> {
         if self.runs[i].is_none() {
-            self.runs[i] = Some(shadow::run_int8(&bundle_at(self.q, FAILURE_LOGIT_OFFSETS[i])?, self.val)?);
+            let bytes = bundle_at(self.q, FAILURE_LOGIT_OFFSETS[i])?;
+            let runs = if i == 0 && self.trees() {
+                let (runs, logits) = self.with_logits(&bytes)?;
+                self.logits = Some(logits);
+                runs
+            } else {
+                shadow::run_int8(&bytes, self.val)?
+            };
+            self.runs[i] = Some(runs);
         }
         Ok(self.runs[i].as_deref().unwrap_or_default())
+    }
+
+    /// The pass of `bytes` with each scored tick's tree logits, every future's.
+    fn with_logits(&self, bytes: &[u8]) -> Result<(Vec<EpisodeVerdicts>, TreeLogits)> {
+        let trees = &self.q.failure_trees;
+        let read = |m: &Monitor, v: &StepVerdict| -> Option<Vec<i64>> {
+            v.failure_score?;
+            let mut view = vec![0i8; m.bundle().shape().view_cells];
+            (0..m.bundle().shape().futures)
+                .map(|f| {
+                    m.tree_view(f, &mut view)
+                        .then(|| trees.logit_q16(|k| view.get(k as usize).copied().map_or(0, i32::from)))
+                })
+                .collect()
+        };
+        Ok(shadow::run_int8_reading(bytes, self.val, read)?.into_iter().unzip())
+    }
+
+    /// The failure scores at offset `i`.
+    fn scores(&mut self, i: usize) -> Result<&[Vec<Option<f32>>]> {
+        if self.scores[i].is_none() {
+            let scores = if self.trees() {
+                let at_zero = failure_scores(self.verdicts(0)?);
+                let derived = self.tree_scores(FAILURE_LOGIT_OFFSETS[i])?;
+                if i == 0 && derived != at_zero {
+                    bail!("the tree head's votes read from the core's views differ from its verdicts");
+                }
+                derived
+            } else {
+                failure_scores(self.verdicts(i)?)
+            };
+            self.scores[i] = Some(scores);
+        }
+        Ok(self.scores[i].as_deref().unwrap_or_default())
+    }
+
+    /// A tree head's failure scores at `offset`, from the logits of the pass at offset 0.
+    fn tree_scores(&self, offset: f32) -> Result<Vec<Vec<Option<f32>>>> {
+        let logits = self.logits.as_ref().context("no tree logits read")?;
+        let mut lowered = self.q.clone();
+        lowered.lower_class_logit(FAILURE_CLASS, offset);
+        let shift = i64::from(lowered.failure_trees.bias) - i64::from(self.q.failure_trees.bias);
+        let n = u32::from(self.q.header.config.futures);
+        let score = |l: &Vec<i64>| {
+            let votes = l.iter().map(|&l| u32::from(l + shift > 0)).sum::<u32>();
+            if n == 0 { 0.0 } else { votes as f32 / n as f32 }
+        };
+        Ok(logits.iter().map(|e| e.iter().map(|t| t.as_ref().map(score)).collect()).collect())
+    }
+
+    /// The core's verdicts at offset `i`, checked against the scores the rule read there.
+    fn confirmed(&mut self, i: usize) -> Result<Vec<EpisodeVerdicts>> {
+        let expected = self.scores(i)?.to_vec();
+        let runs = self.verdicts(i)?.to_vec();
+        if failure_scores(&runs) != expected {
+            bail!(
+                "the core's failure scores at failure logit offset {} differ from those the tree votes gave",
+                FAILURE_LOGIT_OFFSETS[i]
+            );
+        }
+        Ok(runs)
     }
 }
 
 /// The gate calibrated on the validation episodes shadowed at `offset`, judged with `base`.
 fn pick_at(
     val: &[&Episode],
-    verdicts: &[EpisodeVerdicts],
+    scores: &[Vec<Option<f32>>],
     offset: f32,
     base: Option<&[Vec<bool>]>,
     rate: f64,
 ) -> Pick {
-    let (mut gate, mut candidates) = thresholds::calibrate_gate(val, &failure_scores(verdicts), base, rate);
+    let (mut gate, mut candidates) = thresholds::calibrate_gate(val, scores, base, rate);
     gate.logit_offset = offset;
     candidates.iter_mut().for_each(|c| c.logit_offset = offset);
     Pick { gate, candidates }
@@ -146,7 +241,7 @@ fn first_within(
 ) -> Result<Pick> {
     let mut best = None;
     for (i, &offset) in FAILURE_LOGIT_OFFSETS.iter().enumerate() {
-        let pick = pick_at(val, passes.at(i)?, offset, base, rate);
+        let pick = pick_at(val, passes.scores(i)?, offset, base, rate);
         if let Some(what) = progress {
             let g = &pick.gate;
             eprintln!(
@@ -175,7 +270,7 @@ pub(super) fn calibrate_monitor(
     progress: bool,
 ) -> Result<MonitorCalibration> {
     let val_eps: Vec<&Episode> = val.episodes.iter().collect();
-    let mut passes = Passes { q, val, runs: vec![None; FAILURE_LOGIT_OFFSETS.len()] };
+    let mut passes = Passes::new(q, val);
     let failure_alone =
         first_within(&mut passes, &val_eps, None, rate, progress.then_some("failure test alone"))?;
     // (alpha, its share, its validation alarms, the verdict's pick)
@@ -184,7 +279,7 @@ pub(super) fn calibrate_monitor(
     for &share in &FIRST_TEST_SHARES {
         // The OOD score does not depend on the classifier: any pass gives alpha.
         let (alpha, val_ood) =
-            ood_by_rule(&val_eps, passes.at(0)?, q.header.config.ood_threshold, share * rate);
+            ood_by_rule(&val_eps, passes.verdicts(0)?, q.header.config.ood_threshold, share * rate);
         if alphas_tried.contains(&alpha) {
             continue; // the demonstrations' alpha for several shares: the same verdict
         }
@@ -200,7 +295,7 @@ pub(super) fn calibrate_monitor(
         .iter()
         .position(|&o| o == verdict.gate.logit_offset)
         .context("the verdict's offset is not one tried")?;
-    let val_verdicts = passes.at(pass)?.to_vec();
+    let val_verdicts = passes.confirmed(pass)?;
     Ok(MonitorCalibration { alpha, ood_share, val_ood, verdict, val_verdicts, failure_alone })
 }
 
@@ -208,7 +303,6 @@ pub(super) fn calibrate_monitor(
 mod tests {
     use super::*;
     use crate::data::action_mode;
-    use crate::shadow::StepVerdict;
 
     #[test]
     fn the_ood_test_keeps_its_share_of_the_rate_and_never_goes_below_the_demonstrations_alpha() {
@@ -269,5 +363,43 @@ mod tests {
             keep(&mut best, pick(r, iou), 0.05);
         }
         assert_eq!(best.unwrap().gate.nominal_rate, 0.1, "none within: the lowest rate");
+    }
+
+    #[test]
+    fn a_tree_head_s_scores_at_every_offset_are_the_core_s() {
+        use crate::tree_head::{VIEW_HISTORY, ViewShape, view_bundle};
+        use foresight_export::quantize::{TreeNode, freeze_trees};
+        let (data, mut q) = crate::tree_head::tests::tiny_exported(9);
+        // Two trees on how far the first imagined step's latents moved from the present ones,
+        // which differ from future to future: logits -0.7, -0.1, 0.1 or 0.7, so the offsets
+        // 0.25 and 0.75 change votes.
+        let bytes = view_bundle(&q).unwrap();
+        let aligned = foresight_export::AlignedBytes::new(&bytes);
+        let w = ViewShape::of(&foresight_core::bundle::Bundle::load(aligned.as_slice()).unwrap());
+        let pair = (w.latent + w.action) as u32;
+        let (present, imagined) = ((w.real as u32 - 1) * pair, w.real as u32 * pair);
+        let tree = |col: u32, leaf: f32| {
+            let split =
+                TreeNode::Split { a: imagined + col, b: present + col, threshold: 0, left: 1, right: 2 };
+            vec![split, TreeNode::Leaf(-leaf), TreeNode::Leaf(leaf)]
+        };
+        q.failure_trees = freeze_trees(&[tree(0, 0.4), tree(1, 0.3)], 0.0, Some(1)).unwrap();
+        q.failure_trees.history = VIEW_HISTORY;
+        let mut passes = Passes::new(&q, &data);
+        let mut distinct: Vec<Vec<Vec<Option<f32>>>> = Vec::new();
+        for (i, &offset) in FAILURE_LOGIT_OFFSETS.iter().enumerate() {
+            let core = failure_scores(&shadow::run_int8(&bundle_at(&q, offset).unwrap(), &data).unwrap());
+            let derived = passes.scores(i).unwrap().to_vec();
+            assert_eq!(derived, core, "failure logit offset {offset}");
+            if !distinct.contains(&derived) {
+                distinct.push(derived);
+            }
+        }
+        assert_eq!(passes.runs.iter().filter(|r| r.is_some()).count(), 1, "one pass of the core");
+        assert!(distinct.len() >= 3, "the offsets change the votes ({} score sets)", distinct.len());
+        let scored = distinct[0].iter().flatten().flatten();
+        assert!(scored.clone().any(|&s| s > 0.0 && s < 1.0), "the futures vote apart");
+        // The offset the rule keeps is run again and agrees.
+        assert_eq!(failure_scores(&passes.confirmed(3).unwrap()), distinct[distinct.len() - 1]);
     }
 }

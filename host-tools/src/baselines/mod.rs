@@ -216,11 +216,8 @@ pub fn calibrated_monitor(
     let mut q = exported.quantized.clone();
     let head = if trees {
         let params = tree_head::TreeHeadParams::default();
-        let bytes = tree_head::collection_bundle(&q, params.futures)?;
-        let aligned = foresight_export::AlignedBytes::new(&bytes);
-        let bundle = load(&aligned)?;
-        let cands = tree_head::candidates(&tree_head::ViewShape::of(&bundle), true);
-        let features = tree_head::collect(&bundle, data, &cands, params.futures)?;
+        let (shape, features) = tree_head::collect_views(&q, data, params.futures)?;
+        let cands = tree_head::candidates(&shape, true);
         let head = tree_head::fit(data, &features, &cands, &split.train, &split.val, &params, progress)?;
         q.failure_trees = head.frozen;
         format!("tree head of {} trees", head.gbt.trees.len())
@@ -287,12 +284,6 @@ pub fn training_split(report: &TrainReport, data: &Dataset) -> Result<Split> {
     Ok(split)
 }
 
-/// The bundle in `aligned`, loaded and validated.
-fn load(aligned: &foresight_export::AlignedBytes) -> Result<foresight_core::bundle::Bundle<'_>> {
-    foresight_core::bundle::Bundle::load(aligned.as_slice())
-        .map_err(|e| anyhow::anyhow!("bundle does not load: {e:?}"))
-}
-
 fn subset(data: &Dataset, idx: &[usize]) -> Dataset {
     Dataset { episodes: idx.iter().map(|&i| data.episodes[i].clone()).collect(), ..data.clone() }
 }
@@ -333,8 +324,7 @@ fn monitor_model(o: &CompareOptions) -> Result<(FloatModel, TrainReport)> {
         ..Default::default()
     };
     let out = train::train_with(&o.train_data, &o.train, &opts)?;
-    shadow::write_text(&dir.join("model.json"), &serde_json::to_string(&out.model)?)?;
-    shadow::write_text(&dir.join("train_report.json"), &serde_json::to_string_pretty(&out.report)?)?;
+    out.save(&dir)?;
     crate::plot::plot_training(&dir.join("plots"), &out.report)?;
     Ok((out.model, out.report))
 }
@@ -528,12 +518,7 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
     stage("fitting the tree head on the int8 core's tree views of the training episodes", t0);
     // The views do not depend on the thresholds (`tree_head::collect`): the uncalibrated model's.
     let params = tree_head::TreeHeadParams::default();
-    let bytes = tree_head::collection_bundle(&calibrated_on, params.futures)?;
-    let aligned = foresight_export::AlignedBytes::new(&bytes);
-    let bundle = load(&aligned)?;
-    let shape = tree_head::ViewShape::of(&bundle);
-    let all = tree_head::candidates(&shape, true);
-    let features = tree_head::collect(&bundle, &o.train_data, &all, params.futures)?;
+    let (shape, features) = tree_head::collect_views(&calibrated_on, &o.train_data, params.futures)?;
     for (imagination, name) in
         [(true, "Foresight int8, tree head"), (false, "Foresight int8, tree head without imagination")]
     {

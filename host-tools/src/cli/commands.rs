@@ -239,9 +239,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         ..Default::default()
     };
     let out = crate::train::train_with(&data, &cfg, &opts)?;
-    let model_path = a.out.join("model.json");
-    shadow::write_text(&model_path, &serde_json::to_string(&out.model)?)?;
-    shadow::write_text(&a.out.join("train_report.json"), &serde_json::to_string_pretty(&out.report)?)?;
+    let model_path = out.save(&a.out)?;
     let plots = crate::plot::plot_training(&a.out.join("plots"), &out.report)?;
     println!("wrote {} ({} episodes, preset {})", model_path.display(), data.episodes.len(), cfg.preset);
     println!(

@@ -107,12 +107,7 @@ pub fn run_demo(out: &Path, plan: &DemoPlan) -> Result<String> {
         ..Default::default()
     };
     let trained = train::train_with(&train_data, &plan.train, &opts)?;
-    let model_path = out.join("model").join("model.json");
-    shadow::write_text(&model_path, &serde_json::to_string(&trained.model)?)?;
-    shadow::write_text(
-        &out.join("model").join("train_report.json"),
-        &serde_json::to_string_pretty(&trained.report)?,
-    )?;
+    let model_path = trained.save(&out.join("model"))?;
 
     stage("exporting the int8 bundle (calibration, demo bank, parity)", t0);
     let exported = export_from_dataset(&trained.model, &train_data, &plan.export)?;

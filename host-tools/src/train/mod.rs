@@ -140,6 +140,20 @@ pub struct TrainOutput {
     pub policy_snapshots: Vec<PolicySnapshot>,
 }
 
+impl TrainOutput {
+    /// Writes the model (`model.json`) and its report (`train_report.json`, which
+    /// [`TrainReport::read`] reads back) into `dir`, each atomically. Returns the model's path.
+    pub fn save(&self, dir: &std::path::Path) -> Result<PathBuf> {
+        let model = dir.join("model.json");
+        crate::shadow::write_text(&model, &serde_json::to_string(&self.model)?)?;
+        crate::shadow::write_text(
+            &dir.join("train_report.json"),
+            &serde_json::to_string_pretty(&self.report)?,
+        )?;
+        Ok(model)
+    }
+}
+
 /// Where a warm-started run begins: a trained model and its posterior (a [`TrainOutput`]'s),
 /// instead of fresh weights. The model keeps its observation normalisation (its encoder was
 /// trained on it); the episode split is drawn anew over the new data.
