@@ -227,6 +227,57 @@ pub fn lead_time(episodes: &[Episode], alarms: &[Vec<bool>], window: usize) -> L
     lead
 }
 
+/// Where the alarm steps fall. IOU counts every alarm outside the label's window before a
+/// takeover as false; this tells the early warnings (a run of alarms that lasts, unbroken, until
+/// the supervisor takes over) from the rest.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct AlarmSteps {
+    /// On pre-intervention steps (the label's window).
+    pub hits: usize,
+    /// On the other robot steps of a run of alarms that lasts until a takeover.
+    pub early: usize,
+    /// On the other robot steps.
+    pub other: usize,
+    /// While a human drives (a takeover, or a demonstration).
+    pub human: usize,
+}
+
+/// [`AlarmSteps`] of `alarms` over `episodes` (a flag per step of each).
+pub fn alarm_steps(episodes: &[Episode], alarms: &[Vec<bool>]) -> AlarmSteps {
+    let mut out = AlarmSteps::default();
+    for (ep, flags) in episodes.iter().zip(alarms) {
+        let n = flags.len().min(ep.len());
+        let mut t = 0;
+        while t < n {
+            if !flags[t] {
+                t += 1;
+                continue;
+            }
+            if ep.action_modes[t] != action_mode::ROBOT {
+                out.human += 1;
+                t += 1;
+                continue;
+            }
+            // A run of alarms on robot steps, and whether a takeover follows it at once.
+            let start = t;
+            while t < n && flags[t] && ep.action_modes[t] == action_mode::ROBOT {
+                t += 1;
+            }
+            let into_takeover = t < ep.len() && ep.action_modes[t] == action_mode::HUMAN;
+            for u in start..t {
+                if ep.classes[u] == StepClass::PreIntervention {
+                    out.hits += 1;
+                } else if into_takeover {
+                    out.early += 1;
+                } else {
+                    out.other += 1;
+                }
+            }
+        }
+    }
+    out
+}
+
 /// Fraction of steps (over all episodes) on which two verdict streams agree on asking for help.
 pub fn alarm_agreement(a: &[EpisodeVerdicts], b: &[EpisodeVerdicts]) -> (f64, f64) {
     let (mut same, mut n, mut both, mut either) = (0usize, 0usize, 0usize, 0usize);
@@ -410,6 +461,25 @@ mod tests {
         late[11] = true;
         let l = lead_time(std::slice::from_ref(&e), &[late], 5);
         assert_eq!((l.anticipated, l.mean_lead), (0, None));
+    }
+
+    #[test]
+    fn alarm_steps_tell_early_warnings_from_false_alarms() {
+        // Robot 0..20, a takeover 20..24, robot again 24..30: steps 5..20 are pre-intervention.
+        let mut modes = vec![0i8; 30];
+        modes[20..24].fill(1);
+        let e = ep(&modes);
+        assert_eq!(e.classes[4..6], [StepClass::Normal, StepClass::PreIntervention]);
+        let mut alarms = vec![false; 30];
+        alarms[0] = true; // alone: a false alarm
+        alarms[2..22].fill(true); // 3 early, 15 hits, then 2 while the human drives
+        alarms[26..28].fill(true); // no takeover follows
+        let a = alarm_steps(std::slice::from_ref(&e), &[alarms.clone()]);
+        assert_eq!(a, AlarmSteps { hits: 15, early: 3, other: 3, human: 2 });
+        // A gap before the takeover: the run does not last until it.
+        alarms[19] = false;
+        let a = alarm_steps(std::slice::from_ref(&e), &[alarms]);
+        assert_eq!(a, AlarmSteps { hits: 14, early: 0, other: 6, human: 2 });
     }
 
     #[test]

@@ -1,8 +1,8 @@
 //! `foresight compare` end to end on a small synthetic set: every method is scored, and the
 //! monitor's thresholds follow the one rule (alpha, the failure logit's offset, beta and K of P,
 //! all from validation episodes) and are the ones its saved bundle carries; the tree head's
-//! bundle carries its trees; every pooled IOU has a bootstrap interval, and every method is
-//! paired with the tree head.
+//! bundle carries its trees; every pooled IOU has a bootstrap interval, every method is paired
+//! with the tree head, and every alarm step is placed once (window, earlier, other, human).
 
 use foresight_host::baselines::thresholds::{FAILURE_LOGIT_OFFSETS, FIRST_TEST_SHARES};
 use foresight_host::baselines::{CompareOptions, PAIRED_REFERENCE, nets::Fit, run_compare};
@@ -107,5 +107,22 @@ fn the_monitor_keeps_the_rule_with_both_tests_and_its_bundle_carries_the_choice(
     assert_eq!(row(PAIRED_REFERENCE), rate_of(AlarmSource::Prediction), "{text}");
     assert_eq!(row(&format!("{PAIRED_REFERENCE}, every request")), rate_of(AlarmSource::Verdict), "{text}");
     assert!(rate_of(AlarmSource::Verdict) >= rate_of(AlarmSource::Prediction));
+    // Every row's alarm steps fall somewhere, once; alarming on every step hits every
+    // pre-intervention step and every human one.
+    let test = &opts.test_data.episodes;
+    let steps: usize = test.iter().map(|e| e.len()).sum();
+    let count = |pred: &dyn Fn(&foresight_host::data::Episode, usize) -> bool| {
+        test.iter().map(|e| (0..e.len()).filter(|&t| pred(e, t)).count()).sum::<usize>()
+    };
+    for r in &c.by_rule {
+        let a = r.alarm_steps;
+        let alarms = (r.test_alarm_rate * steps as f64).round() as usize;
+        assert_eq!(a.hits + a.early + a.other + a.human, alarms, "{}: {a:?}", r.method);
+    }
+    let pre = count(&|e, t| e.classes[t] == foresight_host::data::StepClass::PreIntervention);
+    let human = count(&|e, t| e.action_modes[t] != foresight_host::data::action_mode::ROBOT);
+    assert!(pre > 0 && human > 0);
+    assert_eq!((every.alarm_steps.hits, every.alarm_steps.human), (pre, human), "{text}");
+    assert!(text.contains("earlier in a run of alarms that lasts until the takeover"), "{text}");
     let _ = std::fs::remove_dir_all(&out);
 }

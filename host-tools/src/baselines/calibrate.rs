@@ -12,9 +12,9 @@
 //! [`Passes`]), and the gate is calibrated for the verdict the monitor deploys (OOD or gated
 //! failure), which must keep the whole rate. Each share keeps the smallest offset at which its
 //! gate meets the rate (when none does, the lowest rate), and the share whose verdict has the
-//! best validation IOU is kept, as for every two-test method. Not the best validation IOU over offsets: with 15 validation
-//! episodes that choice overfits them (on the Nut Assembly development data it raised the
-//! validation IOU from 0.192 to 0.224 and lowered the test IOU).
+//! best validation IOU is kept, as for every two-test method. Not the best validation IOU over
+//! offsets: with 15 validation episodes that choice overfits them (on the Nut Assembly
+//! development data it raised the validation IOU from 0.192 to 0.224 and lowered the test IOU).
 //!
 //! The failure test alone, a one-test ablation like the window classifier, is calibrated the
 //! same way with the whole rate to itself.
@@ -120,7 +120,8 @@ type TreeLogits = Vec<Vec<Option<Vec<i64>>>>;
 /// `FailureTrees::logit_q16`, over the core's tree view), and every other offset's votes and
 /// scores follow exactly as the core makes them (`logit > 0`, `votes / N` in `f32`): one pass
 /// instead of one per offset. The scores at offset 0 are checked against that pass, and the
-/// offset the rule keeps is run by the core again and checked ([`Passes::confirmed`]).
+/// offsets the rule keeps (the verdict's and the failure test's alone), where not 0, are run by
+/// the core and checked ([`Passes::confirmed`]).
 struct Passes<'a> {
     q: &'a QuantModel,
     val: &'a Dataset,
@@ -175,9 +176,9 @@ impl<'a> Passes<'a> {
     fn scores(&mut self, i: usize) -> Result<&[Vec<Option<f32>>]> {
         if self.scores[i].is_none() {
             let scores = if self.trees() {
-                let at_zero = failure_scores(self.verdicts(0)?);
+                self.verdicts(0)?;
                 let derived = self.tree_scores(FAILURE_LOGIT_OFFSETS[i])?;
-                if i == 0 && derived != at_zero {
+                if i == 0 && derived != failure_scores(self.verdicts(0)?) {
                     bail!("the tree head's votes read from the core's views differ from its verdicts");
                 }
                 derived
@@ -262,6 +263,11 @@ fn first_within(
     best.context("no failure logit offset to try")
 }
 
+/// The index of `offset` in [`FAILURE_LOGIT_OFFSETS`].
+fn offset_index(offset: f32) -> Result<usize> {
+    FAILURE_LOGIT_OFFSETS.iter().position(|&o| o == offset).context("a failure logit offset not tried")
+}
+
 /// Calibrates the monitor of `q` on the validation episodes `val` ([the module](self)).
 pub(super) fn calibrate_monitor(
     q: &QuantModel,
@@ -273,6 +279,7 @@ pub(super) fn calibrate_monitor(
     let mut passes = Passes::new(q, val);
     let failure_alone =
         first_within(&mut passes, &val_eps, None, rate, progress.then_some("failure test alone"))?;
+    passes.confirmed(offset_index(failure_alone.gate.logit_offset)?)?;
     // (alpha, its share, its validation alarms, the verdict's pick)
     let mut best: Option<(f32, f64, Vec<Vec<bool>>, Pick)> = None;
     let mut alphas_tried = Vec::new();
@@ -291,11 +298,7 @@ pub(super) fn calibrate_monitor(
         }
     }
     let (alpha, ood_share, val_ood, verdict) = best.context("no OOD share to try")?;
-    let pass = FAILURE_LOGIT_OFFSETS
-        .iter()
-        .position(|&o| o == verdict.gate.logit_offset)
-        .context("the verdict's offset is not one tried")?;
-    let val_verdicts = passes.confirmed(pass)?;
+    let val_verdicts = passes.confirmed(offset_index(verdict.gate.logit_offset)?)?;
     Ok(MonitorCalibration { alpha, ood_share, val_ood, verdict, val_verdicts, failure_alone })
 }
 
@@ -368,6 +371,7 @@ mod tests {
     #[test]
     fn a_tree_head_s_scores_at_every_offset_are_the_core_s() {
         use crate::tree_head::{VIEW_HISTORY, ViewShape, view_bundle};
+        use foresight_core::format::MAX_TREE_VALUE;
         use foresight_export::quantize::{TreeNode, freeze_trees};
         let (data, mut q) = crate::tree_head::tests::tiny_exported(9);
         // Two trees on how far the first imagined step's latents moved from the present ones,
@@ -385,10 +389,30 @@ mod tests {
         };
         q.failure_trees = freeze_trees(&[tree(0, 0.4), tree(1, 0.3)], 0.0, Some(1)).unwrap();
         q.failure_trees.history = VIEW_HISTORY;
-        let mut passes = Passes::new(&q, &data);
+        let distinct = every_offset_as_the_core(&q, &data);
+        assert!(distinct.len() >= 3, "the offsets change the votes ({} score sets)", distinct.len());
+        let scored = distinct[0].iter().flatten().flatten();
+        assert!(scored.clone().any(|&s| s > 0.0 && s < 1.0), "the futures vote apart");
+        // A bias near the format's bound saturates as it is lowered, so an offset moves the
+        // logits by less than its Q16 steps: logits -5000 +- 19661 (0.3), and every offset moves
+        // them by 5000 (offset 0.25 by 16384 would drop the votes at 14661).
+        let mut q = q;
+        let t = &mut q.failure_trees;
+        t.bias = 5000 - MAX_TREE_VALUE;
+        t.leaves[..2].copy_from_slice(&[-MAX_TREE_VALUE, MAX_TREE_VALUE - 10_000]);
+        let saturated = every_offset_as_the_core(&q, &data);
+        assert_eq!(saturated.len(), 1, "the saturated bias keeps every vote");
+        assert!(saturated[0].iter().flatten().flatten().any(|&s| s > 0.0), "there are votes to keep");
+    }
+
+    /// Asserts that `q`'s failure scores from the tree logits equal the core's at every offset,
+    /// from one pass of the core, and that a disagreement stops the calibration; returns the
+    /// distinct score sets in offset order.
+    fn every_offset_as_the_core(q: &QuantModel, data: &Dataset) -> Vec<Vec<Vec<Option<f32>>>> {
+        let mut passes = Passes::new(q, data);
         let mut distinct: Vec<Vec<Vec<Option<f32>>>> = Vec::new();
         for (i, &offset) in FAILURE_LOGIT_OFFSETS.iter().enumerate() {
-            let core = failure_scores(&shadow::run_int8(&bundle_at(&q, offset).unwrap(), &data).unwrap());
+            let core = failure_scores(&shadow::run_int8(&bundle_at(q, offset).unwrap(), data).unwrap());
             let derived = passes.scores(i).unwrap().to_vec();
             assert_eq!(derived, core, "failure logit offset {offset}");
             if !distinct.contains(&derived) {
@@ -396,10 +420,24 @@ mod tests {
             }
         }
         assert_eq!(passes.runs.iter().filter(|r| r.is_some()).count(), 1, "one pass of the core");
-        assert!(distinct.len() >= 3, "the offsets change the votes ({} score sets)", distinct.len());
-        let scored = distinct[0].iter().flatten().flatten();
-        assert!(scored.clone().any(|&s| s > 0.0 && s < 1.0), "the futures vote apart");
-        // The offset the rule keeps is run again and agrees.
-        assert_eq!(failure_scores(&passes.confirmed(3).unwrap()), distinct[distinct.len() - 1]);
+        // A kept offset is run by the core again and agrees; scores it would not give stop it.
+        let kept = passes.confirmed(1).unwrap();
+        assert_eq!(passes.runs.iter().filter(|r| r.is_some()).count(), 2);
+        assert_eq!(&failure_scores(&kept), passes.scores(1).unwrap());
+        let mut wrong = Passes::new(q, data);
+        wrong.scores[2] = Some(passes.scores(0).unwrap().iter().map(|e| vec![Some(2.0); e.len()]).collect());
+        assert!(wrong.confirmed(2).is_err());
+        // Logits that do not give the core's votes at offset 0 stop it.
+        let mut wrong = Passes::new(q, data);
+        wrong.verdicts(0).unwrap();
+        wrong
+            .logits
+            .iter_mut()
+            .flatten()
+            .flatten()
+            .flatten()
+            .for_each(|l| l.iter_mut().for_each(|v| *v = -1));
+        assert!(wrong.scores(0).is_err());
+        distinct
     }
 }

@@ -97,6 +97,9 @@ pub struct MethodResult {
     /// The takeovers with an alarm in the [`pipeline::LEAD_WINDOW`] steps before them, and how
     /// long before each the alarm run began ([`shadow::lead_time`], as `demo` reports it).
     pub lead: shadow::LeadTime,
+    /// Where the test alarm steps fall: early warnings apart from false alarms
+    /// ([`shadow::alarm_steps`]).
+    pub alarm_steps: shadow::AlarmSteps,
     /// Per test episode, for the paired intervals of [`Comparison::paired`].
     #[serde(skip)]
     pub counts: Vec<IouCounts>,
@@ -158,6 +161,7 @@ fn result(
         iou_pooled_interval: Bootstrap::default().pooled_iou(&counts),
         dci_pooled_interval: Bootstrap::default().pooled_dci(&dci_counts),
         lead: shadow::lead_time(&data.episodes, flags, pipeline::LEAD_WINDOW),
+        alarm_steps: shadow::alarm_steps(&data.episodes, flags),
         counts,
         dci_counts,
     }

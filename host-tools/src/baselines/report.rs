@@ -86,6 +86,20 @@ fn paired_cells(p: &PairedDifference) -> [String; 6] {
     ]
 }
 
+/// What the alarm steps table counts.
+const STEPS_CAPTION: &str = "Test alarm steps by the rule, by where they fall: in the label's window \
+     before a takeover (pre-intervention), earlier in a run of alarms that lasts until the takeover \
+     (an early warning IOU counts as false), on other robot steps, and while a human drives \
+     (takeovers, demonstrations)";
+
+const STEPS_HEADER: [&str; 5] =
+    ["method", "window", "earlier, until a takeover", "other robot steps", "human driving"];
+
+fn steps_cells(r: &MethodResult) -> [String; 5] {
+    let a = r.alarm_steps;
+    [r.method.clone(), a.hits.to_string(), a.early.to_string(), a.other.to_string(), a.human.to_string()]
+}
+
 const PAIRED_HEADER: [&str; 6] =
     ["method", "IOU(p) diff.", "95 % interval", "ahead", "DCI(p) diff.", "95 % interval"];
 
@@ -146,6 +160,12 @@ pub(super) fn render_text(c: &Comparison) -> String {
             s.push_str(&line(&paired_cells(p)));
         }
     }
+    let _ = writeln!(s, "\n{STEPS_CAPTION}:");
+    let line = |c: &[String]| format!("{:<60} {:>8} {:>26} {:>18} {:>14}\n", c[0], c[1], c[2], c[3], c[4]);
+    s.push_str(&line(&STEPS_HEADER.map(String::from)));
+    for r in &c.by_rule {
+        s.push_str(&line(&steps_cells(r)));
+    }
     let _ = writeln!(s, "\nat the int8 monitor's test alarm rate ({:.1} %):", 100.0 * c.equal_rate_target);
     s.push_str(&table(&c.equal_rate));
     if !c.float_rows.is_empty() {
@@ -184,6 +204,13 @@ pub(super) fn render_markdown(c: &Comparison) -> String {
         for p in &c.paired {
             s.push_str(&line(&paired_cells(p)));
         }
+    }
+    let _ = write!(s, "\n## Where the alarm steps fall\n\n{STEPS_CAPTION}.\n\n");
+    let line = |c: &[String]| format!("| {} |\n", c.join(" | "));
+    s.push_str(&line(&STEPS_HEADER.map(String::from)));
+    s.push_str(&line(&vec!["---".to_string(); STEPS_HEADER.len()]));
+    for r in &c.by_rule {
+        s.push_str(&line(&steps_cells(r)));
     }
     let _ =
         write!(s, "\n## At the int8 monitor's test alarm rate ({:.1} %)\n\n", 100.0 * c.equal_rate_target);

@@ -390,20 +390,26 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     let subset = Dataset { episodes: pairs.iter().map(|(e, _)| (*e).clone()).collect(), ..data.clone() };
     let aligned: Vec<_> = pairs.iter().map(|(_, v)| v.clone()).collect();
     std::fs::create_dir_all(a.out.join("plots")).with_context(|| format!("creating {}", a.out.display()))?;
-    let rows: Vec<pipeline::MethodRow> = [
+    let sources = [
         ("ask_for_help", AlarmSource::Verdict),
         ("OOD or gated failure", AlarmSource::Prediction),
         ("OOD test alone", AlarmSource::OodOnly),
         ("failure gate alone", AlarmSource::FailureOnly),
-    ]
-    .iter()
-    .map(|(name, src)| {
-        let flags: Vec<Vec<bool>> = aligned.iter().map(|v| v.flags(*src)).collect();
-        pipeline::method_row(name, &subset, &flags)
-    })
-    .collect();
+    ];
+    let flags: Vec<Vec<Vec<bool>>> =
+        sources.iter().map(|(_, src)| aligned.iter().map(|v| v.flags(*src)).collect()).collect();
+    let rows: Vec<pipeline::MethodRow> =
+        sources.iter().zip(&flags).map(|((name, _), f)| pipeline::method_row(name, &subset, f)).collect();
     let stats = crate::metrics::RoundStats::of_episodes(subset.episodes.iter());
     let mut text = pipeline::format_table(&rows);
+    text.push_str(
+        "where the alarm steps fall: in the label's window before a takeover / earlier, in a run \
+         that lasts until the takeover / other robot steps / while a human drives\n",
+    );
+    for ((name, _), f) in sources.iter().zip(&flags) {
+        let w = shadow::alarm_steps(&subset.episodes, f);
+        text.push_str(&format!("  {name}: {} / {} / {} / {}\n", w.hits, w.early, w.other, w.human));
+    }
     text.push_str(&format!(
         "success rate {:.3}, Normalized ROHE {:.3} ({} human steps of {})\n",
         stats.success_rate(),
