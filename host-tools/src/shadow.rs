@@ -134,11 +134,21 @@ pub fn run_int8_reading<T: Send>(
     let aligned = AlignedBytes::new(bundle_bytes);
     let bundle = Bundle::load(aligned.as_slice()).map_err(|e| anyhow!("bundle does not load: {e:?}"))?;
     check_widths(&bundle, data)?;
+    run_loaded(&bundle, data, read)
+}
+
+/// [`run_int8_reading`] with a loaded bundle, whose widths the caller has checked against the
+/// data's (a step of other widths is an untrusted input to the core).
+pub fn run_loaded<T: Send>(
+    bundle: &Bundle<'_>,
+    data: &Dataset,
+    read: impl Fn(&Monitor, &StepVerdict) -> T + Sync,
+) -> Result<Vec<(EpisodeVerdicts, Vec<T>)>> {
     let (d, a) = (data.obs_dim(), data.action_dim);
     let episodes: Vec<usize> = (0..data.episodes.len()).collect();
     crate::train::imagined::over_episodes(&episodes, |e| {
-        let mut scratch = vec![0u8; Monitor::scratch_bytes(&bundle)];
-        let mut monitor = Monitor::new(&bundle, &mut scratch).map_err(|e| anyhow!("monitor: {e:?}"))?;
+        let mut scratch = vec![0u8; Monitor::scratch_bytes(bundle)];
+        let mut monitor = Monitor::new(bundle, &mut scratch).map_err(|e| anyhow!("monitor: {e:?}"))?;
         let ep = &data.episodes[e];
         let (steps, reads) = ep
             .obs

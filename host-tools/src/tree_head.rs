@@ -41,7 +41,7 @@ use foresight_export::quantize::{QTrees, QuantModel, TreeNode, freeze_trees};
 use crate::baselines::features::class_weights;
 use crate::baselines::gbt::{self, Gbt, GbtParams, LEAF, Rows};
 use crate::data::{Dataset, StepClass};
-use crate::train::imagined::over_episodes;
+use crate::shadow::{self, StepVerdict};
 
 /// The float tree rows' lags of the real latents and actions and imagined steps read from each
 /// future: the same features, here as cells of the core's tree view.
@@ -195,32 +195,25 @@ pub fn collect(
     if bundle.shape().obs != d || bundle.shape().action != a {
         anyhow::bail!("the data's widths ({d}, {a}) differ from the bundle's");
     }
-    let episodes: Vec<usize> = (0..data.episodes.len()).collect();
-    let steps = over_episodes(&episodes, |e| -> Result<Vec<Option<Vec<i16>>>> {
-        let mut scratch = vec![0u8; Monitor::scratch_bytes(bundle)];
-        let mut monitor = Monitor::new(bundle, &mut scratch).map_err(|e| anyhow!("monitor: {e:?}"))?;
-        let mut view = vec![0i8; bundle.shape().view_cells];
-        let ep = &data.episodes[e];
-        let steps = ep.obs.chunks_exact(d).zip(ep.actions.chunks_exact(a));
-        Ok(steps
-            .map(|(o, act)| {
-                monitor.step(o, act);
-                let mut row = Vec::with_capacity(futures * cands.len());
-                for f in 0..futures {
-                    if !monitor.tree_view(f, &mut view) {
-                        return None;
-                    }
-                    row.extend(cands.iter().map(|&(x, y)| value(&view, x) - value(&view, y)));
-                }
-                Some(row)
-            })
-            .collect())
-    });
-    let steps = steps.into_iter().collect::<Result<_>>()?;
+    let read = |m: &Monitor, _: &StepVerdict| {
+        let rows = views(m, futures, |view| {
+            cands.iter().map(|&(x, y)| cell(view, x) - cell(view, y)).collect::<Vec<i16>>()
+        });
+        rows.map(|r| r.concat())
+    };
+    let steps = shadow::run_loaded(bundle, data, read)?.into_iter().map(|(_, rows)| rows).collect();
     Ok(Features { width: cands.len(), history: shape.real, steps })
 }
 
-fn value(view: &[i8], k: u32) -> i16 {
+/// `f` of each of the first `futures` futures' tree views of the tick `m` has just scored
+/// ([`Monitor::tree_view`]); `None` when that tick was not scored (warming up, untrusted input).
+pub fn views<T>(m: &Monitor, futures: usize, mut f: impl FnMut(&[i8]) -> T) -> Option<Vec<T>> {
+    let mut view = vec![0i8; m.bundle().shape().view_cells];
+    (0..futures).map(|i| m.tree_view(i, &mut view).then(|| f(&view))).collect()
+}
+
+/// Cell `k` of a tree view (`NO_CELL`, or a cell past it: 0).
+pub fn cell(view: &[i8], k: u32) -> i16 {
     if k == NO_CELL { 0 } else { view.get(k as usize).map_or(0, |&v| i16::from(v)) }
 }
 

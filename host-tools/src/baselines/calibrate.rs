@@ -27,6 +27,7 @@ use foresight_export::quantize::QuantModel;
 use super::thresholds::{self, FAILURE_LOGIT_OFFSETS, FIRST_TEST_SHARES, GateChoice, Scores};
 use crate::data::{Dataset, Episode};
 use crate::shadow::{self, EpisodeVerdicts, StepVerdict};
+use crate::tree_head;
 
 /// One calibrated gate with the candidates it was chosen from.
 #[derive(Clone, Debug)]
@@ -159,15 +160,10 @@ impl<'a> Passes<'a> {
     /// The pass of `bytes` with each scored tick's tree logits, every future's.
     fn with_logits(&self, bytes: &[u8]) -> Result<(Vec<EpisodeVerdicts>, TreeLogits)> {
         let trees = &self.q.failure_trees;
-        let read = |m: &Monitor, v: &StepVerdict| -> Option<Vec<i64>> {
-            v.failure_score?;
-            let mut view = vec![0i8; m.bundle().shape().view_cells];
-            (0..m.bundle().shape().futures)
-                .map(|f| {
-                    m.tree_view(f, &mut view)
-                        .then(|| trees.logit_q16(|k| view.get(k as usize).copied().map_or(0, i32::from)))
-                })
-                .collect()
+        let read = |m: &Monitor, _: &StepVerdict| {
+            tree_head::views(m, m.bundle().shape().futures, |view| {
+                trees.logit_q16(|k| i32::from(tree_head::cell(view, k)))
+            })
         };
         Ok(shadow::run_int8_reading(bytes, self.val, read)?.into_iter().unzip())
     }
