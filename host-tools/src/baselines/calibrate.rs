@@ -6,28 +6,44 @@
 //! demonstrations), raised where needed so that the test alone alarms on at most that share of
 //! the rate of nominal validation steps ([`ood_by_rule`]; at a share of 0, above every nominal
 //! validation step's score, so the test still guards states farther from the demonstrations
-//! than any of them). Then, for each offset of [`FAILURE_LOGIT_OFFSETS`] in turn, the failure
-//! logit is lowered in a copy of the bundle, the validation episodes are shadowed (once per
-//! offset, for every share; for a tree head, one pass gives every offset's votes, see
-//! [`Passes`]), and the gate is calibrated for the verdict the monitor deploys (OOD or gated
-//! failure), which must keep the whole rate. Each share keeps the smallest offset at which its
-//! gate meets the rate (when none does, the lowest rate), and the share whose verdict has the
-//! best validation IOU is kept, as for every two-test method. Not the best validation IOU over
-//! offsets: with 15 validation episodes that choice overfits them (on the Nut Assembly
-//! development data it raised the validation IOU from 0.192 to 0.224 and lowered the test IOU).
+//! than any of them). Then the gate is calibrated for the verdict the monitor deploys (OOD or
+//! gated failure), which must keep the whole rate, and the share whose verdict has the best
+//! validation IOU is kept, as for every two-test method.
+//!
+//! - **A tree head** ([`Passes::tree_pick`]): the failure logit's offset is the failure test's
+//!   threshold. For each (K, P) candidate at beta [`TREE_BETA`], it is the smallest offset, to
+//!   the Q16 step, at which the gated alarms keep the rate, as every method's threshold is set;
+//!   of the candidates, the best validation IOU. One pass of the core gives every offset's votes
+//!   exactly ([`Passes`]).
+//! - **The BiLSTM classifier** ([`pick`]): for each offset of [`FAILURE_LOGIT_OFFSETS`]
+//!   in turn, the failure logit is lowered in a copy of the bundle and the validation episodes
+//!   are shadowed (once per offset, for every share); beta and K of P are calibrated there
+//!   ([`thresholds::calibrate_gate`]), and each share keeps the smallest offset at which its
+//!   gate meets the rate (when none does, the lowest rate). Not the best validation IOU over
+//!   offsets: with 15 validation episodes that choice overfits them (on the Nut Assembly
+//!   development data it raised the validation IOU from 0.192 to 0.224 and lowered the test
+//!   IOU).
 //!
 //! The failure test alone, a one-test ablation like the window classifier, is calibrated the
 //! same way with the whole rate to itself.
 
 use anyhow::{Context, Result, bail};
-use foresight_core::format::FAILURE_CLASS;
+use foresight_core::format::{FAILURE_CLASS, MAX_TREE_VALUE};
 use foresight_core::monitor::Monitor;
 use foresight_export::quantize::QuantModel;
 
-use super::thresholds::{self, FAILURE_LOGIT_OFFSETS, FIRST_TEST_SHARES, GateChoice, Scores};
+use super::thresholds::{
+    self, FAILURE_LOGIT_OFFSETS, FIRST_TEST_SHARES, GATE_CANDIDATES, GateChoice, Scores,
+};
 use crate::data::{Dataset, Episode};
 use crate::shadow::{self, EpisodeVerdicts, StepVerdict};
 use crate::tree_head;
+
+/// A tree head's beta: the paper's (`SPEC.md`, Table I), kept. Its futures mostly agree, so its
+/// vote fraction has little between 0 and 1 for beta to choose from (on the Nut Assembly
+/// development data every beta from 0.1 to 1 gave the same validation alarms at a rate-matched
+/// offset), and the failure logit's offset, found to the Q16 step, is its threshold.
+pub(super) const TREE_BETA: f32 = 0.6;
 
 /// One calibrated gate with the candidates it was chosen from.
 #[derive(Clone, Debug)]
@@ -118,23 +134,25 @@ type TreeLogits = Vec<Vec<Option<Vec<i64>>>>;
 /// With the BiLSTM classifier every offset is a pass of the core. A tree head's offset lowers
 /// only its bias (`QuantModel::lower_class_logit`), which shifts every future's logit by the
 /// same integer. So the pass at offset 0 also reads each future's logit (the core's own walk,
-/// `FailureTrees::logit_q16`, over the core's tree view), and every other offset's votes and
-/// scores follow exactly as the core makes them (`logit > 0`, `votes / N` in `f32`): one pass
-/// instead of one per offset. The scores at offset 0 are checked against that pass, and the
-/// offsets the rule keeps (the verdict's and the failure test's alone), where not 0, are run by
-/// the core and checked ([`Passes::confirmed`]).
+/// `FailureTrees::logit_q16`, over the core's tree view), and the votes and scores at any other
+/// offset follow exactly as the core makes them (`logit > 0`, `votes / N` in `f32`): one pass
+/// instead of one per offset tried. The scores at offset 0 are checked against that pass, and
+/// the offsets the rule keeps (the verdict's and the failure test's alone), where not 0, are run
+/// by the core once each and checked ([`Passes::confirmed`]).
 struct Passes<'a> {
     q: &'a QuantModel,
     val: &'a Dataset,
     runs: Vec<Option<Vec<EpisodeVerdicts>>>,
     scores: Vec<Option<Vec<Vec<Option<f32>>>>>,
     logits: Option<TreeLogits>,
+    /// The core's verdicts at offsets a tree head kept that are not in [`FAILURE_LOGIT_OFFSETS`].
+    other_runs: Vec<(f32, Vec<EpisodeVerdicts>)>,
 }
 
 impl<'a> Passes<'a> {
     fn new(q: &'a QuantModel, val: &'a Dataset) -> Self {
         let n = FAILURE_LOGIT_OFFSETS.len();
-        Self { q, val, runs: vec![None; n], scores: vec![None; n], logits: None }
+        Self { q, val, runs: vec![None; n], scores: vec![None; n], logits: None, other_runs: Vec::new() }
     }
 
     fn trees(&self) -> bool {
@@ -200,17 +218,111 @@ impl<'a> Passes<'a> {
         Ok(logits.iter().map(|e| e.iter().map(|t| t.as_ref().map(score)).collect()).collect())
     }
 
-    /// The core's verdicts at offset `i`, checked against the scores the rule read there.
-    fn confirmed(&mut self, i: usize) -> Result<Vec<EpisodeVerdicts>> {
-        let expected = self.scores(i)?.to_vec();
-        let runs = self.verdicts(i)?.to_vec();
+    /// The failure scores at `offset`: a tree head's at any offset, the BiLSTM classifier's at
+    /// one of [`FAILURE_LOGIT_OFFSETS`].
+    fn scores_at(&mut self, offset: f32) -> Result<Vec<Vec<Option<f32>>>> {
+        if self.trees() {
+            self.scores(0)?;
+            self.tree_scores(offset)
+        } else {
+            Ok(self.scores(offset_index(offset)?)?.to_vec())
+        }
+    }
+
+    /// The core's verdicts at `offset`, checked against the scores the rule read there.
+    fn confirmed(&mut self, offset: f32) -> Result<Vec<EpisodeVerdicts>> {
+        let expected = self.scores_at(offset)?;
+        let runs = match FAILURE_LOGIT_OFFSETS.iter().position(|&o| o == offset) {
+            Some(i) => self.verdicts(i)?.to_vec(),
+            None => match self.other_runs.iter().find(|(o, _)| *o == offset) {
+                Some((_, runs)) => runs.clone(),
+                None => {
+                    let runs = shadow::run_int8(&bundle_at(self.q, offset)?, self.val)?;
+                    self.other_runs.push((offset, runs.clone()));
+                    runs
+                }
+            },
+        };
         if failure_scores(&runs) != expected {
             bail!(
-                "the core's failure scores at failure logit offset {} differ from those the tree votes gave",
-                FAILURE_LOGIT_OFFSETS[i]
+                "the core's failure scores at failure logit offset {offset} differ from those the calibration read"
             );
         }
         Ok(runs)
+    }
+
+    /// A tree head's offsets, in Q16 steps, at which a scored validation tick changes: each
+    /// tick's logit of its `m`-th most failing future, where `m` is the fewest votes that reach
+    /// [`TREE_BETA`]. At `s` steps the tick is a failure tick iff that logit is above `s`. The
+    /// first level, one step below the lowest, makes every scored tick a failure tick. Levels
+    /// stay within the format's bound, where the lowered bias saturates.
+    fn tree_levels(&self) -> Result<Vec<i64>> {
+        let logits = self.logits.as_ref().context("no tree logits read")?;
+        let n = u32::from(self.q.header.config.futures).max(1);
+        let m = (1..=n).find(|&v| v as f32 / n as f32 >= TREE_BETA).unwrap_or(n) as usize;
+        let bound = i64::from(MAX_TREE_VALUE);
+        let mut levels: Vec<i64> = logits
+            .iter()
+            .flatten()
+            .flatten()
+            .map(|l| {
+                let mut l = l.clone();
+                l.sort_unstable_by(|a, b| b.cmp(a));
+                l.get(m - 1).copied().unwrap_or(i64::MIN).clamp(-bound, bound)
+            })
+            .collect();
+        levels.sort_unstable();
+        levels.dedup();
+        let low = levels.first().map_or(0, |&l| (l - 1).max(-bound));
+        levels.insert(0, low);
+        levels.dedup();
+        Ok(levels)
+    }
+
+    /// A tree head's gate by the rule: for each (K, P) of [`GATE_CANDIDATES`] at beta
+    /// [`TREE_BETA`], the smallest failure logit offset (to the Q16 step) at which the gated
+    /// alarms, with `base`, keep `rate` of the nominal validation steps (when none does, the
+    /// largest); of the candidates, the one [`GateChoice::beats`] keeps. The offset is the
+    /// failure test's threshold, set by the rate as every method's is; the gate is chosen as for
+    /// the BiLSTM classifier.
+    fn tree_pick(&mut self, val: &[&Episode], base: Option<&[Vec<bool>]>, rate: f64) -> Result<Pick> {
+        self.scores(0)?;
+        let levels = self.tree_levels()?;
+        let offset = |s: i64| s as f32 / 65536.0;
+        let mut candidates = Vec::with_capacity(GATE_CANDIDATES.len());
+        for &(k, p) in &GATE_CANDIDATES {
+            let judge = |s: i64| -> Result<GateChoice> {
+                let gated = thresholds::gated_flags(&self.tree_scores(offset(s))?, TREE_BETA, k, p);
+                let flags = match base {
+                    Some(b) => thresholds::any(&[b.to_vec(), gated]),
+                    None => gated,
+                };
+                Ok(GateChoice {
+                    logit_offset: offset(s),
+                    beta: TREE_BETA,
+                    k,
+                    p,
+                    nominal_rate: thresholds::nominal_alarm_rate(val, &flags),
+                    val_iou: thresholds::val_iou(val, &flags),
+                })
+            };
+            // The alarms fall as the offset rises: bisect for the first level within the rate.
+            let (mut lo, mut hi) = (0, levels.len() - 1);
+            let mut at_hi = judge(levels[hi])?;
+            while lo < hi {
+                let mid = (lo + hi) / 2;
+                let g = judge(levels[mid])?;
+                if g.nominal_rate <= rate {
+                    (hi, at_hi) = (mid, g);
+                } else {
+                    lo = mid + 1;
+                }
+            }
+            candidates.push(at_hi);
+        }
+        let gate =
+            candidates[1..].iter().copied().fold(candidates[0], |b, c| if c.beats(&b, rate) { c } else { b });
+        Ok(Pick { gate, candidates })
     }
 }
 
@@ -228,28 +340,30 @@ fn pick_at(
     Pick { gate, candidates }
 }
 
-/// The smallest offset's pick within `rate` (else the lowest rate), judged with `base`.
-fn first_within(
+/// The gate by the rule, judged with `base`: a tree head's at its offset to the Q16 step
+/// ([`Passes::tree_pick`]); the BiLSTM classifier's at the smallest offset of
+/// [`FAILURE_LOGIT_OFFSETS`] whose pick is within `rate` (else the lowest rate).
+fn pick(
     passes: &mut Passes,
     val: &[&Episode],
     base: Option<&[Vec<bool>]>,
     rate: f64,
     progress: Option<&str>,
 ) -> Result<Pick> {
+    let show = |g: &GateChoice| {
+        if let Some(what) = progress {
+            eprintln!("  {what}, {}", g.describe());
+        }
+    };
+    if passes.trees() {
+        let pick = passes.tree_pick(val, base, rate)?;
+        pick.candidates.iter().for_each(show);
+        return Ok(pick);
+    }
     let mut best = None;
     for (i, &offset) in FAILURE_LOGIT_OFFSETS.iter().enumerate() {
         let pick = pick_at(val, passes.scores(i)?, offset, base, rate);
-        if let Some(what) = progress {
-            let g = &pick.gate;
-            eprintln!(
-                "  {what}, failure logit -{offset}: beta {:.3}, K {} of P {}, nominal alarms {:.1} %, val IOU {}",
-                g.beta,
-                g.k,
-                g.p,
-                100.0 * g.nominal_rate,
-                g.val_iou.map_or("-".into(), |v| format!("{v:.3}"))
-            );
-        }
+        show(&pick.gate);
         let done = pick.gate.nominal_rate <= rate;
         keep(&mut best, pick, rate);
         if done {
@@ -273,9 +387,8 @@ pub(super) fn calibrate_monitor(
 ) -> Result<MonitorCalibration> {
     let val_eps: Vec<&Episode> = val.episodes.iter().collect();
     let mut passes = Passes::new(q, val);
-    let failure_alone =
-        first_within(&mut passes, &val_eps, None, rate, progress.then_some("failure test alone"))?;
-    passes.confirmed(offset_index(failure_alone.gate.logit_offset)?)?;
+    let failure_alone = pick(&mut passes, &val_eps, None, rate, progress.then_some("failure test alone"))?;
+    passes.confirmed(failure_alone.gate.logit_offset)?;
     // (alpha, its share, its validation alarms, the verdict's pick)
     let mut best: Option<(f32, f64, Vec<Vec<bool>>, Pick)> = None;
     let mut alphas_tried = Vec::new();
@@ -288,13 +401,13 @@ pub(super) fn calibrate_monitor(
         }
         alphas_tried.push(alpha);
         let what = format!("verdict, OOD share {:.0} %", 100.0 * share);
-        let verdict = first_within(&mut passes, &val_eps, Some(&val_ood), rate, progress.then_some(&what))?;
+        let verdict = pick(&mut passes, &val_eps, Some(&val_ood), rate, progress.then_some(&what))?;
         if best.as_ref().is_none_or(|b| verdict.gate.beats(&b.3.gate, rate)) {
             best = Some((alpha, share, val_ood, verdict));
         }
     }
     let (alpha, ood_share, val_ood, verdict) = best.context("no OOD share to try")?;
-    let val_verdicts = passes.confirmed(offset_index(verdict.gate.logit_offset)?)?;
+    let val_verdicts = passes.confirmed(verdict.gate.logit_offset)?;
     Ok(MonitorCalibration { alpha, ood_share, val_ood, verdict, val_verdicts, failure_alone })
 }
 
@@ -364,15 +477,12 @@ mod tests {
         assert_eq!(best.unwrap().gate.nominal_rate, 0.1, "none within: the lowest rate");
     }
 
-    #[test]
-    fn a_tree_head_s_scores_at_every_offset_are_the_core_s() {
+    /// The tiny model with two trees on how far the first imagined step's latents moved from the
+    /// present ones, which differ from future to future: logits -0.7, -0.1, 0.1 or 0.7.
+    fn two_tree_head() -> (Dataset, QuantModel) {
         use crate::tree_head::{VIEW_HISTORY, ViewShape, view_bundle};
-        use foresight_core::format::MAX_TREE_VALUE;
         use foresight_export::quantize::{TreeNode, freeze_trees};
         let (data, mut q) = crate::tree_head::tests::tiny_exported(9);
-        // Two trees on how far the first imagined step's latents moved from the present ones,
-        // which differ from future to future: logits -0.7, -0.1, 0.1 or 0.7, so the offsets
-        // 0.25 and 0.75 change votes.
         let bytes = view_bundle(&q).unwrap();
         let aligned = foresight_export::AlignedBytes::new(&bytes);
         let w = ViewShape::of(&foresight_core::bundle::Bundle::load(aligned.as_slice()).unwrap());
@@ -385,6 +495,14 @@ mod tests {
         };
         q.failure_trees = freeze_trees(&[tree(0, 0.4), tree(1, 0.3)], 0.0, Some(1)).unwrap();
         q.failure_trees.history = VIEW_HISTORY;
+        (data, q)
+    }
+
+    #[test]
+    fn a_tree_head_s_scores_at_every_offset_are_the_core_s() {
+        use foresight_core::format::MAX_TREE_VALUE;
+        // The offsets 0.25 and 0.75 change the two trees' votes.
+        let (data, q) = two_tree_head();
         let distinct = every_offset_as_the_core(&q, &data);
         assert!(distinct.len() >= 3, "the offsets change the votes ({} score sets)", distinct.len());
         let scored = distinct[0].iter().flatten().flatten();
@@ -417,23 +535,68 @@ mod tests {
         }
         assert_eq!(passes.runs.iter().filter(|r| r.is_some()).count(), 1, "one pass of the core");
         // A kept offset is run by the core again and agrees; scores it would not give stop it.
-        let kept = passes.confirmed(1).unwrap();
+        let kept = passes.confirmed(FAILURE_LOGIT_OFFSETS[1]).unwrap();
         assert_eq!(passes.runs.iter().filter(|r| r.is_some()).count(), 2);
         assert_eq!(&failure_scores(&kept), passes.scores(1).unwrap());
+        let corrupt = |p: &mut Passes| {
+            p.logits
+                .iter_mut()
+                .flatten()
+                .flatten()
+                .flatten()
+                .for_each(|l| l.iter_mut().for_each(|v| *v = -1));
+        };
         let mut wrong = Passes::new(q, data);
-        wrong.scores[2] = Some(passes.scores(0).unwrap().iter().map(|e| vec![Some(2.0); e.len()]).collect());
-        assert!(wrong.confirmed(2).is_err());
+        wrong.scores(0).unwrap();
+        corrupt(&mut wrong);
+        assert!(wrong.confirmed(FAILURE_LOGIT_OFFSETS[2]).is_err());
         // Logits that do not give the core's votes at offset 0 stop it.
         let mut wrong = Passes::new(q, data);
         wrong.verdicts(0).unwrap();
-        wrong
-            .logits
-            .iter_mut()
-            .flatten()
-            .flatten()
-            .flatten()
-            .for_each(|l| l.iter_mut().for_each(|v| *v = -1));
+        corrupt(&mut wrong);
         assert!(wrong.scores(0).is_err());
         distinct
+    }
+
+    #[test]
+    fn a_tree_head_s_offset_is_the_smallest_q16_step_within_the_rate() {
+        let (data, q) = two_tree_head();
+        let val: Vec<&Episode> = data.episodes.iter().collect();
+        let core_rate = |offset: f32, k: u16, p: u16| {
+            let scores = failure_scores(&shadow::run_int8(&bundle_at(&q, offset).unwrap(), &data).unwrap());
+            thresholds::nominal_alarm_rate(&val, &thresholds::gated_flags(&scores, TREE_BETA, k, p))
+        };
+        // Raised by 0.8, the failure logit makes most nominal steps alarm on the single-tick
+        // gate; half that rate needs an offset between the logits.
+        let most = core_rate(-0.8, 1, 1);
+        assert!(most > 0.5, "{most}");
+        let rate = most / 2.0;
+        let mut passes = Passes::new(&q, &data);
+        let pick = passes.tree_pick(&val, None, rate).unwrap();
+        assert_eq!(pick.candidates.len(), GATE_CANDIDATES.len());
+        let step = 1.0 / 65536.0;
+        let mut inner = 0;
+        for g in &pick.candidates {
+            // The core, run at the candidate's offset, alarms as the rule judged; one Q16 step
+            // less exceeds the rate.
+            assert_eq!(g.beta, TREE_BETA);
+            assert_eq!(core_rate(g.logit_offset, g.k, g.p), g.nominal_rate, "{g:?}");
+            assert!(g.nominal_rate <= rate, "{g:?}");
+            assert!(core_rate(g.logit_offset - step, g.k, g.p) > rate, "{g:?}");
+            inner += usize::from(g.nominal_rate > 0.0);
+        }
+        assert!(inner > 0, "some candidate alarms at its offset");
+        assert!(pick.candidates.iter().all(|c| !c.beats(&pick.gate, rate)), "the kept one is the best");
+        // The kept offset, not one of the BiLSTM's list, is run by the core and agrees.
+        let between = pick.candidates.iter().find(|c| !FAILURE_LOGIT_OFFSETS.contains(&c.logit_offset));
+        let kept = passes.confirmed(between.expect("an offset between the list's").logit_offset).unwrap();
+        assert_eq!(kept.len(), data.episodes.len());
+        assert_eq!(passes.other_runs.len(), 1);
+        passes.confirmed(between.unwrap().logit_offset).unwrap();
+        assert_eq!(passes.other_runs.len(), 1, "a kept offset runs once");
+        // Base alarms on every step leave no candidate within a rate below 1.
+        let base: Vec<Vec<bool>> = data.episodes.iter().map(|e| vec![true; e.len()]).collect();
+        let none = passes.tree_pick(&val, Some(&base), 0.5).unwrap();
+        assert!(none.candidates.iter().all(|c| c.nominal_rate == 1.0));
     }
 }

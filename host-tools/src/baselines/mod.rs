@@ -232,11 +232,11 @@ pub fn calibrated_monitor(
     let model = calibrate::deployed(&q, &cal);
     let g = cal.verdict.gate;
     let summary = format!(
-        "{head}; alpha {:.4} (OOD share {:.0} %), failure logit -{}, beta {:.3}, K {} of P {}: \
+        "{head}; alpha {:.4} (OOD share {:.0} %), {}, beta {:.3}, K {} of P {}: \
          {:.1} % alarms on nominal validation steps, validation IOU {}",
         cal.alpha,
         100.0 * cal.ood_share,
-        g.logit_offset,
+        thresholds::logit_offset_text(g.logit_offset),
         g.beta,
         g.k,
         g.p,
@@ -421,7 +421,8 @@ impl Int8Monitor {
         };
         let alone_test = thresholds::gated_flags(&alone_scores, alone.beta, alone.k, alone.p);
         let describe = |g: &GateChoice| {
-            format!("failure logit -{}, beta {:.3}, K {} of P {}", g.logit_offset, g.beta, g.k, g.p)
+            let offset = thresholds::logit_offset_text(g.logit_offset);
+            format!("{offset}, beta {:.3}, K {} of P {}", g.beta, g.k, g.p)
         };
         let gate_text = describe(&gate);
         let alpha_text = format!("alpha {:.4} (rate {:.0} %)", cal.alpha, 100.0 * cal.ood_share);

@@ -202,6 +202,13 @@ pub const GATE_CANDIDATES: [(u16, u16); 7] = [(1, 1), (2, 3), (3, 5), (5, 10), (
 /// smallest at which some gate meets the rule (`calibrate`).
 pub const FAILURE_LOGIT_OFFSETS: [f32; 12] = [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0, 2.5, 3.0, 4.0];
 
+/// `failure logit -0.25` for an offset that lowers the failure logit by 0.25, `failure logit
+/// +0.48` for one that raises it (a tree head's offset may be negative); printed exactly.
+pub fn logit_offset_text(offset: f32) -> String {
+    let sign = if offset < 0.0 { '+' } else { '-' };
+    format!("failure logit {sign}{}", offset.abs())
+}
+
 /// The betas the gate's calibration tries for vote-fraction `scores`, ascending: every level
 /// strictly between 0 and 1 a score takes, then 1 (every future a failure; the last when none
 /// keeps the rate).
@@ -229,6 +236,19 @@ pub struct GateChoice {
 }
 
 impl GateChoice {
+    /// `failure logit -0.25, beta 0.600, K 5 of P 10`, then the nominal rate and validation IOU.
+    pub fn describe(&self) -> String {
+        format!(
+            "{}, beta {:.3}, K {} of P {}: nominal alarms {:.1} %, val IOU {}",
+            logit_offset_text(self.logit_offset),
+            self.beta,
+            self.k,
+            self.p,
+            100.0 * self.nominal_rate,
+            self.val_iou.map_or("-".into(), |v| format!("{v:.3}"))
+        )
+    }
+
     /// The selection rule between two calibrated gates: one within `rate` beats one that is not;
     /// two within it compete on validation IOU; two outside it on the lower nominal rate. Ties
     /// keep `other` (the earlier candidate).
