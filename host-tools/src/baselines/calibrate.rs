@@ -41,8 +41,9 @@ use crate::tree_head;
 
 /// A tree head's beta: the paper's (`SPEC.md`, Table I), kept. Its futures mostly agree, so its
 /// vote fraction has little between 0 and 1 for beta to choose from (on the Nut Assembly
-/// development data every beta from 0.1 to 1 gave the same validation alarms at a rate-matched
-/// offset), and the failure logit's offset, found to the Q16 step, is its threshold.
+/// development data every beta from 0.1 to 1, each at its own offset within the rate, gave the
+/// same validation alarm rate and IOU to three decimals, `examples/tree_logit_probe.rs`), and the
+/// failure logit's offset, found to the Q16 step, is its threshold.
 pub(super) const TREE_BETA: f32 = 0.6;
 
 /// One calibrated gate with the candidates it was chosen from.
