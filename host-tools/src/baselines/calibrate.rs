@@ -50,7 +50,8 @@ pub(super) const TREE_BETA: f32 = 0.6;
 #[derive(Clone, Debug)]
 pub(super) struct Pick {
     pub gate: GateChoice,
-    /// Every (K, P) candidate at the gate's offset.
+    /// Every (K, P) candidate: at the gate's offset (the BiLSTM classifier), or each at its own
+    /// (a tree head).
     pub candidates: Vec<GateChoice>,
 }
 
@@ -100,7 +101,7 @@ pub(super) fn bundle_at(q: &QuantModel, offset: f32) -> Result<Vec<u8>> {
     Ok(q.to_bundle()?)
 }
 
-/// `q` as calibrated: alpha, beta and K of P in the header, the failure logit lowered by the
+/// `q` as calibrated: alpha, beta and K of P in the header, the failure logit moved by the
 /// verdict's offset.
 pub(super) fn deployed(q: &QuantModel, cal: &MonitorCalibration) -> QuantModel {
     let gate = cal.verdict.gate;
@@ -255,8 +256,9 @@ impl<'a> Passes<'a> {
     /// A tree head's offsets, in Q16 steps, at which a scored validation tick changes: each
     /// tick's logit of its `m`-th most failing future, where `m` is the fewest votes that reach
     /// [`TREE_BETA`]. At `s` steps the tick is a failure tick iff that logit is above `s`. The
-    /// first level, one step below the lowest, makes every scored tick a failure tick. Levels
-    /// stay within the format's bound, where the lowered bias saturates.
+    /// first level, one step below the lowest, makes every scored tick a failure tick. That holds
+    /// while the lowered bias does not saturate; where it does, the alarms stop changing with the
+    /// offset, so the bisection stays monotone (levels are kept within the format's bound).
     fn tree_levels(&self) -> Result<Vec<i64>> {
         let logits = self.logits.as_ref().context("no tree logits read")?;
         let n = u32::from(self.q.header.config.futures).max(1);

@@ -385,7 +385,8 @@ struct Baseline {
 /// ones: its verdict, its OOD test alone, its failure test alone and every request it makes.
 struct Int8Monitor {
     cal: calibrate::MonitorCalibration,
-    /// The calibrated model (thresholds in the header, the failure logit lowered) and its bundle.
+    /// The calibrated model (thresholds in the header, the failure logit moved by its offset)
+    /// and its bundle.
     deployed: QuantModel,
     bundle: Vec<u8>,
     /// The test episodes shadowed with `bundle`.

@@ -130,8 +130,8 @@ pub(super) fn render_text(c: &Comparison) -> String {
     );
     let _ = writeln!(
         s,
-        "gate candidates on validation at the chosen failure logit offset -{} (beta at the rate; pooled IOU):",
-        c.gate.logit_offset
+        "gate candidates on validation at the chosen {} (beta at the rate; pooled IOU):",
+        super::thresholds::logit_offset_text(c.gate.logit_offset)
     );
     for g in &c.gate_candidates {
         let _ = writeln!(

@@ -28,7 +28,8 @@
 //! alarms stay within `rate` of the nominal validation steps (1, the highest a score reaches,
 //! when none does); of the candidates within the rate, the one with the highest pooled IOU on
 //! the validation episodes is kept (ties: the earlier candidate); when none is within the rate,
-//! the one with the lowest nominal alarm rate.
+//! the one with the lowest nominal alarm rate. A tree head keeps the paper's beta and searches
+//! its failure logit's offset the same way instead (`calibrate`, `Passes::tree_pick`).
 
 use foresight_core::monitor::Gate;
 use serde::Serialize;
@@ -198,12 +199,14 @@ pub const GATE_CANDIDATES: [(u16, u16); 7] = [(1, 1), (2, 3), (3, 5), (5, 10), (
 /// choose from: on the Nut Assembly development data even beta = 1 with the strictest gate
 /// alarmed on 9.5-32 % of the nominal validation steps. Lowering the logit makes a future vote
 /// failure only when the classifier is surer, a knob with resolution below beta = 1; it is exact
-/// in int8 (another bias) and needs no format change. `compare` tries them in turn and keeps the
-/// smallest at which some gate meets the rule (`calibrate`).
+/// in int8 (another bias) and needs no format change. For the BiLSTM classifier the calibration
+/// tries them in turn and keeps the smallest at which some gate meets the rule; a tree head's
+/// offset is found to the Q16 step instead (`calibrate`).
 pub const FAILURE_LOGIT_OFFSETS: [f32; 12] = [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0, 2.5, 3.0, 4.0];
 
 /// `failure logit -0.25` for an offset that lowers the failure logit by 0.25, `failure logit
-/// +0.48` for one that raises it (a tree head's offset may be negative); printed exactly.
+/// +0.5` for one that raises it (a tree head's offset may be negative), with the shortest
+/// decimal that reads back as the same `f32`.
 pub fn logit_offset_text(offset: f32) -> String {
     let sign = if offset < 0.0 { '+' } else { '-' };
     format!("failure logit {sign}{}", offset.abs())
@@ -224,7 +227,9 @@ fn beta_levels(scores: &[Vec<Option<f32>>]) -> Vec<f32> {
 /// One calibrated gate.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct GateChoice {
-    /// The failure logit's offset the scores were recorded with ([`FAILURE_LOGIT_OFFSETS`]).
+    /// The failure logit's offset the scores were recorded with: one of
+    /// [`FAILURE_LOGIT_OFFSETS`] for the BiLSTM classifier, any Q16 step for a tree head
+    /// (negative: the logit raised).
     pub logit_offset: f32,
     pub beta: f32,
     pub k: u16,
