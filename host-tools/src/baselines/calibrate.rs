@@ -144,37 +144,40 @@ type TreeLogits = Vec<Vec<Option<Vec<i64>>>>;
 struct Passes<'a> {
     q: &'a QuantModel,
     val: &'a Dataset,
-    runs: Vec<Option<Vec<EpisodeVerdicts>>>,
+    /// The core's verdicts at each offset it ran at, in the order it ran.
+    runs: Vec<(f32, Vec<EpisodeVerdicts>)>,
     scores: Vec<Option<Vec<Vec<Option<f32>>>>>,
     logits: Option<TreeLogits>,
-    /// The core's verdicts at offsets a tree head kept that are not in [`FAILURE_LOGIT_OFFSETS`].
-    other_runs: Vec<(f32, Vec<EpisodeVerdicts>)>,
 }
 
 impl<'a> Passes<'a> {
     fn new(q: &'a QuantModel, val: &'a Dataset) -> Self {
         let n = FAILURE_LOGIT_OFFSETS.len();
-        Self { q, val, runs: vec![None; n], scores: vec![None; n], logits: None, other_runs: Vec::new() }
+        Self { q, val, runs: Vec::new(), scores: vec![None; n], logits: None }
     }
 
     fn trees(&self) -> bool {
         !self.q.failure_trees.is_empty()
     }
 
-    /// The core's verdicts at offset `i` (a tree head's logits too, at offset 0).
-    fn verdicts(&mut self, i: usize) -> Result<&[EpisodeVerdicts]> {
-        if self.runs[i].is_none() {
-            let bytes = bundle_at(self.q, FAILURE_LOGIT_OFFSETS[i])?;
-            let runs = if i == 0 && self.trees() {
-                let (runs, logits) = self.with_logits(&bytes)?;
-                self.logits = Some(logits);
-                runs
-            } else {
-                shadow::run_int8(&bytes, self.val)?
-            };
-            self.runs[i] = Some(runs);
-        }
-        Ok(self.runs[i].as_deref().unwrap_or_default())
+    /// The core's verdicts at `offset`, run once (a tree head's logits too, at offset 0).
+    fn verdicts(&mut self, offset: f32) -> Result<&[EpisodeVerdicts]> {
+        let i = match self.runs.iter().position(|(o, _)| *o == offset) {
+            Some(i) => i,
+            None => {
+                let bytes = bundle_at(self.q, offset)?;
+                let runs = if offset == 0.0 && self.trees() {
+                    let (runs, logits) = self.with_logits(&bytes)?;
+                    self.logits = Some(logits);
+                    runs
+                } else {
+                    shadow::run_int8(&bytes, self.val)?
+                };
+                self.runs.push((offset, runs));
+                self.runs.len() - 1
+            }
+        };
+        Ok(&self.runs[i].1)
     }
 
     /// The pass of `bytes` with each scored tick's tree logits, every future's.
@@ -192,14 +195,14 @@ impl<'a> Passes<'a> {
     fn scores(&mut self, i: usize) -> Result<&[Vec<Option<f32>>]> {
         if self.scores[i].is_none() {
             let scores = if self.trees() {
-                self.verdicts(0)?;
+                self.verdicts(0.0)?;
                 let derived = self.tree_scores(FAILURE_LOGIT_OFFSETS[i])?;
-                if i == 0 && derived != failure_scores(self.verdicts(0)?) {
+                if i == 0 && derived != failure_scores(self.verdicts(0.0)?) {
                     bail!("the tree head's votes read from the core's views differ from its verdicts");
                 }
                 derived
             } else {
-                failure_scores(self.verdicts(i)?)
+                failure_scores(self.verdicts(FAILURE_LOGIT_OFFSETS[i])?)
             };
             self.scores[i] = Some(scores);
         }
@@ -234,17 +237,7 @@ impl<'a> Passes<'a> {
     /// The core's verdicts at `offset`, checked against the scores the rule read there.
     fn confirmed(&mut self, offset: f32) -> Result<Vec<EpisodeVerdicts>> {
         let expected = self.scores_at(offset)?;
-        let runs = match FAILURE_LOGIT_OFFSETS.iter().position(|&o| o == offset) {
-            Some(i) => self.verdicts(i)?.to_vec(),
-            None => match self.other_runs.iter().find(|(o, _)| *o == offset) {
-                Some((_, runs)) => runs.clone(),
-                None => {
-                    let runs = shadow::run_int8(&bundle_at(self.q, offset)?, self.val)?;
-                    self.other_runs.push((offset, runs.clone()));
-                    runs
-                }
-            },
-        };
+        let runs = self.verdicts(offset)?.to_vec();
         if failure_scores(&runs) != expected {
             bail!(
                 "the core's failure scores at failure logit offset {offset} differ from those the calibration read"
@@ -296,18 +289,8 @@ impl<'a> Passes<'a> {
         for &(k, p) in &GATE_CANDIDATES {
             let judge = |s: i64| -> Result<GateChoice> {
                 let gated = thresholds::gated_flags(&self.tree_scores(offset(s))?, TREE_BETA, k, p);
-                let flags = match base {
-                    Some(b) => thresholds::any(&[b.to_vec(), gated]),
-                    None => gated,
-                };
-                Ok(GateChoice {
-                    logit_offset: offset(s),
-                    beta: TREE_BETA,
-                    k,
-                    p,
-                    nominal_rate: thresholds::nominal_alarm_rate(val, &flags),
-                    val_iou: thresholds::val_iou(val, &flags),
-                })
+                let flags = thresholds::with_base(base, gated);
+                Ok(GateChoice::judged(val, &flags, offset(s), TREE_BETA, k, p))
             };
             // The alarms fall as the offset rises: bisect for the first level within the rate.
             let (mut lo, mut hi) = (0, levels.len() - 1);
@@ -323,9 +306,7 @@ impl<'a> Passes<'a> {
             }
             candidates.push(at_hi);
         }
-        let gate =
-            candidates[1..].iter().copied().fold(candidates[0], |b, c| if c.beats(&b, rate) { c } else { b });
-        Ok(Pick { gate, candidates })
+        Ok(Pick { gate: GateChoice::best(&candidates, rate), candidates })
     }
 }
 
@@ -398,7 +379,7 @@ pub(super) fn calibrate_monitor(
     for &share in &FIRST_TEST_SHARES {
         // The OOD score does not depend on the classifier: any pass gives alpha.
         let (alpha, val_ood) =
-            ood_by_rule(&val_eps, passes.verdicts(0)?, q.header.config.ood_threshold, share * rate);
+            ood_by_rule(&val_eps, passes.verdicts(0.0)?, q.header.config.ood_threshold, share * rate);
         if alphas_tried.contains(&alpha) {
             continue; // the demonstrations' alpha for several shares: the same verdict
         }
@@ -536,10 +517,10 @@ mod tests {
                 distinct.push(derived);
             }
         }
-        assert_eq!(passes.runs.iter().filter(|r| r.is_some()).count(), 1, "one pass of the core");
+        assert_eq!(passes.runs.len(), 1, "one pass of the core");
         // A kept offset is run by the core again and agrees; scores it would not give stop it.
         let kept = passes.confirmed(FAILURE_LOGIT_OFFSETS[1]).unwrap();
-        assert_eq!(passes.runs.iter().filter(|r| r.is_some()).count(), 2);
+        assert_eq!(passes.runs.len(), 2);
         assert_eq!(&failure_scores(&kept), passes.scores(1).unwrap());
         let corrupt = |p: &mut Passes| {
             p.logits
@@ -555,7 +536,7 @@ mod tests {
         assert!(wrong.confirmed(FAILURE_LOGIT_OFFSETS[2]).is_err());
         // Logits that do not give the core's votes at offset 0 stop it.
         let mut wrong = Passes::new(q, data);
-        wrong.verdicts(0).unwrap();
+        wrong.verdicts(0.0).unwrap();
         corrupt(&mut wrong);
         assert!(wrong.scores(0).is_err());
         distinct
@@ -594,9 +575,9 @@ mod tests {
         let between = pick.candidates.iter().find(|c| !FAILURE_LOGIT_OFFSETS.contains(&c.logit_offset));
         let kept = passes.confirmed(between.expect("an offset between the list's").logit_offset).unwrap();
         assert_eq!(kept.len(), data.episodes.len());
-        assert_eq!(passes.other_runs.len(), 1);
+        assert_eq!(passes.runs.len(), 2, "the pass at offset 0 and the kept offset's");
         passes.confirmed(between.unwrap().logit_offset).unwrap();
-        assert_eq!(passes.other_runs.len(), 1, "a kept offset runs once");
+        assert_eq!(passes.runs.len(), 2, "a kept offset runs once");
         // Base alarms on every step leave no candidate within a rate below 1.
         let base: Vec<Vec<bool>> = data.episodes.iter().map(|e| vec![true; e.len()]).collect();
         let none = passes.tree_pick(&val, Some(&base), 0.5).unwrap();

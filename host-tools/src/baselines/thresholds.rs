@@ -241,6 +241,26 @@ pub struct GateChoice {
 }
 
 impl GateChoice {
+    /// The gate (K, P) at `beta` and `logit_offset` whose alarms on the validation episodes are
+    /// `flags`: their nominal rate and pooled IOU.
+    pub fn judged(
+        val: &[&Episode],
+        flags: &[Vec<bool>],
+        logit_offset: f32,
+        beta: f32,
+        k: u16,
+        p: u16,
+    ) -> Self {
+        let (nominal_rate, val_iou) = (nominal_alarm_rate(val, flags), val_iou(val, flags));
+        GateChoice { logit_offset, beta, k, p, nominal_rate, val_iou }
+    }
+
+    /// The candidate every other fails to [beat](Self::beats) (ties: the earlier); `candidates`
+    /// is not empty.
+    pub fn best(candidates: &[GateChoice], rate: f64) -> GateChoice {
+        candidates[1..].iter().copied().fold(candidates[0], |b, c| if c.beats(&b, rate) { c } else { b })
+    }
+
     /// `failure logit -0.25, beta 0.600, K 5 of P 10`, then the nominal rate and validation IOU.
     pub fn describe(&self) -> String {
         format!(
@@ -298,10 +318,6 @@ pub fn calibrate_gate(
     base: Option<&[Vec<bool>]>,
     rate: f64,
 ) -> (GateChoice, Vec<GateChoice>) {
-    let with_base = |gated: Vec<Vec<bool>>| match base {
-        Some(b) => any(&[b.to_vec(), gated]),
-        None => gated,
-    };
     let levels = beta_levels(failure_scores);
     let top = levels[levels.len() - 1];
     let candidates: Vec<GateChoice> = GATE_CANDIDATES
@@ -309,23 +325,21 @@ pub fn calibrate_gate(
         .map(|&(k, p)| {
             // The rate falls as beta rises: the first level within the rate is the lowest; when
             // even the top level exceeds it, the top level.
-            let flags_of = |b: f32| with_base(gated_flags(failure_scores, b, k, p));
+            let flags_of = |b: f32| with_base(base, gated_flags(failure_scores, b, k, p));
             let first = levels.partition_point(|&b| nominal_alarm_rate(val, &flags_of(b)) > rate);
             let beta = levels.get(first).copied().unwrap_or(top);
-            let flags = flags_of(beta);
-            GateChoice {
-                logit_offset: 0.0,
-                beta,
-                k,
-                p,
-                nominal_rate: nominal_alarm_rate(val, &flags),
-                val_iou: val_iou(val, &flags),
-            }
+            GateChoice::judged(val, &flags_of(beta), 0.0, beta, k, p)
         })
         .collect();
-    let best =
-        candidates[1..].iter().copied().fold(candidates[0], |b, c| if c.beats(&b, rate) { c } else { b });
-    (best, candidates)
+    (GateChoice::best(&candidates, rate), candidates)
+}
+
+/// `gated` OR-ed with `base` (e.g. the monitor's OOD alarms), or `gated` alone without one.
+pub fn with_base(base: Option<&[Vec<bool>]>, gated: Vec<Vec<bool>>) -> Vec<Vec<bool>> {
+    match base {
+        Some(b) => any(&[b.to_vec(), gated]),
+        None => gated,
+    }
 }
 
 #[cfg(test)]
