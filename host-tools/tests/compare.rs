@@ -2,10 +2,14 @@
 //! monitor's thresholds follow the one rule (alpha, the failure logit's offset, beta and K of P,
 //! all from validation episodes) and are the ones its saved bundle carries; the tree head's
 //! bundle carries its trees; every pooled IOU has a bootstrap interval, every method is paired
-//! with the tree head, and every alarm step is placed once (window, earlier, other, human).
+//! with the tree head and every monitor row with the strongest plain classifier, every row's
+//! alarms are in the alarms file, and every alarm step is placed once (window, earlier, other,
+//! human).
 
 use foresight_host::baselines::thresholds::{FAILURE_LOGIT_OFFSETS, FIRST_TEST_SHARES};
-use foresight_host::baselines::{CompareOptions, PAIRED_REFERENCE, nets::Fit, run_compare};
+use foresight_host::baselines::{
+    CompareOptions, MONITOR_PREFIX, PAIRED_REFERENCE, PLAIN_MARK, nets::Fit, run_compare,
+};
 use foresight_host::train::TrainConfig;
 use foresight_host::train::synthetic::{self, SyntheticSpec};
 
@@ -87,6 +91,46 @@ fn the_monitor_keeps_the_rule_with_both_tests_and_its_bundle_carries_the_choice(
     assert_eq!(always.dci_difference, every.dci_pooled.zip(head.dci_pooled).map(|(x, y)| x - y));
     assert!(always.dci_interval.is_some(), "{text}");
     assert!(text.contains(&format!("minus {PAIRED_REFERENCE}'s")), "{text}");
+    // Each monitor row is paired with the plain classifier that scored highest on the test
+    // episodes, the hardest for it, the same way.
+    let plain = c.plain_reference.as_deref().expect("a plain classifier ran");
+    let row_of = |name: &str| c.by_rule.iter().find(|r| r.method == name).unwrap();
+    let reference = row_of(plain);
+    let plains: Vec<_> = c.by_rule.iter().filter(|r| r.method.ends_with(PLAIN_MARK)).collect();
+    assert_eq!(plains.len(), 2, "{text}");
+    assert!(plains.iter().all(|r| r.iou_pooled <= reference.iou_pooled), "{text}");
+    let monitors: Vec<_> =
+        c.by_rule.iter().filter(|r| r.method.starts_with(MONITOR_PREFIX)).map(|r| &r.method).collect();
+    assert_eq!(c.paired_plain.iter().map(|p| &p.method).collect::<Vec<_>>(), monitors, "{text}");
+    for p in &c.paired_plain {
+        let r = row_of(&p.method);
+        assert_eq!(p.difference, r.iou_pooled.zip(reference.iou_pooled).map(|(x, y)| x - y));
+    }
+    assert!(text.contains(&format!("minus {plain}'s")), "{text}");
+    // The alarms file holds every row's test alarms: a column each, at the row's alarm rate.
+    let csv = std::fs::read_to_string(out.join("alarms_by_rule.csv")).unwrap();
+    let fields = |line: &str| -> Vec<String> {
+        let (mut out, mut cell, mut quoted) = (Vec::new(), String::new(), false);
+        for ch in line.chars() {
+            match ch {
+                '"' => quoted = !quoted,
+                ',' if !quoted => out.push(std::mem::take(&mut cell)),
+                _ => cell.push(ch),
+            }
+        }
+        out.push(cell);
+        out
+    };
+    let mut lines = csv.lines();
+    let header = fields(lines.next().unwrap());
+    let cells: Vec<Vec<String>> = lines.map(fields).collect();
+    assert_eq!(cells.len(), opts.test_data.episodes.iter().map(|e| e.len()).sum::<usize>());
+    assert_eq!(header.len(), 4 + c.by_rule.len());
+    for (j, r) in c.by_rule.iter().enumerate() {
+        assert_eq!(header[4 + j], r.method);
+        let alarms = cells.iter().filter(|l| l[4 + j] == "1").count();
+        assert_eq!(alarms as f64 / cells.len() as f64, r.test_alarm_rate, "{}", r.method);
+    }
     // Every row counts the same takeovers; alarming on every step asks before each of them, its
     // alarm run starting at the episode's first step.
     let takeovers = every.lead.interventions;

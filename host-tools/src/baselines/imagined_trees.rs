@@ -11,12 +11,15 @@
 //!   (the lag trees' features, in the latent space; up to 9 they fall inside the dynamics'
 //!   10-step history, 30 and 60 inside the longer history a tree head's bundle keeps,
 //!   `tree_head::VIEW_HISTORY`);
+//! - the normalised observation `o_t` and its change `o_t - o_{t-L}` at each lag (the lag trees'
+//!   features, which the int8 tree head reads from its view since bundle format 5);
 //! - with imagination, for each imagined step `k` in [`AHEAD`] of one future, the change
 //!   `e^_{t+k} - e_t` and the imagined action `a^_{t+k}`: one row per future, and the step's
 //!   score is the mean probability over the futures.
 //!
-//! Every feature is a latent or action cell of the monitor's history and imagined window, or the
-//! difference of two of them, so the core can compute each from its int8 state. The question,
+//! These are the int8 tree head's candidates (`tree_head::candidates`) in float: every feature is
+//! a cell of the monitor's history, imagined window or observation history, or the difference of
+//! two of them, so the core can compute each from its int8 state. The question,
 //! the class weights and the stopping are the lag trees' ([`super::lags`]).
 
 use foresight_export::FloatModel;
@@ -147,16 +150,26 @@ pub enum Features {
 }
 
 impl Features {
-    /// Width of a row for latent width `e` and action width `a`.
-    pub fn width(self, e: usize, a: usize) -> usize {
+    /// Width of a row for latent width `e`, action width `a` and observation width `d`.
+    pub fn width(self, e: usize, a: usize, d: usize) -> usize {
         let imagined = if self == Features::Imagined { AHEAD.len() } else { 0 };
-        (e + a) * (1 + LAGS.len() + imagined)
+        (e + a) * (1 + LAGS.len() + imagined) + d * (1 + LAGS.len())
     }
 }
 
-/// Appends step `s`'s row (future `f`'s imagined steps with [`Features::Imagined`]) to `out`.
-fn push(data: &Dataset, walks: &[Walk], s: Step, features: Features, f: usize, e: usize, out: &mut Vec<f32>) {
-    let a = data.action_dim;
+/// What a row is read from: the episodes, their normalised observations and their walks.
+#[derive(Clone, Copy)]
+pub struct Source<'s> {
+    pub data: &'s Dataset,
+    pub obs: &'s [Vec<f32>],
+    pub walks: &'s [Walk],
+}
+
+/// Appends step `s`'s row (future `f`'s imagined steps with [`Features::Imagined`]) to `out`,
+/// for latent width `e`.
+fn push(src: Source<'_>, s: Step, features: Features, f: usize, e: usize, out: &mut Vec<f32>) {
+    let Source { data, obs, walks } = src;
+    let (a, d) = (data.action_dim, data.obs_dim());
     let w = &walks[s.episode];
     let act = &data.episodes[s.episode].actions;
     let lat = |t: usize| &w.latents[t * e..(t + 1) * e];
@@ -166,6 +179,11 @@ fn push(data: &Dataset, walks: &[Walk], s: Step, features: Features, f: usize, e
         let u = s.t.saturating_sub(lag);
         out.extend(lat(s.t).iter().zip(lat(u)).map(|(x, y)| x - y));
         out.extend_from_slice(&act[u * a..(u + 1) * a]);
+    }
+    let o = |t: usize| &obs[s.episode][t * d..(t + 1) * d];
+    out.extend_from_slice(o(s.t));
+    for lag in LAGS {
+        out.extend(o(s.t).iter().zip(o(s.t.saturating_sub(lag))).map(|(x, y)| x - y));
     }
     if features == Features::Imagined
         && let Some(im) = &w.imagined[s.t]
@@ -193,7 +211,7 @@ pub struct ImaginedTrees {
 
 impl ImaginedTrees {
     /// Trains on the ticked steps of the training episodes, stops early on the validation ones'.
-    /// `walks` are [`walk_all`]'s over `set.data`.
+    /// `walks` are [`walk_all`]'s over `set.data`; the observations are `set.obs`.
     pub fn train(
         set: &TrainingSet<'_>,
         model: &FloatModel,
@@ -202,18 +220,20 @@ impl ImaginedTrees {
         futures: usize,
         params: &GbtParams,
     ) -> Self {
-        let TrainingSet { data, train, val, progress, .. } = *set;
+        let TrainingSet { data, obs, train, val, progress, .. } = *set;
         let e = model.latent_dim;
+        let src = Source { data, obs, walks };
         let weights = class_weights(data, train);
         let rows = |episodes: &[usize]| {
-            let mut r = Rows { width: features.width(e, data.action_dim), ..Default::default() };
+            let mut r =
+                Rows { width: features.width(e, data.action_dim, data.obs_dim()), ..Default::default() };
             for s in steps(data, episodes) {
                 if walks[s.episode].imagined[s.t].is_none() {
                     continue;
                 }
                 let c = data.episodes[s.episode].classes[s.t];
                 for f in 0..rows_of(features, futures) {
-                    push(data, walks, s, features, f, e, &mut r.x);
+                    push(src, s, features, f, e, &mut r.x);
                     r.y.push(c == StepClass::PreIntervention);
                     r.w.push(weights[c as usize]);
                 }
@@ -233,9 +253,11 @@ impl ImaginedTrees {
         Self { gbt, features, futures, latent: e }
     }
 
-    /// The probability of class 1 at every step of `data` (NaN while the monitor warms up),
-    /// averaged over the futures. `walks` are [`walk_all`]'s over `data`.
-    pub fn scores(&self, data: &Dataset, walks: &[Walk]) -> Scores {
+    /// The probability of class 1 at every step of `src.data` (NaN while the monitor warms up),
+    /// averaged over the futures. `src.walks` are [`walk_all`]'s over `src.data`, `src.obs` its
+    /// observations normalised as the training set's.
+    pub fn scores(&self, src: Source<'_>) -> Scores {
+        let Source { data, walks, .. } = src;
         let mut x = Vec::with_capacity(self.gbt.width);
         let n = rows_of(self.features, self.futures);
         data.episodes
@@ -251,7 +273,7 @@ impl ImaginedTrees {
                         let sum: f32 = (0..n)
                             .map(|f| {
                                 x.clear();
-                                push(data, walks, s, self.features, f, self.latent, &mut x);
+                                push(src, s, self.features, f, self.latent, &mut x);
                                 1.0 / (1.0 + (-self.gbt.logit(&x)).exp())
                             })
                             .sum();
@@ -283,20 +305,24 @@ mod tests {
             })
             .collect();
         let walks = vec![Walk { latents, imagined }];
+        // The normalised observation: o_t = 3 t.
+        let obs = vec![(0..12).map(|t| 3.0 * t as f32).collect::<Vec<_>>()];
+        let src = Source { data: &data, obs: &obs, walks: &walks };
         let mut row = Vec::new();
-        push(&data, &walks, Step { episode: 0, t: 4 }, Features::Imagined, 0, 1, &mut row);
+        push(src, Step { episode: 0, t: 4 }, Features::Imagined, 0, 1, &mut row);
         // e_4 = 16, a_4 = 104; lags 1, 3: 16 - 9, a_3; 16 - 1, a_1; lags 5, 9, 30 and 60 see
-        // step 0; imagined k = 1, 3, 5: +10, -1; +30, -3; +50, -5.
+        // step 0; o_4 = 12 and its changes 12 - 9, 12 - 3, then 12 four times; imagined
+        // k = 1, 3, 5: +10, -1; +30, -3; +50, -5.
         let expected = [
-            16.0, 104.0, 7.0, 103.0, 15.0, 101.0, 16.0, 100.0, 16.0, 100.0, 16.0, 100.0, 16.0, 100.0, 10.0,
-            -1.0, 30.0, -3.0, 50.0, -5.0,
+            16.0, 104.0, 7.0, 103.0, 15.0, 101.0, 16.0, 100.0, 16.0, 100.0, 16.0, 100.0, 16.0, 100.0, 12.0,
+            3.0, 9.0, 12.0, 12.0, 12.0, 12.0, 10.0, -1.0, 30.0, -3.0, 50.0, -5.0,
         ];
         assert_eq!(row, expected);
-        assert_eq!(row.len(), Features::Imagined.width(1, 1));
+        assert_eq!(row.len(), Features::Imagined.width(1, 1, 1));
         row.clear();
-        push(&data, &walks, Step { episode: 0, t: 4 }, Features::Lags, 0, 1, &mut row);
-        assert_eq!(row, expected[..14]);
-        assert_eq!(row.len(), Features::Lags.width(1, 1));
+        push(src, Step { episode: 0, t: 4 }, Features::Lags, 0, 1, &mut row);
+        assert_eq!(row, expected[..21]);
+        assert_eq!(row.len(), Features::Lags.width(1, 1, 1));
         // On a grid of 4: latents round to multiples of 4 (at most 127 of them), actions stay.
         let grid = walks[0].on_latent_grid(&[4.0], 1);
         assert_eq!(grid.latents[..4], [0.0, 0.0, 4.0, 8.0]);

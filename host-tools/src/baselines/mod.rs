@@ -9,8 +9,9 @@
 //! - two plain learned classifiers on the same 10-step window, without imagination: an MLP on the
 //!   stacked window ([`window`]) and gradient-boosted trees on the present and its changes at
 //!   lags 1, 3, 5 and 10 ([`lags`]);
-//! - the same trees on the monitor's own latents and imagined futures (float), and on its
-//!   latents without the imagination ([`imagined_trees`]): what imagining adds, head for head;
+//! - the same trees on the monitor's own latents, the observations and imagined futures (float,
+//!   the int8 tree head's candidates), and without the imagination ([`imagined_trees`]): what
+//!   imagining adds, head for head;
 //!   and both again with the latents rounded to the bundle's int8 grid (what the rounding
 //!   costs the int8 tree head);
 //! - ThriftyDAgger ([`thrifty`]), PATO and MoMaRT ([`cvae`], [`pato_scores`], [`momart_scores`]);
@@ -105,6 +106,9 @@ pub struct MethodResult {
     pub counts: Vec<IouCounts>,
     #[serde(skip)]
     pub dci_counts: Vec<DciCounts>,
+    /// The test alarms, per episode and step ([`write_alarms_csv`]).
+    #[serde(skip)]
+    pub flags: Vec<Vec<bool>>,
 }
 
 /// One method's pooled IOU against the reference method's, paired over the test episodes.
@@ -123,12 +127,20 @@ pub struct PairedDifference {
 /// `bench-sim` deploys.
 pub const PAIRED_REFERENCE: &str = "Foresight int8, tree head";
 
-/// Every row of `rows` against the one named [`PAIRED_REFERENCE`] (none when it is missing).
-fn paired(rows: &[MethodResult]) -> Vec<PairedDifference> {
-    let Some(reference) = rows.iter().find(|r| r.method == PAIRED_REFERENCE) else { return Vec::new() };
+/// How a plain classifier's row ends: a baseline on the monitor's history, without imagination
+/// (the issue's test of what imagining adds).
+pub const PLAIN_MARK: &str = "(no imagination)";
+
+/// How the rows of the deployed monitor (int8) begin.
+pub const MONITOR_PREFIX: &str = "Foresight int8";
+
+/// Each of `rows` but `reference` against `reference`, paired over the test episodes.
+fn paired<'a>(
+    reference: &MethodResult,
+    rows: impl Iterator<Item = &'a MethodResult>,
+) -> Vec<PairedDifference> {
     let b = Bootstrap::default();
-    rows.iter()
-        .filter(|r| r.method != PAIRED_REFERENCE)
+    rows.filter(|r| r.method != reference.method)
         .map(|r| PairedDifference {
             method: r.method.clone(),
             difference: r.iou_pooled.zip(reference.iou_pooled).map(|(x, y)| x - y),
@@ -137,6 +149,48 @@ fn paired(rows: &[MethodResult]) -> Vec<PairedDifference> {
             dci_interval: b.pooled_dci_difference(&r.dci_counts, &reference.dci_counts),
         })
         .collect()
+}
+
+/// Every row against the one named [`PAIRED_REFERENCE`] (none when it is missing).
+fn paired_with_tree_head(rows: &[MethodResult]) -> Vec<PairedDifference> {
+    rows.iter().find(|r| r.method == PAIRED_REFERENCE).map_or_else(Vec::new, |h| paired(h, rows.iter()))
+}
+
+/// The plain classifier with the highest IOU(p) on the test episodes, and every monitor row
+/// against it. Picked on the test episodes, it is the hardest plain classifier for the monitor
+/// to beat there; it sets no threshold, so nothing is tuned on the test episodes.
+fn paired_with_plain(rows: &[MethodResult]) -> Option<(String, Vec<PairedDifference>)> {
+    let plain = rows
+        .iter()
+        .filter(|r| r.method.ends_with(PLAIN_MARK) && r.iou_pooled.is_some())
+        .max_by(|a, b| a.iou_pooled.partial_cmp(&b.iou_pooled).unwrap_or(std::cmp::Ordering::Equal))?;
+    let monitors = rows.iter().filter(|r| r.method.starts_with(MONITOR_PREFIX));
+    Some((plain.method.clone(), paired(plain, monitors)))
+}
+
+/// Every method's test alarms by the rule, a column each (`episode,step,action_mode,class`, then
+/// 0 or 1 per method, in the table's order): what any other pairing of two methods needs.
+pub fn write_alarms_csv(path: &Path, data: &Dataset, rows: &[MethodResult]) -> Result<()> {
+    use std::fmt::Write as _;
+    let quoted = |name: &str| format!("\"{}\"", name.replace('"', "\"\""));
+    let mut text = String::from("episode,step,action_mode,class");
+    for r in rows {
+        let _ = write!(text, ",{}", quoted(&r.method));
+    }
+    text.push('\n');
+    for (e, ep) in data.episodes.iter().enumerate() {
+        for t in 0..ep.len() {
+            let mode = ep.action_modes.get(t).copied().unwrap_or(crate::data::action_mode::ROBOT);
+            let class = ep.classes.get(t).copied().unwrap_or(crate::data::StepClass::Normal) as u8;
+            let _ = write!(text, "{},{t},{mode},{class}", quoted(&ep.name));
+            for r in rows {
+                let alarm = r.flags.get(e).and_then(|f| f.get(t)).copied().unwrap_or(false);
+                let _ = write!(text, ",{}", alarm as u8);
+            }
+            text.push('\n');
+        }
+    }
+    shadow::write_text(path, &text)
 }
 
 fn result(
@@ -164,6 +218,7 @@ fn result(
         alarm_steps: shadow::alarm_steps(&data.episodes, flags),
         counts,
         dci_counts,
+        flags: flags.to_vec(),
     }
 }
 
@@ -183,6 +238,10 @@ pub struct Comparison {
     pub by_rule: Vec<MethodResult>,
     /// Each row of `by_rule` against [`PAIRED_REFERENCE`]'s, paired over the test episodes.
     pub paired: Vec<PairedDifference>,
+    /// The plain classifier ([`PLAIN_MARK`]) with the highest test IOU(p), if any ran.
+    pub plain_reference: Option<String>,
+    /// Each monitor row ([`MONITOR_PREFIX`]) against `plain_reference`'s, paired the same way.
+    pub paired_plain: Vec<PairedDifference>,
     /// The same methods at the int8 monitor's test alarm rate.
     pub equal_rate: Vec<MethodResult>,
     pub equal_rate_target: f64,
@@ -586,7 +645,7 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
     }
     {
         stage("walking the episodes through the monitor's imagination (float) for the tree head", t0);
-        use imagined_trees::{Features, ImaginedTrees, walk_all};
+        use imagined_trees::{Features, ImaginedTrees, Source, walk_all};
         let futures = imagined_trees::FUTURES;
         let walks = walk_all(&model, &o.train_data, futures);
         let val_walks: Vec<_> = split.val.iter().map(|&e| walks[e].clone()).collect();
@@ -613,10 +672,11 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
         ] {
             let (w, vw, tw) = (&walks.0, &walks.1, &walks.2);
             let trees = ImaginedTrees::train(&set, &model, w, features, futures, &gbt::GbtParams::default());
+            let on = |data, obs, walks| Source { data, obs, walks };
             baselines.push(Baseline {
                 name: name.into(),
-                val: vec![trees.scores(&val_data, vw)],
-                test: vec![trees.scores(test, tw)],
+                val: vec![trees.scores(on(&val_data, &obs_val, vw))],
+                test: vec![trees.scores(on(test, &obs_test, tw))],
             });
         }
     }
@@ -683,6 +743,8 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
         }
     }
 
+    let plain = paired_with_plain(&rows);
+    write_alarms_csv(&o.out.join("alarms_by_rule.csv"), test, &rows)?;
     let cmp = Comparison {
         rate: o.rate,
         train_episodes: split.train.len(),
@@ -692,7 +754,9 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
         gate_candidates,
         ood_threshold: config.ood_threshold,
         ood_share: cal.ood_share,
-        paired: paired(&rows),
+        paired: paired_with_tree_head(&rows),
+        plain_reference: plain.as_ref().map(|p| p.0.clone()),
+        paired_plain: plain.map_or_else(Vec::new, |p| p.1),
         by_rule: rows,
         equal_rate,
         equal_rate_target: target,

@@ -61,14 +61,33 @@ fn cells(r: &MethodResult) -> [String; 12] {
     ]
 }
 
-fn paired_caption(c: &Comparison) -> String {
+fn paired_caption(c: &Comparison, reference: &str, which: &str) -> String {
     let b = crate::metrics::Bootstrap::default();
     format!(
-        "IOU(p) and DCI(p) by the rule minus {PAIRED_REFERENCE}'s, paired over the {} test episodes \
+        "{which}'s IOU(p) and DCI(p) by the rule minus {reference}'s, paired over the {} test episodes \
          ({} bootstrap resamples; \"ahead\": the share of them where the method's IOU(p) is the \
          higher; a DCI(p) difference below 0: the method is the closer to the interventions)",
         c.test_episodes, b.resamples
     )
+}
+
+/// The paired tables: every method against the tree head, and the monitor's rows against the
+/// strongest plain classifier, each as (heading, caption, rows); empty ones left out.
+fn paired_sections(c: &Comparison) -> Vec<(String, String, &[PairedDifference])> {
+    let mut sections = Vec::new();
+    if !c.paired.is_empty() {
+        let caption = paired_caption(c, PAIRED_REFERENCE, "Every method");
+        sections.push(("Paired against the tree head".to_string(), caption, &c.paired[..]));
+    }
+    if let Some(plain) = c.plain_reference.as_deref().filter(|_| !c.paired_plain.is_empty()) {
+        let heading = format!("Paired against the strongest plain classifier, {plain}");
+        let caption = format!(
+            "{}; the plain classifier is the one with the highest test IOU(p), the hardest for the monitor",
+            paired_caption(c, plain, "Each monitor row")
+        );
+        sections.push((heading, caption, &c.paired_plain[..]));
+    }
+    sections
 }
 
 fn paired_cells(p: &PairedDifference) -> [String; 6] {
@@ -150,13 +169,13 @@ pub(super) fn render_text(c: &Comparison) -> String {
         lead_caption()
     );
     s.push_str(&table(&c.by_rule));
-    if !c.paired.is_empty() {
-        let _ = writeln!(s, "\n{}:", paired_caption(c));
-        let line = |c: &[String]| {
-            format!("{:<60} {:>12} {:>16} {:>6} {:>12} {:>16}\n", c[0], c[1], c[2], c[3], c[4], c[5])
-        };
+    let line = |c: &[String]| {
+        format!("{:<60} {:>12} {:>16} {:>6} {:>12} {:>16}\n", c[0], c[1], c[2], c[3], c[4], c[5])
+    };
+    for (_, caption, rows) in paired_sections(c) {
+        let _ = writeln!(s, "\n{caption}:");
         s.push_str(&line(&PAIRED_HEADER.map(String::from)));
-        for p in &c.paired {
+        for p in rows {
             s.push_str(&line(&paired_cells(p)));
         }
     }
@@ -196,17 +215,16 @@ pub(super) fn render_markdown(c: &Comparison) -> String {
         lead_caption()
     );
     s.push_str(&md_table(&c.by_rule));
-    if !c.paired.is_empty() {
-        let _ = write!(s, "\n## Paired against the tree head\n\n{}.\n\n", paired_caption(c));
-        let line = |c: &[String]| format!("| {} |\n", c.join(" | "));
+    let line = |c: &[String]| format!("| {} |\n", c.join(" | "));
+    for (heading, caption, rows) in paired_sections(c) {
+        let _ = write!(s, "\n## {heading}\n\n{caption}.\n\n");
         s.push_str(&line(&PAIRED_HEADER.map(String::from)));
         s.push_str(&line(&vec!["---".to_string(); PAIRED_HEADER.len()]));
-        for p in &c.paired {
+        for p in rows {
             s.push_str(&line(&paired_cells(p)));
         }
     }
     let _ = write!(s, "\n## Where the alarm steps fall\n\n{STEPS_CAPTION}.\n\n");
-    let line = |c: &[String]| format!("| {} |\n", c.join(" | "));
     s.push_str(&line(&STEPS_HEADER.map(String::from)));
     s.push_str(&line(&vec!["---".to_string(); STEPS_HEADER.len()]));
     for r in &c.by_rule {
