@@ -43,8 +43,8 @@ use crate::baselines::gbt::{self, Gbt, GbtParams, LEAF, Rows};
 use crate::data::{Dataset, StepClass};
 use crate::shadow::{self, StepVerdict};
 
-/// The float tree rows' lags of the real latents and actions and imagined steps read from each
-/// future: the same features, here as cells of the core's tree view.
+/// The float tree rows' lags of the real latents, actions and observations and imagined steps
+/// read from each future: the same features, here as cells of the core's tree view.
 pub use crate::baselines::imagined_trees::{AHEAD, LAGS};
 
 /// Real pairs the tree head's view holds: the longest of [`LAGS`] and the present.

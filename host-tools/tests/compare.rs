@@ -102,9 +102,13 @@ fn the_monitor_keeps_the_rule_with_both_tests_and_its_bundle_carries_the_choice(
     let monitors: Vec<_> =
         c.by_rule.iter().filter(|r| r.method.starts_with(MONITOR_PREFIX)).map(|r| &r.method).collect();
     assert_eq!(c.paired_plain.iter().map(|p| &p.method).collect::<Vec<_>>(), monitors, "{text}");
+    let b = foresight_host::metrics::Bootstrap::default();
     for p in &c.paired_plain {
         let r = row_of(&p.method);
         assert_eq!(p.difference, r.iou_pooled.zip(reference.iou_pooled).map(|(x, y)| x - y));
+        assert!(p.interval.is_some() && p.dci_interval.is_some(), "{}", p.method);
+        assert_eq!(p.interval, b.pooled_iou_difference(&r.counts, &reference.counts), "{}", p.method);
+        assert_eq!(p.dci_interval, b.pooled_dci_difference(&r.dci_counts, &reference.dci_counts));
     }
     assert!(text.contains(&format!("minus {plain}'s")), "{text}");
     // The alarms file holds every row's test alarms: a column each, at the row's alarm rate.
@@ -124,10 +128,18 @@ fn the_monitor_keeps_the_rule_with_both_tests_and_its_bundle_carries_the_choice(
     let mut lines = csv.lines();
     let header = fields(lines.next().unwrap());
     let cells: Vec<Vec<String>> = lines.map(fields).collect();
-    assert_eq!(cells.len(), opts.test_data.episodes.iter().map(|e| e.len()).sum::<usize>());
+    let eps = &opts.test_data.episodes;
+    let at: Vec<(usize, usize)> =
+        eps.iter().enumerate().flat_map(|(e, ep)| (0..ep.len()).map(move |t| (e, t))).collect();
+    assert_eq!(cells.len(), at.len());
     assert_eq!(header.len(), 4 + c.by_rule.len());
+    for (l, &(e, t)) in cells.iter().zip(&at) {
+        assert_eq!((l[0].as_str(), l[1].parse::<usize>().unwrap()), (eps[e].name.as_str(), t));
+    }
     for (j, r) in c.by_rule.iter().enumerate() {
         assert_eq!(header[4 + j], r.method);
+        // Each cell is the row's alarm at that episode and step, and the column keeps its rate.
+        assert!(cells.iter().zip(&at).all(|(l, &(e, t))| l[4 + j] == (r.flags[e][t] as u8).to_string()));
         let alarms = cells.iter().filter(|l| l[4 + j] == "1").count();
         assert_eq!(alarms as f64 / cells.len() as f64, r.test_alarm_rate, "{}", r.method);
     }

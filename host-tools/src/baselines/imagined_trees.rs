@@ -1,5 +1,5 @@
-//! The monitor's imagination read by boosted trees: a failure head for the monitor's own latents
-//! and imagined futures, fitted with the lag trees' booster ([`super::gbt`]) instead of the
+//! The monitor's imagination read by boosted trees: a failure head for the monitor's own latents,
+//! the observations and the imagined futures, fitted with the lag trees' booster ([`super::gbt`]) instead of the
 //! BiLSTM classifier, and the same trees without the imagination (the ablation that says what
 //! imagining adds).
 //!
@@ -12,7 +12,8 @@
 //!   10-step history, 30 and 60 inside the longer history a tree head's bundle keeps,
 //!   `tree_head::VIEW_HISTORY`);
 //! - the normalised observation `o_t` and its change `o_t - o_{t-L}` at each lag (the lag trees'
-//!   features, which the int8 tree head reads from its view since bundle format 5);
+//!   kind of feature, at these lags; the int8 tree head reads them from its view since bundle
+//!   format 5);
 //! - with imagination, for each imagined step `k` in [`AHEAD`] of one future, the change
 //!   `e^_{t+k} - e_t` and the imagined action `a^_{t+k}`: one row per future, and the step's
 //!   score is the mean probability over the futures.
@@ -32,7 +33,7 @@ use super::thresholds::Scores;
 use crate::data::{Dataset, StepClass};
 use crate::train::imagined::{episode_walker, over_episodes};
 
-/// Lags of the real latents and actions, in steps.
+/// Lags of the real latents, actions and observations, in steps.
 pub const LAGS: [usize; 6] = [1, 3, 5, 9, 30, 60];
 /// Imagined steps read from each future (within the classifier's look-ahead).
 pub const AHEAD: [usize; 3] = [1, 3, 5];
@@ -143,7 +144,7 @@ fn walk(model: &FloatModel, data: &Dataset, e: usize, futures: usize) -> Walk {
 /// Which features the trees see.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Features {
-    /// The real latents' lags only (no imagination).
+    /// The real latents', actions' and observations' lags only (no imagination).
     Lags,
     /// The lags and one future's imagined steps.
     Imagined,
@@ -244,7 +245,7 @@ impl ImaginedTrees {
         let gbt = gbt::fit(&rows(train), &rows(val), params);
         if progress {
             eprintln!(
-                "trees on the monitor's latents ({features:?}): {} trees on {} features, {:.1} s",
+                "trees on the monitor's latents and the observations ({features:?}): {} trees on {} features, {:.1} s",
                 gbt.trees.len(),
                 gbt.width,
                 started.elapsed().as_secs_f64()

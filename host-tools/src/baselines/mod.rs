@@ -20,8 +20,10 @@
 //! The training file is split by episode into the monitor's training and validation episodes
 //! (the same split `foresight train` makes, recorded in its report); every baseline trains on
 //! the same training episodes and selects its epoch and sets its thresholds on the validation
-//! ones. The test file is read only to score. The second table compares every method at the
-//! monitor's alarm rate on the test episodes (set from each method's own scores, label-free).
+//! ones. The test file is read only to score. Two paired tables set every method against the
+//! tree head and the monitor's rows against the strongest plain classifier; a last table
+//! compares every method at the monitor's alarm rate on the test episodes (set from each
+//! method's own scores, label-free).
 
 mod calibrate;
 pub mod cvae;
@@ -101,7 +103,8 @@ pub struct MethodResult {
     /// Where the test alarm steps fall: early warnings apart from false alarms
     /// ([`shadow::alarm_steps`]).
     pub alarm_steps: shadow::AlarmSteps,
-    /// Per test episode, for the paired intervals of [`Comparison::paired`].
+    /// Per test episode, for the paired intervals of [`Comparison::paired`] and
+    /// [`Comparison::paired_plain`].
     #[serde(skip)]
     pub counts: Vec<IouCounts>,
     #[serde(skip)]
@@ -131,7 +134,8 @@ pub const PAIRED_REFERENCE: &str = "Foresight int8, tree head";
 /// (the issue's test of what imagining adds).
 pub const PLAIN_MARK: &str = "(no imagination)";
 
-/// How the rows of the deployed monitor (int8) begin.
+/// How the int8 monitor's rows begin (either head, its ablations, the paper's beta and gate,
+/// every request).
 pub const MONITOR_PREFIX: &str = "Foresight int8";
 
 /// Each of `rows` but `reference` against `reference`, paired over the test episodes.
@@ -156,9 +160,11 @@ fn paired_with_tree_head(rows: &[MethodResult]) -> Vec<PairedDifference> {
     rows.iter().find(|r| r.method == PAIRED_REFERENCE).map_or_else(Vec::new, |h| paired(h, rows.iter()))
 }
 
-/// The plain classifier with the highest IOU(p) on the test episodes, and every monitor row
-/// against it. Picked on the test episodes, it is the hardest plain classifier for the monitor
-/// to beat there; it sets no threshold, so nothing is tuned on the test episodes.
+/// The plain classifier with the highest IOU(p) on the test episodes (the later row on a tie),
+/// and every monitor row against it. Picked on the test episodes, it is the hardest plain
+/// classifier for the monitor to beat there; it sets no threshold, so nothing is tuned on the
+/// test episodes. The bootstrap does not account for that pick, which errs against the
+/// monitor.
 fn paired_with_plain(rows: &[MethodResult]) -> Option<(String, Vec<PairedDifference>)> {
     let plain = rows
         .iter()
@@ -169,9 +175,16 @@ fn paired_with_plain(rows: &[MethodResult]) -> Option<(String, Vec<PairedDiffere
 }
 
 /// Every method's test alarms by the rule, a column each (`episode,step,action_mode,class`, then
-/// 0 or 1 per method, in the table's order): what any other pairing of two methods needs.
+/// 0 or 1 per method, in the table's order): what any other pairing of two methods needs. Every
+/// row must have been scored on `data`.
 pub fn write_alarms_csv(path: &Path, data: &Dataset, rows: &[MethodResult]) -> Result<()> {
     use std::fmt::Write as _;
+    for r in rows {
+        let lengths = r.flags.iter().map(Vec::len);
+        if !lengths.eq(data.episodes.iter().map(Episode::len)) {
+            bail!("{}: its alarms were not scored on these {} episodes", r.method, data.episodes.len());
+        }
+    }
     let quoted = |name: &str| format!("\"{}\"", name.replace('"', "\"\""));
     let mut text = String::from("episode,step,action_mode,class");
     for r in rows {
@@ -184,8 +197,7 @@ pub fn write_alarms_csv(path: &Path, data: &Dataset, rows: &[MethodResult]) -> R
             let class = ep.classes.get(t).copied().unwrap_or(crate::data::StepClass::Normal) as u8;
             let _ = write!(text, "{},{t},{mode},{class}", quoted(&ep.name));
             for r in rows {
-                let alarm = r.flags.get(e).and_then(|f| f.get(t)).copied().unwrap_or(false);
-                let _ = write!(text, ",{}", alarm as u8);
+                let _ = write!(text, ",{}", r.flags[e][t] as u8);
             }
             text.push('\n');
         }
@@ -524,8 +536,8 @@ impl Int8Monitor {
     }
 }
 
-/// Runs the comparison and writes `table3.txt`, `table3.md`, `table3.json` and the plots into
-/// `out`. Returns the terminal text.
+/// Runs the comparison and writes `table3.txt`, `table3.md`, `table3.json`,
+/// `alarms_by_rule.csv` and the plots into `out`. Returns the terminal text.
 pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
     let t0 = Instant::now();
     std::fs::create_dir_all(o.out.join("plots")).with_context(|| format!("creating {}", o.out.display()))?;

@@ -287,7 +287,8 @@ pub fn compare(a: CompareArgs) -> Result<()> {
     };
     let (text, _) = crate::baselines::run_compare(&opts)?;
     print!("{text}");
-    println!("wrote {}/table3.{{txt,md,json}} and {}/plots/", a.out.display(), a.out.display());
+    let out = a.out.display();
+    println!("wrote {out}/table3.{{txt,md,json}}, {out}/alarms_by_rule.csv and {out}/plots/");
     Ok(())
 }
 
