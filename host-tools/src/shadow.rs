@@ -329,6 +329,13 @@ fn reason_of(name: &str) -> Option<Reason> {
     })
 }
 
+/// Step `t`'s recorded action mode and class (robot and normal where the file has none): the
+/// label columns of every per-step CSV.
+pub fn step_label(ep: &Episode, t: usize) -> (i8, u8) {
+    let mode = ep.action_modes.get(t).copied().unwrap_or(action_mode::ROBOT);
+    (mode, ep.classes.get(t).copied().unwrap_or(StepClass::Normal) as u8)
+}
+
 /// Writes one CSV row per step (with the step's label for reference).
 pub fn write_csv(path: &Path, data: &Dataset, verdicts: &[EpisodeVerdicts]) -> Result<()> {
     let mut text = String::with_capacity(64 * verdicts.iter().map(|v| v.steps.len()).sum::<usize>());
@@ -337,8 +344,7 @@ pub fn write_csv(path: &Path, data: &Dataset, verdicts: &[EpisodeVerdicts]) -> R
     let opt = |v: Option<f32>| v.map_or(String::new(), |x| format!("{x}"));
     for (ep, v) in data.episodes.iter().zip(verdicts) {
         for (t, s) in v.steps.iter().enumerate() {
-            let mode = ep.action_modes.get(t).copied().unwrap_or(action_mode::ROBOT);
-            let class = ep.classes.get(t).copied().unwrap_or(StepClass::Normal) as u8;
+            let (mode, class) = step_label(ep, t);
             let _ = writeln!(
                 text,
                 "{},{t},{mode},{class},{},{},{},{},{},{},{},{}",

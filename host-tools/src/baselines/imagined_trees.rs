@@ -1,7 +1,7 @@
 //! The monitor's imagination read by boosted trees: a failure head for the monitor's own latents,
-//! the observations and the imagined futures, fitted with the lag trees' booster ([`super::gbt`]) instead of the
-//! BiLSTM classifier, and the same trees without the imagination (the ablation that says what
-//! imagining adds).
+//! the observations and the imagined futures, fitted with the lag trees' booster
+//! ([`super::gbt`]) instead of the BiLSTM classifier, and the same trees without the imagination
+//! (the ablation that says what imagining adds).
 //!
 //! Every step of an episode is walked through export's float reference monitor (the trained
 //! encoder, dynamics and policy; the draws of a tick, as [`crate::train`]'s imagined windows).

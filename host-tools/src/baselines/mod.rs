@@ -193,8 +193,7 @@ pub fn write_alarms_csv(path: &Path, data: &Dataset, rows: &[MethodResult]) -> R
     text.push('\n');
     for (e, ep) in data.episodes.iter().enumerate() {
         for t in 0..ep.len() {
-            let mode = ep.action_modes.get(t).copied().unwrap_or(crate::data::action_mode::ROBOT);
-            let class = ep.classes.get(t).copied().unwrap_or(crate::data::StepClass::Normal) as u8;
+            let (mode, class) = shadow::step_label(ep, t);
             let _ = write!(text, "{},{t},{mode},{class}", quoted(&ep.name));
             for r in rows {
                 let _ = write!(text, ",{}", r.flags[e][t] as u8);
