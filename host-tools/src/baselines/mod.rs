@@ -275,7 +275,7 @@ pub struct CalibratedMonitor {
 /// the false-alarm `rate` of the rule: alpha, the failure logit's offset, beta and K of P on
 /// the `split.val` episodes. With `trees`, the tree head first replaces the classifier, fitted on
 /// the core's tree views of the `split.train` episodes (imagined cells included; boosting stops
-/// early on `split.val`).
+/// early on `split.val`). Both use the split's labelled episodes only ([`Split::labelled`]).
 pub fn calibrated_monitor(
     exported: &foresight_export::ExportOutput,
     data: &Dataset,
@@ -284,6 +284,8 @@ pub fn calibrated_monitor(
     trees: bool,
     progress: bool,
 ) -> Result<CalibratedMonitor> {
+    let left_out = split.unlabelled(data);
+    let split = &split.labelled(data);
     if split.val.is_empty() {
         bail!("the training split has no validation episodes to calibrate the monitor on");
     }
@@ -303,7 +305,8 @@ pub fn calibrated_monitor(
     let g = cal.verdict.gate;
     let summary = format!(
         "{head}; alpha {:.4} (OOD share {:.0} %), {}, beta {:.3}, K {} of P {}: \
-         {:.1} % alarms on nominal validation steps, validation IOU {}",
+         {:.1} % alarms on nominal validation steps, validation IOU {}; {left_out} failed episodes \
+         nobody stepped into left out",
         cal.alpha,
         100.0 * cal.ood_share,
         thresholds::logit_offset_text(g.logit_offset),
@@ -545,7 +548,15 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
     }
     stage("the monitor's model (trained, or read from --model)", t0);
     let (mut model, report) = monitor_model(o)?;
+    // Every method learns and is calibrated on the labelled episodes only (`Split::labelled`).
     let split = training_split(&report, &o.train_data)?;
+    let left_out = split.unlabelled(&o.train_data);
+    if left_out > 0 {
+        println!(
+            "{left_out} failed training episodes nobody stepped into left out: their steps carry no label"
+        );
+    }
+    let split = split.labelled(&o.train_data);
     let val_data = subset(&o.train_data, &split.val);
     let val_eps: Vec<&Episode> = val_data.episodes.iter().collect();
 

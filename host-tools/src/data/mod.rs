@@ -64,6 +64,17 @@ impl Episode {
         self.action_modes.push(mode);
         self.rewards.push(reward);
     }
+
+    /// A deployment that failed with nobody stepping in: robot steps, no human step, no success.
+    /// Its robot steps carry no label. The Sirius labels mark a state bad only where a human
+    /// took over, so they read "normal" on every step of such an episode, yet the robot ended up
+    /// failing there (a stall the supervisor was not asked to watch, say). Under a monitor that
+    /// decides when to watch, these are its own misses.
+    pub fn unhelped_failure(&self) -> bool {
+        !self.success
+            && self.action_modes.contains(&action_mode::ROBOT)
+            && !self.action_modes.contains(&action_mode::HUMAN)
+    }
 }
 
 /// A set of episodes sharing one observation layout.

@@ -20,7 +20,11 @@
 //!   up, the robot's own steps out): from fresh weights, or ([`RoundsPlan::retrain`]) fine-tuned
 //!   from the previous round's model. With [`RoundsPlan::policy_trials`], the policy deployed is
 //!   the policy-stage snapshot that succeeds most often alone on validation episodes whose seeds
-//!   no round deploys on (robomimic's rollout-based checkpoint selection).
+//!   no round deploys on (robomimic's rollout-based checkpoint selection). The failure
+//!   classifier, the tree head and the rule's thresholds leave out the failed episodes nobody
+//!   stepped into ([`train::Split::labelled`]): the Sirius labels call every step of such an
+//!   episode normal, though it failed where the monitor did not ask (ThriftyDAgger, which learns
+//!   from outcomes, keeps them).
 //!
 //! Compared in rounds 2 and 3 on the same episodes (same seeds) and the same round's model: the
 //! full monitor, its OOD test alone, random requests that make the supervisor watch as many steps
@@ -822,6 +826,29 @@ mod tests {
         assert!(line.starts_with("tree head of ") && line.contains(&gate(&cfg)), "{line}");
         assert!(line.contains(&format!("alpha {:.4}", cfg.ood_threshold)), "{line}");
         assert!(report("task", &plan, &[], &[]).contains("tree head, its thresholds by the rule (5 %"));
+        assert!(line.ends_with("; 0 failed episodes nobody stepped into left out"), "{line}");
+        // A failed deployment nobody stepped into carries no label: one more on each side of the
+        // split changes neither the head nor a threshold of the same exported model.
+        let mut stalled = supervised.data.episodes[0].clone();
+        stalled.action_modes.fill(crate::data::action_mode::ROBOT);
+        stalled.classes.fill(crate::data::StepClass::Normal);
+        stalled.success = false;
+        let mut grown = union.clone();
+        grown.episodes.extend([stalled.clone(), stalled]);
+        let mut grown_split = split.clone();
+        grown_split.train.push(union.episodes.len());
+        grown_split.val.push(union.episodes.len() + 1);
+        let exported = export_from_dataset(&trained.model, &union, &default_export_options()).unwrap();
+        let calibrated = |data: &Dataset, split: &train::Split| {
+            crate::baselines::calibrated_monitor(&exported, data, split, 0.05, true, false).unwrap()
+        };
+        let (before, after) = (calibrated(&union, &split), calibrated(&grown, &grown_split));
+        assert!(before.bundle == after.bundle, "the stalled episodes moved the calibrated monitor");
+        assert!(
+            after.summary.ends_with("; 2 failed episodes nobody stepped into left out"),
+            "{}",
+            after.summary
+        );
         // The classifier by the same rule.
         let calibrated = RoundsPlan { monitor: MonitorKind::Calibrated { rate: 0.05 }, ..plan.clone() };
         let (bytes, line) = export_monitor(&trained, &union, &calibrated).unwrap();

@@ -19,6 +19,26 @@ pub struct Split {
     pub steps: Vec<usize>,
 }
 
+impl Split {
+    /// The split without the episodes whose steps carry no label ([`Episode::unhelped_failure`]):
+    /// what the failure classifier trains and validates on, and what the rule calibrates its
+    /// thresholds on (a nominal step must be known to be nominal). The world model and the
+    /// policy keep every episode.
+    ///
+    /// [`Episode::unhelped_failure`]: crate::data::Episode::unhelped_failure
+    pub fn labelled(&self, data: &Dataset) -> Split {
+        let keep =
+            |v: &[usize]| v.iter().copied().filter(|&i| !data.episodes[i].unhelped_failure()).collect();
+        Split { train: keep(&self.train), val: keep(&self.val), steps: self.steps.clone() }
+    }
+
+    /// How many episodes [`Self::labelled`] leaves out.
+    pub fn unlabelled(&self, data: &Dataset) -> usize {
+        let l = self.labelled(data);
+        self.train.len() + self.val.len() - l.train.len() - l.val.len()
+    }
+}
+
 /// Splits by episode, stratified by whether an episode has any intervention step (so that the
 /// classifier's validation set sees interventions when the data has more than one such episode).
 /// Every stratum with at least two episodes gives `round(val_fraction * n)` (at least one when the
@@ -154,4 +174,36 @@ pub(crate) fn step_weights(
 /// built from.
 pub fn is_demo(ep: &crate::data::Episode) -> bool {
     !ep.action_modes.is_empty() && ep.action_modes.iter().all(|&m| m == action_mode::DEMO)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::Episode;
+
+    fn episode(modes: &[i8], success: bool) -> Episode {
+        let classes = crate::labels::classes_from_action_modes(modes);
+        Episode { action_modes: modes.to_vec(), classes, success, ..Default::default() }
+    }
+
+    #[test]
+    fn only_failed_deployments_nobody_stepped_into_are_left_unlabelled() {
+        let (d, r, h) = (action_mode::DEMO, action_mode::ROBOT, action_mode::HUMAN);
+        let episodes = vec![
+            episode(&[d, d, d], true),
+            episode(&[r, r, r], false),
+            episode(&[r, r, h, h, r], false),
+            episode(&[r, r, r], true),
+            episode(&[d, d, d], false),
+            episode(&[r, r, r, r], false),
+        ];
+        let unhelped: Vec<bool> = episodes.iter().map(Episode::unhelped_failure).collect();
+        assert_eq!(unhelped, [false, true, false, false, false, true]);
+        let data = Dataset { obs_keys: Vec::new(), action_dim: 0, episodes, env_args: String::new() };
+        let split = Split { train: vec![0, 1, 2, 4], val: vec![3, 5], steps: vec![3, 3, 5, 3, 3, 4] };
+        let labelled = split.labelled(&data);
+        assert_eq!((labelled.train, labelled.val), (vec![0, 2, 4], vec![3]));
+        assert_eq!(labelled.steps, split.steps);
+        assert_eq!(split.unlabelled(&data), 2);
+    }
 }

@@ -4,7 +4,9 @@
 //! (`end >= W - 1`), `e_j` the trained encoder's latent, `a_j` the recorded action; its label is
 //! the class of step `end` (0 normal, 1 pre-intervention, 2 intervention). In the monitor the
 //! window ends at imagined step C, so "class 1 at the window's end" is the prediction "this
-//! future is heading into a state the human would judge bad".
+//! future is heading into a state the human would judge bad". Samples come from the split's
+//! labelled episodes ([`Split::labelled`]): a failed episode nobody stepped into is no evidence
+//! of normal steps.
 //!
 //! Balanced sampling (SPEC.md): weights 1 for intervention, `n_int / n_normal` for normal (demo
 //! and rollout) and `n_int / n_pre` for pre-intervention samples, i.e. every class carries the
@@ -118,6 +120,13 @@ pub fn train_classifier(
     let s = &cfg.classifier;
     let w = model.classifier.window;
     let e = model.latent_dim;
+    let left_out = split.unlabelled(data);
+    let split = &split.labelled(data);
+    if left_out > 0 && hooks.progress {
+        eprintln!(
+            "classifier: {left_out} failed episodes nobody stepped into left out (their steps carry no label)"
+        );
+    }
     let latents = encode_latents(model, data);
     let train = samples(data, &split.train, w, s.label_shift);
     if train.is_empty() {
