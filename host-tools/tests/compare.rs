@@ -18,8 +18,17 @@ fn the_monitor_keeps_the_rule_with_both_tests_and_its_bundle_carries_the_choice(
     let spec = SyntheticSpec { episodes: 16, ..SyntheticSpec::SMALL };
     let out = std::env::temp_dir().join(format!("foresight-compare-{}", std::process::id()));
     let rate = 0.05;
+    // One failed deployment nobody stepped into: no method but ThriftyDAgger may learn from it.
+    let mut train_data = synthetic::dataset(&spec);
+    let mut stalled = train_data.episodes[train_data.episodes.len() - 1].clone();
+    stalled.action_modes.fill(foresight_host::data::action_mode::ROBOT);
+    stalled.classes.fill(foresight_host::data::StepClass::Normal);
+    stalled.success = false;
+    train_data.episodes.push(stalled);
+    let unhelped = train_data.episodes.iter().filter(|e| e.unhelped_failure()).count();
+    assert!(unhelped >= 1);
     let opts = CompareOptions {
-        train_data: synthetic::dataset(&spec),
+        train_data,
         test_data: synthetic::dataset(&SyntheticSpec { seed: 99, ..spec }),
         out: out.clone(),
         model_dir: None,
@@ -31,6 +40,9 @@ fn the_monitor_keeps_the_rule_with_both_tests_and_its_bundle_carries_the_choice(
         progress: false,
     };
     let (text, c) = run_compare(&opts).expect("compare runs");
+    assert_eq!(c.left_out_episodes, unhelped, "{text}");
+    assert_eq!(c.train_episodes + c.val_episodes + unhelped, opts.train_data.episodes.len());
+    assert!(text.contains(&format!("; {unhelped} failed episodes nobody stepped into left out")), "{text}");
     for method in [
         "Foresight int8",
         "Foresight int8, tree head",

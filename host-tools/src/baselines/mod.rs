@@ -239,6 +239,9 @@ pub struct Comparison {
     pub rate: f64,
     pub train_episodes: usize,
     pub val_episodes: usize,
+    /// Training-file episodes left out of every method but ThriftyDAgger: failed, and nobody
+    /// stepped in (`Split::labelled`).
+    pub left_out_episodes: usize,
     pub test_episodes: usize,
     pub gate: GateChoice,
     pub gate_candidates: Vec<GateChoice>,
@@ -548,15 +551,11 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
     }
     stage("the monitor's model (trained, or read from --model)", t0);
     let (mut model, report) = monitor_model(o)?;
-    // Every method learns and is calibrated on the labelled episodes only (`Split::labelled`).
-    let split = training_split(&report, &o.train_data)?;
-    let left_out = split.unlabelled(&o.train_data);
-    if left_out > 0 {
-        println!(
-            "{left_out} failed training episodes nobody stepped into left out: their steps carry no label"
-        );
-    }
-    let split = split.labelled(&o.train_data);
+    // Every method learns from the labelled episodes and is calibrated on them (`Split::labelled`),
+    // except that ThriftyDAgger, which learns from outcomes, trains on every episode (`full`).
+    let full = training_split(&report, &o.train_data)?;
+    let left_out = full.unlabelled(&o.train_data);
+    let split = full.labelled(&o.train_data);
     let val_data = subset(&o.train_data, &split.val);
     let val_eps: Vec<&Episode> = val_data.episodes.iter().collect();
 
@@ -633,7 +632,7 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
     }
 
     stage("training the baselines on the same training episodes", t0);
-    let norm = train::obs_normalization(&o.train_data, &split.train);
+    let norm = train::obs_normalization(&o.train_data, &full.train);
     let obs_train = features::normalized(&o.train_data, &norm);
     let obs_val = features::normalized(&val_data, &norm);
     let obs_test = features::normalized(test, &norm);
@@ -702,7 +701,8 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
             });
         }
     }
-    let thrifty = thrifty::Thrifty::train(&set, seed ^ 0x71);
+    let outcomes = features::TrainingSet { train: &full.train, val: &full.val, ..set };
+    let thrifty = thrifty::Thrifty::train(&outcomes, seed ^ 0x71);
     {
         let (vn, vr) = thrifty.scores(&val_data, &obs_val);
         let (tn, trk) = thrifty.scores(test, &obs_test);
@@ -771,6 +771,7 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
         rate: o.rate,
         train_episodes: split.train.len(),
         val_episodes: split.val.len(),
+        left_out_episodes: left_out,
         test_episodes: test.episodes.len(),
         gate,
         gate_candidates,

@@ -141,9 +141,10 @@ pub(super) fn render_text(c: &Comparison) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "episodes: {} train, {} validation (of the training file), {} test; rule: at most {:.1} % alarms on nominal validation steps",
+        "episodes: {} train, {} validation (of the training file{}), {} test; rule: at most {:.1} % alarms on nominal validation steps",
         c.train_episodes,
         c.val_episodes,
+        left_out_text(c),
         c.test_episodes,
         100.0 * c.rate
     );
@@ -205,12 +206,21 @@ fn md_table(rows: &[MethodResult]) -> String {
     s
 }
 
+/// "; N failed episodes nobody stepped into left out", or nothing when there are none.
+fn left_out_text(c: &Comparison) -> String {
+    match c.left_out_episodes {
+        0 => String::new(),
+        n => format!("; {n} failed episodes nobody stepped into left out, as unlabelled"),
+    }
+}
+
 pub(super) fn render_markdown(c: &Comparison) -> String {
     let mut s = format!(
-        "# Shadowing comparison\n\n{} training, {} validation, {} test episodes. Rule: every threshold is set so that at most {:.1} % of the nominal validation steps alarm (a two-test method splits it between its tests, the split chosen by validation IOU); the monitor's K of P is the candidate with the best validation IOU at that rate. {}.\n\n## Thresholds by the rule\n\n",
+        "# Shadowing comparison\n\n{} training, {} validation, {} test episodes{}. Rule: every threshold is set so that at most {:.1} % of the nominal validation steps alarm (a two-test method splits it between its tests, the split chosen by validation IOU); the monitor's K of P is the candidate with the best validation IOU at that rate. {}.\n\n## Thresholds by the rule\n\n",
         c.train_episodes,
         c.val_episodes,
         c.test_episodes,
+        left_out_text(c),
         100.0 * c.rate,
         lead_caption()
     );

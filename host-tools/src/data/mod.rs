@@ -65,15 +65,18 @@ impl Episode {
         self.rewards.push(reward);
     }
 
-    /// A deployment that failed with nobody stepping in: robot steps, no human step, no success.
-    /// Its robot steps carry no label. The Sirius labels mark a state bad only where a human
-    /// took over, so they read "normal" on every step of such an episode, yet the robot ended up
-    /// failing there (a stall the supervisor was not asked to watch, say). Under a monitor that
-    /// decides when to watch, these are its own misses.
+    /// A deployment that failed with nobody stepping in: robot (or full-rollout) steps, no human
+    /// step, no success, and every step labelled normal. Its steps carry no real label. The
+    /// Sirius labels mark a state bad only where a human took over, so they read "normal" on
+    /// every step of such an episode, yet the robot ended up failing there (a stall the
+    /// supervisor was not asked to watch, say). Under a monitor that decides when to watch, these
+    /// are its own misses. An episode whose stored labels mark a step is labelled, human or not.
     pub fn unhelped_failure(&self) -> bool {
+        use action_mode::{FULL_ROLLOUT, HUMAN, ROBOT};
         !self.success
-            && self.action_modes.contains(&action_mode::ROBOT)
-            && !self.action_modes.contains(&action_mode::HUMAN)
+            && self.action_modes.iter().any(|&m| m == ROBOT || m == FULL_ROLLOUT)
+            && !self.action_modes.contains(&HUMAN)
+            && self.classes.iter().all(|&c| c == StepClass::Normal)
     }
 }
 

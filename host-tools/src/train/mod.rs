@@ -109,6 +109,10 @@ pub struct TrainReport {
     pub classifier: Vec<ClassifierEpoch>,
     /// Classifier training windows per class (normal, pre-intervention, intervention).
     pub classifier_train_counts: [usize; 3],
+    /// The split's episodes the classifier left out as unlabelled: failed, and nobody stepped
+    /// in (`Split::labelled`).
+    #[serde(default)]
+    pub classifier_left_out: usize,
     /// The epochs each stage kept (model selection; `None` when the stage ran no epoch).
     #[serde(default)]
     pub world_model_best_epoch: Option<usize>,
@@ -365,6 +369,7 @@ pub fn train_from(
         }
         state.report.classifier_best_epoch = out.best_epoch;
         state.report.classifier_train_counts = out.train_counts;
+        state.report.classifier_left_out = out.left_out;
         model.classifier = out.classifier;
         state.stage = Stage::Done;
     }

@@ -199,6 +199,12 @@ mod tests {
         ];
         let unhelped: Vec<bool> = episodes.iter().map(Episode::unhelped_failure).collect();
         assert_eq!(unhelped, [false, true, false, false, false, true]);
+        // A failed full rollout nobody stepped into is one too; stored labels that mark a step
+        // make an episode labelled, with or without a human step.
+        assert!(episode(&[action_mode::FULL_ROLLOUT; 3], false).unhelped_failure());
+        let mut marked = episode(&[r, r, r], false);
+        marked.classes[1] = StepClass::PreIntervention;
+        assert!(!marked.unhelped_failure());
         let data = Dataset { obs_keys: Vec::new(), action_dim: 0, episodes, env_args: String::new() };
         let split = Split { train: vec![0, 1, 2, 4], val: vec![3, 5], steps: vec![3, 3, 5, 3, 3, 4] };
         let labelled = split.labelled(&data);

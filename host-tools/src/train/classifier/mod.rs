@@ -98,6 +98,8 @@ pub struct ClassifierOutput {
     pub classifier: Classifier,
     /// Training windows per class (normal, pre-intervention, intervention).
     pub train_counts: [usize; 3],
+    /// Episodes of the split left out as unlabelled ([`Split::labelled`]).
+    pub left_out: usize,
     pub epochs: Vec<ClassifierEpoch>,
     /// The epoch whose weights `classifier` holds.
     pub best_epoch: Option<usize>,
@@ -121,19 +123,28 @@ pub fn train_classifier(
     let w = model.classifier.window;
     let e = model.latent_dim;
     let left_out = split.unlabelled(data);
-    let split = &split.labelled(data);
+    let labelled = split.labelled(data);
     if left_out > 0 && hooks.progress {
         eprintln!(
             "classifier: {left_out} failed episodes nobody stepped into left out (their steps carry no label)"
         );
+        if labelled.val.is_empty() && !split.val.is_empty() {
+            eprintln!("classifier: every validation episode was left out: the last epoch is kept");
+        }
     }
+    let split = &labelled;
     let latents = encode_latents(model, data);
     let train = samples(data, &split.train, w, s.label_shift);
     if train.is_empty() {
         bail!(
-            "no training episode has the {} steps of one classifier window (window {w}, label shift {})",
+            "no training episode has the {} steps of one classifier window (window {w}, label shift {}){}",
             w.max(s.label_shift + 1),
-            s.label_shift
+            s.label_shift,
+            if left_out > 0 {
+                format!(", after leaving out {left_out} failed episodes nobody stepped into")
+            } else {
+                String::new()
+            }
         );
     }
     let mut by_class: [Vec<Sample>; 3] = Default::default();
@@ -307,6 +318,7 @@ pub fn train_classifier(
     Ok(ClassifierOutput {
         classifier,
         train_counts,
+        left_out,
         epochs,
         best_epoch,
         stopped_early: selection.stopped_early,
