@@ -38,7 +38,8 @@ pub struct BridgeSetup {
     /// `module:Class` of the supervisor.
     pub supervisor: String,
     pub horizon: usize,
-    /// Deadline for each reply (the first, which imports robosuite, gets four times as long).
+    /// Deadline for each reply (the hello and the first reset, which import robosuite and build
+    /// the scene, get four times as long).
     pub timeout: Duration,
 }
 
@@ -127,7 +128,9 @@ pub struct SimServer {
     stdin: ChildStdin,
     replies: Receiver<String>,
     stderr: Arc<Mutex<VecDeque<String>>>,
+    /// The next reply's deadline: four times `step_timeout` until the first reset is answered.
     timeout: Duration,
+    step_timeout: Duration,
     pub hello: Hello,
 }
 
@@ -174,11 +177,17 @@ impl SimServer {
                 t.push_back(line);
             }
         });
-        let mut server =
-            Self { child, stdin, replies, stderr, timeout: setup.timeout * 4, hello: Hello::default() };
+        let mut server = Self {
+            child,
+            stdin,
+            replies,
+            stderr,
+            timeout: setup.timeout * 4,
+            step_timeout: setup.timeout,
+            hello: Hello::default(),
+        };
         let hello: Hello = serde_json::from_value(server.request(json!({"cmd": "hello"}))?)
             .map_err(|e| server.failure(&format!("hello reply: {e}")))?;
-        server.timeout = setup.timeout;
         if hello.protocol != PROTOCOL {
             bail!("the bridge server speaks {:?}, this client {PROTOCOL:?}", hello.protocol);
         }
@@ -237,6 +246,7 @@ impl SimServer {
             Driver::Expert { noise } => ("expert", noise),
         };
         let r = self.request(json!({"cmd": "reset", "seed": seed, "driver": name, "noise": noise}))?;
+        self.timeout = self.step_timeout;
         let obs: Vec<f32> = serde_json::from_value(r["obs"].clone()).context("reset reply: obs")?;
         self.check_obs(&obs)?;
         Ok(obs)
