@@ -287,8 +287,7 @@ pub fn calibrated_monitor(
     trees: bool,
     progress: bool,
 ) -> Result<CalibratedMonitor> {
-    let left_out = split.unlabelled(data);
-    let split = &split.labelled(data);
+    let (split, left_out) = split.labelled(data);
     if split.val.is_empty() {
         bail!("the training split has no validation episodes to calibrate the monitor on");
     }
@@ -554,8 +553,7 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
     // Every method learns from the labelled episodes and is calibrated on them (`Split::labelled`),
     // except that ThriftyDAgger, which learns from outcomes, trains on every episode (`full`).
     let full = training_split(&report, &o.train_data)?;
-    let left_out = full.unlabelled(&o.train_data);
-    let split = full.labelled(&o.train_data);
+    let (split, left_out) = full.labelled(&o.train_data);
     let val_data = subset(&o.train_data, &split.val);
     let val_eps: Vec<&Episode> = val_data.episodes.iter().collect();
 

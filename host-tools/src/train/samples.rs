@@ -23,19 +23,16 @@ impl Split {
     /// The split without the episodes whose steps carry no label ([`Episode::unhelped_failure`]):
     /// what the failure classifier trains and validates on, and what the rule calibrates its
     /// thresholds on (a nominal step must be known to be nominal). The world model and the
-    /// policy keep every episode.
+    /// policy keep every episode. Also returns how many episodes it left out.
     ///
     /// [`Episode::unhelped_failure`]: crate::data::Episode::unhelped_failure
-    pub fn labelled(&self, data: &Dataset) -> Split {
-        let keep =
-            |v: &[usize]| v.iter().copied().filter(|&i| !data.episodes[i].unhelped_failure()).collect();
-        Split { train: keep(&self.train), val: keep(&self.val), steps: self.steps.clone() }
-    }
-
-    /// How many episodes [`Self::labelled`] leaves out.
-    pub fn unlabelled(&self, data: &Dataset) -> usize {
-        let l = self.labelled(data);
-        self.train.len() + self.val.len() - l.train.len() - l.val.len()
+    pub fn labelled(&self, data: &Dataset) -> (Split, usize) {
+        let keep = |v: &[usize]| -> Vec<usize> {
+            v.iter().copied().filter(|&i| !data.episodes[i].unhelped_failure()).collect()
+        };
+        let (train, val) = (keep(&self.train), keep(&self.val));
+        let left_out = self.train.len() + self.val.len() - train.len() - val.len();
+        (Split { train, val, steps: self.steps.clone() }, left_out)
     }
 }
 
@@ -207,9 +204,9 @@ mod tests {
         assert!(!marked.unhelped_failure());
         let data = Dataset { obs_keys: Vec::new(), action_dim: 0, episodes, env_args: String::new() };
         let split = Split { train: vec![0, 1, 2, 4], val: vec![3, 5], steps: vec![3, 3, 5, 3, 3, 4] };
-        let labelled = split.labelled(&data);
+        let (labelled, left_out) = split.labelled(&data);
         assert_eq!((labelled.train, labelled.val), (vec![0, 2, 4], vec![3]));
         assert_eq!(labelled.steps, split.steps);
-        assert_eq!(split.unlabelled(&data), 2);
+        assert_eq!(left_out, 2);
     }
 }

@@ -122,8 +122,7 @@ pub fn train_classifier(
     let s = &cfg.classifier;
     let w = model.classifier.window;
     let e = model.latent_dim;
-    let left_out = split.unlabelled(data);
-    let labelled = split.labelled(data);
+    let (labelled, left_out) = split.labelled(data);
     if left_out > 0 && hooks.progress {
         eprintln!(
             "classifier: {left_out} failed episodes nobody stepped into left out (their steps carry no label)"
