@@ -133,3 +133,20 @@ fn an_unknown_supervisor_fails_the_start_with_pythons_reason() {
     let err = SimServer::start(&setup).err().expect("cannot start").to_string();
     assert!(err.contains("no_such_module"), "{err}");
 }
+
+#[test]
+fn the_expert_s_own_tests_pass() {
+    // The scripted expert's decisions on hand-built scenes (host-tools/robosuite/tests), run in the
+    // bridge's interpreter: the expert is the supervisor's hands, and a regression in it changes
+    // every bench-sim round.
+    let Some(setup) = real_setup() else { return };
+    let out = std::process::Command::new(&setup.python)
+        .args(["-m", "unittest", "discover", "-s", "tests"])
+        .current_dir(&setup.source_dir)
+        .env("PYTHONPATH", &setup.source_dir)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "the expert's tests failed:\n{stderr}");
+    assert!(stderr.contains("Ran ") && !stderr.contains("Ran 0 tests"), "{stderr}");
+}

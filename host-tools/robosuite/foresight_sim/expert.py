@@ -1,7 +1,8 @@
 """A scripted expert for robosuite's NutAssemblySquare that reads the simulator's ground truth.
 
 It picks the square nut up by its handle, carries it above the square peg, turns it square to
-the peg, lowers it and lets go. Every decision follows from the current state (plus a short grasp
+the peg and level (a nut gripped off its balance point hangs tilted in the fingers, and a tilted
+nut jams on the peg's top), lowers it and lets go. Every decision follows from the current state (plus a short grasp
 timer), so the expert can take over in any state a learned robot leaves it in: with the nut on the
 table it grasps again, holding it badly it puts it down and starts over.
 
@@ -66,6 +67,11 @@ class Scene:
         """How far the nut's yaw is from fitting the square peg (radians, multiples of 90 deg fit)."""
         return float(wrap(self.nut_yaw, np.pi / 2))
 
+    def nut_axis(self):
+        """The nut's z axis (its hole's axis) in world coordinates."""
+        x, y, z, w = self.nut_quat
+        return np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+
     def grasp_yaw_error(self):
         """Yaw the hand must turn so its fingers close across the handle (mod 180 deg)."""
         return float(wrap(self.nut_yaw + np.pi / 2 - self.eef_yaw, np.pi))
@@ -79,6 +85,16 @@ def _turn(angle):
     return float(np.clip(2.0 * angle / ROT_UNIT, -1.0, 1.0))
 
 
+def level_rotation(axis):
+    """The world-frame rotation (x and y of its rotation vector) that turns ``axis`` upright."""
+    up = np.array([0.0, 0.0, 1.0])
+    turn = np.cross(axis, up)
+    s = float(np.linalg.norm(turn))
+    if s < 1e-9:
+        return np.zeros(2)
+    return turn[:2] / s * float(np.arctan2(s, np.dot(axis, up)))
+
+
 class ScriptedExpert:
     """Solves NutAssemblySquare from ground truth. ``act(env)`` returns one action.
 
@@ -86,9 +102,19 @@ class ScriptedExpert:
     of steps), lift, carry (the nut's centre above the peg, turned square to it), lower and
     release. The phase is re-derived from the state when the expert takes over
     (``reset(env)``), and a grasp that does not hold sends it back to the approach.
+
+    While it holds the nut it tilts the wrist to keep the nut level (when the nut hangs more than
+    ``LEVEL_DEADBAND`` off level), and it lowers only once the nut is within ``LEVEL_TILT`` of
+    level and within ``PLACE_XY`` of the peg. Without that, a nut the robot had gripped off its
+    balance point, or that swung in the fingers while carried, jams on the peg's top and the
+    expert pushes down on it until the horizon: on the takeovers of two ``bench-sim`` runs that
+    was how most of the supervisor's failed recoveries ended.
     """
 
     CLOSE_STEPS = 12
+    LEVEL_TILT = 0.12  # radians: the nut is lowered onto the peg only this close to level
+    LEVEL_DEADBAND = 0.06  # radians: closer to level than this, the wrist is left as it is
+    PLACE_XY = 0.008  # metres: the nut's centre is lowered from this close above the peg
 
     def __init__(self, speed=1.0):
         self.speed = speed
@@ -110,6 +136,7 @@ class ScriptedExpert:
         a = np.zeros(7)
         a[6] = -1.0
         self.timer += 1
+        carrying = self.phase in ("lift", "carry", "lower") and s.holding()
         if s.success:
             a[:3] = _move([0.0, 0.0, 0.03])
             return a
@@ -147,7 +174,9 @@ class ScriptedExpert:
             a[5] = _turn(-square)
             if self.phase == "carry":
                 a[:3] = _move([xy[0], xy[1], CLEAR_Z - s.eef[2]], 2.0 * self.speed)
-                if np.linalg.norm(xy) < 0.004 and abs(square) < 0.05:
+                high = s.eef[2] > CLEAR_Z - 0.03
+                level = s.nut_tilt < self.LEVEL_TILT
+                if np.linalg.norm(xy) < self.PLACE_XY and abs(square) < 0.05 and level and high:
                     self._to("lower")
             else:
                 a[:3] = _move([xy[0], xy[1], -0.025], 2.0 * self.speed)
@@ -155,4 +184,6 @@ class ScriptedExpert:
                     self._to("carry")
                 elif s.nut[2] < s.peg[2] + 0.03:
                     a[6] = -1.0
+        if carrying and s.nut_tilt > self.LEVEL_DEADBAND:
+            a[3], a[4] = (_turn(r) for r in level_rotation(s.nut_axis()))
         return a

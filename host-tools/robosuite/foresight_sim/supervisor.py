@@ -40,8 +40,8 @@ class ScriptedSupervisor:
        wandered more than 30 cm from both handle and peg.
 
     Taking over, it resets the expert from the current state and acts with it; it hands control
-    back once it has recovered (the nut held at carrying height, or placed) and it has been in
-    control for at least ``min_takeover`` (10) steps, or after ``max_takeover`` (150) steps.
+    back once it has recovered (the nut held level at carrying height, or placed) and it has been
+    in control for at least ``min_takeover`` (10) steps, or after ``max_takeover`` (150) steps.
     """
 
     miss_xy = 0.012
@@ -116,7 +116,8 @@ class ScriptedSupervisor:
 
     def hand_back(self, env, obs):
         s = Scene(env)
-        recovered = s.success or (self.expert.phase == "carry" and s.holding() and s.eef[2] > CLEAR_Z - 0.04)
+        carried = self.expert.phase == "carry" and s.holding() and s.eef[2] > CLEAR_Z - 0.04
+        recovered = s.success or (carried and s.nut_tilt < self.expert.LEVEL_TILT)
         if (recovered and self.controlled >= self.min_takeover) or self.controlled >= self.max_takeover:
             self.history = []
             self.was_lifted = s.holding()
