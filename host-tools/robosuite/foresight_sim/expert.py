@@ -2,9 +2,10 @@
 
 It picks the square nut up by its handle, carries it above the square peg, turns it square to
 the peg and level (a nut gripped off its balance point hangs tilted in the fingers, and a tilted
-nut jams on the peg's top), lowers it and lets go. Every decision follows from the current state (plus a short grasp
-timer), so the expert can take over in any state a learned robot leaves it in: with the nut on the
-table it grasps again, holding it badly it puts it down and starts over.
+nut jams on the peg's top), lowers it and lets go. Every decision follows from the current state
+(plus a short grasp timer), so the expert can take over in any state a learned robot leaves it
+in: with the nut on the table it grasps again, and a grasp that slips sends it back to the
+approach.
 
 Actions are robosuite's OSC_POSE deltas (BASIC composite controller, Panda): ``[dx, dy, dz, dax,
 day, daz, grip]`` in [-1, 1]; 1 is 5 cm of translation or 0.5 rad of rotation per step, grip 1
