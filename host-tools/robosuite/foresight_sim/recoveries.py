@@ -41,9 +41,8 @@ def takeovers(path, every):
             if len(human) == 0 or (ep.attrs["success"] and not every):
                 continue
             t0 = int(human[0])
-            yield name, episode_seed(seed, int(name.split("_")[1])), ep["actions"][()], t0, ep[
-                "obs/robot0_eef_pos"
-            ][t0]
+            hand = ep["obs/robot0_eef_pos"][t0]
+            yield name, episode_seed(seed, int(name.split("_")[1])), ep["actions"][()], t0, hand
 
 
 def main():
