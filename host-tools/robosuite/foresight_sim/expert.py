@@ -110,27 +110,46 @@ class ScriptedExpert:
     balance point, or that swung in the fingers while carried, jams on the peg's top and the
     expert pushes down on it until the horizon: on the takeovers of two ``bench-sim`` runs that
     was how most of the supervisor's failed recoveries ended.
+
+    The levelling has a limit: with the peg near the edge of the workspace and the handle on the
+    nut's far side, a pitched wrist is past the arm's reach, and the controller holds the hand
+    still short of the peg while the joints swing. So once the hand, carrying, has moved less
+    than ``STALL_MOVE`` in ``STALL_STEPS`` steps, the expert holds the wrist (no more levelling
+    until ``reset``) and lowers without waiting for level, as it did before it levelled.
     """
 
     CLOSE_STEPS = 12
     LEVEL_TILT = 0.12  # radians: the nut is lowered onto the peg only this close to level
     LEVEL_DEADBAND = 0.06  # radians: closer to level than this, the wrist is left as it is
     PLACE_XY = 0.008  # metres: the nut's centre is lowered from this close above the peg
+    STALL_STEPS = 8  # steps over which a carrying hand that does not move has stalled
+    STALL_MOVE = 0.001  # metres: what "does not move" means over those steps
 
     def __init__(self, speed=1.0):
         self.speed = speed
         self.phase = "approach"
         self.timer = 0
+        self.carried = []  # the hand's positions since the carry began
+        self.wrist_held = False
 
     def reset(self, env=None):
         """Starts over; with ``env``, from the phase its state is in (for a takeover)."""
         self.timer = 0
         self.phase = "approach"
+        self.carried = []
+        self.wrist_held = False
         if env is not None and Scene(env).holding():
             self.phase = "carry"
 
     def _to(self, phase):
         self.phase, self.timer = phase, 0
+        self.carried = []
+
+    def _stalled(self, eef):
+        """Records the carrying hand; true once it has moved less than STALL_MOVE in STALL_STEPS."""
+        self.carried = self.carried[-self.STALL_STEPS :] + [eef]
+        moved = np.linalg.norm(self.carried[-1] - self.carried[0])
+        return len(self.carried) > self.STALL_STEPS and moved < self.STALL_MOVE
 
     def act(self, env):
         s = Scene(env)
@@ -176,7 +195,8 @@ class ScriptedExpert:
             if self.phase == "carry":
                 a[:3] = _move([xy[0], xy[1], CLEAR_Z - s.eef[2]], 2.0 * self.speed)
                 high = s.eef[2] > CLEAR_Z - 0.03
-                level = s.nut_tilt < self.LEVEL_TILT
+                self.wrist_held = self.wrist_held or self._stalled(s.eef)
+                level = self.wrist_held or s.nut_tilt < self.LEVEL_TILT
                 if np.linalg.norm(xy) < self.PLACE_XY and abs(square) < 0.05 and level and high:
                     self._to("lower")
             else:
@@ -185,6 +205,6 @@ class ScriptedExpert:
                     self._to("carry")
                 elif s.nut[2] < s.peg[2] + 0.03:
                     a[6] = -1.0
-        if carrying and s.nut_tilt > self.LEVEL_DEADBAND:
+        if carrying and not self.wrist_held and s.nut_tilt > self.LEVEL_DEADBAND:
             a[3], a[4] = (_turn(r) for r in level_rotation(s.nut_axis()))
         return a

@@ -88,5 +88,52 @@ class Carrying(unittest.TestCase):
         self.assertEqual(e.phase, "carry")
 
 
+class Stalled(unittest.TestCase):
+    """At the edge of its reach the hand stops short of the peg while the wrist pitches."""
+
+    def carry(self, scenes):
+        """The expert's actions on ``scenes`` in turn, from the carry phase."""
+        e = ScriptedExpert()
+        e.phase = "carry"
+        with mock.patch.object(expert, "Scene", lambda env: env):
+            return e, [e.act(s) for s in scenes]
+
+    def short_of_the_peg(self, hand_step=0.0, steps=ScriptedExpert.STALL_STEPS + 1):
+        """A tilted nut held 14 mm short of the peg, the hand moving ``hand_step`` a step."""
+        scenes = []
+        for i in range(steps):
+            s = held_over_peg(0.3)
+            shift = np.array([-0.014 + i * hand_step, 0.0, 0.0])
+            s.nut, s.eef, s.handle = s.nut + shift, s.eef + shift, s.handle + shift
+            scenes.append(s)
+        return scenes
+
+    def test_a_hand_that_stops_short_has_its_wrist_held_and_then_lowers_a_tilted_nut(self):
+        scenes = self.short_of_the_peg()
+        e, actions = self.carry(scenes)
+        # Levelling until the hand has been still for STALL_STEPS steps, then the wrist is held.
+        self.assertTrue(all(np.abs(a[3:5]).sum() > 0 for a in actions[:-1]))
+        self.assertEqual(tuple(actions[-1][3:5]), (0.0, 0.0))
+        self.assertTrue(e.wrist_held)
+        # Once over the peg it lowers the nut as it hangs, and does not level it any more.
+        with mock.patch.object(expert, "Scene", lambda env: env):
+            a = e.act(held_over_peg(0.3))
+            self.assertEqual(e.phase, "lower")
+            self.assertEqual(tuple(a[3:5]), (0.0, 0.0))
+            a = e.act(held_over_peg(0.3))
+            self.assertEqual(tuple(a[3:5]), (0.0, 0.0))
+
+    def test_a_hand_still_moving_keeps_levelling(self):
+        # 0.2 mm a step is 1.6 mm over the stall window: slow, but not stalled.
+        e, actions = self.carry(self.short_of_the_peg(hand_step=0.0002, steps=30))
+        self.assertFalse(e.wrist_held)
+        self.assertTrue(all(np.abs(a[3:5]).sum() > 0 for a in actions))
+
+    def test_a_takeover_starts_with_the_wrist_free(self):
+        e, _ = self.carry(self.short_of_the_peg())
+        e.reset()
+        self.assertFalse(e.wrist_held)
+
+
 if __name__ == "__main__":
     unittest.main()
