@@ -176,6 +176,11 @@ pub fn plot_rounds(path: &Path, title: &str, y_label: &str, series: &[RoundSerie
 
 /// Writes a line chart of several series over an integer axis (rounds, epochs), each point
 /// marked; the y axis starts at 0 (or at the lowest value when it is negative).
+///
+/// The key sits in a strip right of the chart, not over it: with five methods the lines run
+/// through every corner. Where series meet (round 1 is one deployment for every method, and
+/// methods tie), each earlier series is drawn wider under the later ones, so every colour
+/// shows as a band around the point.
 pub fn plot_lines(
     path: &Path,
     title: &str,
@@ -188,9 +193,10 @@ pub fn plot_lines(
     let values = || series.iter().flat_map(|s| s.points.iter().map(|p| p.1)).filter(|v| v.is_finite());
     let top = values().fold(0.0f32, f32::max).max(1e-3);
     let bottom = values().fold(0.0f32, f32::min);
-    let root = BitMapBackend::new(path, (800, 500)).into_drawing_area();
+    let root = BitMapBackend::new(path, (LINES_WIDTH + KEY_WIDTH, 500)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
-    let mut chart = ChartBuilder::on(&root)
+    let (plot_area, key_area) = root.split_horizontally(LINES_WIDTH);
+    let mut chart = ChartBuilder::on(&plot_area)
         .margin(12)
         .caption(title, ("sans-serif", 20))
         .x_label_area_size(36)
@@ -198,19 +204,27 @@ pub fn plot_lines(
         .build_cartesian_2d(0..rounds, bottom * 1.1..top * 1.1)
         .map_err(err)?;
     chart.configure_mesh().x_desc(x_label).y_desc(y_label).x_labels(rounds + 1).draw().map_err(err)?;
+    let under = |i: usize| (series.len() - 1 - i) as u32;
     for (i, s) in series.iter().enumerate() {
         let colour = Palette99::pick(i).to_rgba();
-        chart
-            .draw_series(LineSeries::new(s.points.iter().copied(), colour.stroke_width(2)))
-            .map_err(err)?
-            .label(s.method.clone())
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], colour.stroke_width(2)));
-        chart.draw_series(s.points.iter().map(|p| Circle::new(*p, 4, colour.filled()))).map_err(err)?;
+        let line = colour.stroke_width(2 + under(i));
+        chart.draw_series(LineSeries::new(s.points.iter().copied(), line)).map_err(err)?;
+        let radius = 4 + 2 * under(i) as i32;
+        chart.draw_series(s.points.iter().map(|p| Circle::new(*p, radius, colour.filled()))).map_err(err)?;
     }
-    legend(&mut chart)?;
+    for (i, s) in series.iter().enumerate() {
+        let colour = Palette99::pick(i).to_rgba();
+        let y = 48 + 24 * i as i32;
+        key_area.draw(&PathElement::new([(4, y), (28, y)], colour.stroke_width(4))).map_err(err)?;
+        key_area.draw(&Text::new(s.method.clone(), (36, y - 8), ("sans-serif", 15))).map_err(err)?;
+    }
     root.present().with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
+
+/// The width of `plot_lines`'s chart and of the key beside it, in pixels.
+const LINES_WIDTH: u32 = 800;
+const KEY_WIDTH: u32 = 240;
 
 /// Writes a horizontal bar chart: one bar per label (a missing value draws no bar).
 pub fn plot_bars(path: &Path, title: &str, x_label: &str, bars: &[(String, Option<f32>)]) -> Result<()> {
@@ -375,7 +389,7 @@ mod tests {
         let path = dir.join("rounds.png");
         let s = RoundSeries { method: "ours".into(), points: vec![(0, 0.4), (1, 0.6), (2, 0.8)] };
         plot_rounds(&path, "success", "rate", &[s]).unwrap();
-        assert_eq!(png_size(&path), (800, 500));
+        assert_eq!(png_size(&path), (LINES_WIDTH + KEY_WIDTH, 500));
         let path = dir.join("bars.png");
         plot_bars(&path, "IOU", "IOU", &[("a".into(), Some(0.3)), ("b".into(), None)]).unwrap();
         assert_eq!(png_size(&path), (900, 128));
