@@ -177,10 +177,12 @@ pub fn plot_rounds(path: &Path, title: &str, y_label: &str, series: &[RoundSerie
 /// Writes a line chart of several series over an integer axis (rounds, epochs), each point
 /// marked; the y axis starts at 0 (or at the lowest value when it is negative).
 ///
-/// The key sits in a strip right of the chart, not over it: with five methods the lines run
-/// through every corner. Where series meet (round 1 is one deployment for every method, and
-/// methods tie), each earlier series is drawn wider under the later ones, so every colour
-/// shows as a band around the point.
+/// The key sits in a strip right of the chart, as wide as its longest label, not over it: with
+/// five methods the lines run through every corner. Where series meet (round 1 is one
+/// deployment for every method, and methods tie), each earlier series is drawn wider under the
+/// later ones, so every colour shows as a band around the point; on axes of more than
+/// `BANDED_UP_TO` points (training epochs) the wide markers would run together, so all lines
+/// stay thin there.
 pub fn plot_lines(
     path: &Path,
     title: &str,
@@ -193,7 +195,9 @@ pub fn plot_lines(
     let values = || series.iter().flat_map(|s| s.points.iter().map(|p| p.1)).filter(|v| v.is_finite());
     let top = values().fold(0.0f32, f32::max).max(1e-3);
     let bottom = values().fold(0.0f32, f32::min);
-    let root = BitMapBackend::new(path, (LINES_WIDTH + KEY_WIDTH, 500)).into_drawing_area();
+    let key_font = ("sans-serif", 15).into_font();
+    let key_width = key_width(series, &key_font)?;
+    let root = BitMapBackend::new(path, (LINES_WIDTH + key_width, 500)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let (plot_area, key_area) = root.split_horizontally(LINES_WIDTH);
     let mut chart = ChartBuilder::on(&plot_area)
@@ -204,7 +208,7 @@ pub fn plot_lines(
         .build_cartesian_2d(0..rounds, bottom * 1.1..top * 1.1)
         .map_err(err)?;
     chart.configure_mesh().x_desc(x_label).y_desc(y_label).x_labels(rounds + 1).draw().map_err(err)?;
-    let under = |i: usize| (series.len() - 1 - i) as u32;
+    let under = |i: usize| if rounds <= BANDED_UP_TO { (series.len() - 1 - i) as u32 } else { 0 };
     for (i, s) in series.iter().enumerate() {
         let colour = Palette99::pick(i).to_rgba();
         let line = colour.stroke_width(2 + under(i));
@@ -216,15 +220,27 @@ pub fn plot_lines(
         let colour = Palette99::pick(i).to_rgba();
         let y = 48 + 24 * i as i32;
         key_area.draw(&PathElement::new([(4, y), (28, y)], colour.stroke_width(4))).map_err(err)?;
-        key_area.draw(&Text::new(s.method.clone(), (36, y - 8), ("sans-serif", 15))).map_err(err)?;
+        key_area.draw(&Text::new(s.method.clone(), (KEY_TEXT_X, y - 8), key_font.clone())).map_err(err)?;
     }
     root.present().with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
 
-/// The width of `plot_lines`'s chart and of the key beside it, in pixels.
+/// The width of `plot_lines`'s chart, in pixels.
 const LINES_WIDTH: u32 = 800;
-const KEY_WIDTH: u32 = 240;
+/// Where the key's labels start, right of their line samples, in pixels.
+const KEY_TEXT_X: i32 = 36;
+/// The longest axis (in points) on which `plot_lines` draws tied series as bands.
+const BANDED_UP_TO: usize = 12;
+
+/// The key strip's width: its longest label, measured in the font it is drawn in, and a margin.
+fn key_width(series: &[RoundSeries], font: &FontDesc) -> Result<u32> {
+    let mut widest = 0;
+    for s in series {
+        widest = widest.max(font.box_size(&s.method).map_err(err)?.0);
+    }
+    Ok(KEY_TEXT_X as u32 + widest + 12)
+}
 
 /// Writes a horizontal bar chart: one bar per label (a missing value draws no bar).
 pub fn plot_bars(path: &Path, title: &str, x_label: &str, bars: &[(String, Option<f32>)]) -> Result<()> {
@@ -389,7 +405,14 @@ mod tests {
         let path = dir.join("rounds.png");
         let s = RoundSeries { method: "ours".into(), points: vec![(0, 0.4), (1, 0.6), (2, 0.8)] };
         plot_rounds(&path, "success", "rate", &[s]).unwrap();
-        assert_eq!(png_size(&path), (LINES_WIDTH + KEY_WIDTH, 500));
+        let (width, height) = png_size(&path);
+        // The key beside the chart is as wide as its label and a margin.
+        assert!(width > LINES_WIDTH + KEY_TEXT_X as u32 && width < LINES_WIDTH + 120, "{width}");
+        assert_eq!(height, 500);
+        let long =
+            RoundSeries { method: "ThriftyDAgger, same watch".into(), points: vec![(1, 0.5), (2, 0.6)] };
+        plot_rounds(&path, "success", "rate", &[long]).unwrap();
+        assert!(png_size(&path).0 > width + 100, "a longer label widens the key");
         let path = dir.join("bars.png");
         plot_bars(&path, "IOU", "IOU", &[("a".into(), Some(0.3)), ("b".into(), None)]).unwrap();
         assert_eq!(png_size(&path), (900, 128));

@@ -129,7 +129,7 @@ class ScriptedExpert:
         self.speed = speed
         self.phase = "approach"
         self.timer = 0
-        self.carried = []  # the hand's positions since the carry began
+        self.carried = []  # the carrying hand's last positions (the stall window)
         self.wrist_held = False
 
     def reset(self, env=None):
