@@ -215,9 +215,6 @@ pub fn plot_lines(
         chart.draw_series(LineSeries::new(s.points.iter().copied(), line)).map_err(err)?;
         let radius = 4 + 2 * under(i) as i32;
         chart.draw_series(s.points.iter().map(|p| Circle::new(*p, radius, colour.filled()))).map_err(err)?;
-    }
-    for (i, s) in series.iter().enumerate() {
-        let colour = Palette99::pick(i).to_rgba();
         let y = 48 + 24 * i as i32;
         key_area.draw(&PathElement::new([(4, y), (28, y)], colour.stroke_width(4))).map_err(err)?;
         key_area.draw(&Text::new(s.method.clone(), (KEY_TEXT_X, y - 8), key_font.clone())).map_err(err)?;

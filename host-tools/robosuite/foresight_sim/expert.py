@@ -134,9 +134,7 @@ class ScriptedExpert:
 
     def reset(self, env=None):
         """Starts over; with ``env``, from the phase its state is in (for a takeover)."""
-        self.timer = 0
-        self.phase = "approach"
-        self.carried = []
+        self._to("approach")
         self.wrist_held = False
         if env is not None and Scene(env).holding():
             self.phase = "carry"

@@ -56,12 +56,18 @@ class LevelRotation(unittest.TestCase):
         self.assertTrue(np.array_equal(level_rotation(np.array([0.0, 0.0, 1.0])), np.zeros(2)))
 
 
+def carry(scenes):
+    """The expert's actions on ``scenes`` in turn, from the carry phase."""
+    e = ScriptedExpert()
+    e.phase = "carry"
+    with mock.patch.object(expert, "Scene", lambda env: env):
+        return e, [e.act(s) for s in scenes]
+
+
 class Carrying(unittest.TestCase):
     def carry_step(self, scene):
-        e = ScriptedExpert()
-        e.phase = "carry"
-        with mock.patch.object(expert, "Scene", lambda env: env):
-            return e, e.act(scene)
+        e, (a,) = carry([scene])
+        return e, a
 
     def test_a_tilted_nut_is_levelled_above_the_peg_not_lowered(self):
         for about in [(0.0, 1.0, 0.0), (1.0, 0.0, 0.0), (0.6, -0.8, 0.0)]:
@@ -91,13 +97,6 @@ class Carrying(unittest.TestCase):
 class Stalled(unittest.TestCase):
     """At the edge of its reach the hand stops short of the peg while the wrist pitches."""
 
-    def carry(self, scenes):
-        """The expert's actions on ``scenes`` in turn, from the carry phase."""
-        e = ScriptedExpert()
-        e.phase = "carry"
-        with mock.patch.object(expert, "Scene", lambda env: env):
-            return e, [e.act(s) for s in scenes]
-
     def short_of_the_peg(self, hand_step=0.0, steps=ScriptedExpert.STALL_STEPS + 1):
         """A tilted nut held 14 mm short of the peg, the hand moving ``hand_step`` a step."""
         scenes = []
@@ -110,7 +109,7 @@ class Stalled(unittest.TestCase):
 
     def test_a_hand_that_stops_short_has_its_wrist_held_and_then_lowers_a_tilted_nut(self):
         scenes = self.short_of_the_peg()
-        e, actions = self.carry(scenes)
+        e, actions = carry(scenes)
         # Levelling until the hand has been still for STALL_STEPS steps, then the wrist is held.
         self.assertTrue(all(np.abs(a[3:5]).sum() > 0 for a in actions[:-1]))
         self.assertEqual(tuple(actions[-1][3:5]), (0.0, 0.0))
@@ -125,12 +124,12 @@ class Stalled(unittest.TestCase):
 
     def test_a_hand_still_moving_keeps_levelling(self):
         # 0.2 mm a step is 1.6 mm over the stall window: slow, but not stalled.
-        e, actions = self.carry(self.short_of_the_peg(hand_step=0.0002, steps=30))
+        e, actions = carry(self.short_of_the_peg(hand_step=0.0002, steps=30))
         self.assertFalse(e.wrist_held)
         self.assertTrue(all(np.abs(a[3:5]).sum() > 0 for a in actions))
 
     def test_a_takeover_starts_with_the_wrist_free(self):
-        e, _ = self.carry(self.short_of_the_peg())
+        e, _ = carry(self.short_of_the_peg())
         e.reset()
         self.assertFalse(e.wrist_held)
 
