@@ -23,7 +23,7 @@
 //! labels at most 14 steps; and near the episode start `s - p` goes negative, which in Python
 //! wraps around to the end of the episode. We label the full 15 steps before `s` and clip at 0.
 
-use crate::data::{StepClass, action_mode};
+use crate::data::{Dataset, StepClass, action_mode};
 
 /// Steps before an intervention start that are labelled pre-intervention.
 pub const PRE_INTERVENTION_LEN: usize = 15;
@@ -96,6 +96,47 @@ pub fn intv_labels_from_classes(modes: &[i8], classes: &[StepClass]) -> Vec<i8> 
         .zip(classes)
         .map(|(&m, &c)| if c == StepClass::PreIntervention { PRE_INTV } else { m })
         .collect()
+}
+
+/// Marks as pre-intervention the robot steps that sat, still, in the state a takeover was judged
+/// on, and returns how many it marked.
+///
+/// The Sirius window marks the 15 steps before a takeover: the state the person judged bad. A
+/// robot that stalls sits in that state for longer (the robosuite supervisor's no-progress rule
+/// waits 60 steps, and a monitor that asks late lets a stall run for hundreds), and the steps
+/// before the window, showing the same state, carry the label normal. A failure head trained on
+/// them learns that a stall is nominal up to some length, and the rule's nominal validation steps
+/// hold stalls too. Walking back from each window's first step, this marks every robot step
+/// labelled normal whose observation is within `tolerance` of that step's on every value (in the
+/// units the monitor reads), and stops at the first that is not, or at a human, demonstration or
+/// pre-intervention step. Comparing with the window's first step, not the next step, keeps a slow
+/// drift from chaining back. A NaN stops the walk.
+///
+/// Cost: one pass over each episode's steps, `O(obs_dim)` per step compared.
+pub fn mark_still_before_takeovers(data: &mut Dataset, tolerance: f32) -> usize {
+    let d = data.obs_dim();
+    let mut marked = 0;
+    for ep in &mut data.episodes {
+        let starts: Vec<usize> = (0..ep.len())
+            .filter(|&t| {
+                ep.classes[t] == StepClass::PreIntervention
+                    && (t == 0 || ep.classes[t - 1] != StepClass::PreIntervention)
+            })
+            .collect();
+        for s in starts {
+            let anchor = &ep.obs[s * d..(s + 1) * d];
+            for t in (0..s).rev() {
+                let obs = &ep.obs[t * d..(t + 1) * d];
+                let still = obs.iter().zip(anchor).all(|(a, b)| (a - b).abs() < tolerance);
+                if ep.action_modes[t] != action_mode::ROBOT || ep.classes[t] != StepClass::Normal || !still {
+                    break;
+                }
+                ep.classes[t] = StepClass::PreIntervention;
+                marked += 1;
+            }
+        }
+    }
+    marked
 }
 
 #[cfg(test)]
@@ -199,5 +240,74 @@ mod tests {
         assert_eq!(class_of_intv_label(3), None);
         assert_eq!(class_of_index(3), None);
         assert_eq!(class_of_index(-1), None);
+    }
+
+    /// An episode of one observation value per step, with its Sirius classes.
+    fn still_episode(obs: &[f32], modes: &[i8]) -> Dataset {
+        let mut ep = crate::data::Episode::default();
+        for (&o, &m) in obs.iter().zip(modes) {
+            ep.push(&[o], &[0.0], m, 0.0);
+        }
+        ep.classes = classes_from_action_modes(modes);
+        Dataset {
+            obs_keys: vec![foresight_export::float_model::ObsKey { name: "x".into(), width: 1 }],
+            action_dim: 1,
+            episodes: vec![ep],
+            env_args: String::new(),
+        }
+    }
+
+    #[test]
+    fn a_stall_before_a_takeover_is_marked_back_to_where_the_robot_moved() {
+        // The robot moves over steps 0..=9, then sits at 1.0 (within 0.004) to the takeover at 40.
+        let mut obs: Vec<f32> = (0..10).map(|t| t as f32 * 0.1).collect();
+        obs.extend((10..45).map(|t| 1.0 + 0.004 * ((t % 3) as f32 - 1.0)));
+        let mut modes = vec![R; 45];
+        modes[40..].fill(H);
+        let mut data = still_episode(&obs, &modes);
+        let before = data.episodes[0].classes.clone();
+        // Window 25..=39; steps 10..=24 are still within 0.01 of step 25's value.
+        assert_eq!(mark_still_before_takeovers(&mut data, 0.01), 15);
+        let c = &data.episodes[0].classes;
+        assert!(c[10..40].iter().all(|&x| x == P));
+        assert!(c[..10].iter().all(|&x| x == N));
+        assert_eq!(c[40..], before[40..]);
+        // A second pass marks nothing more, and a tighter tolerance marks nothing.
+        assert_eq!(mark_still_before_takeovers(&mut data, 0.01), 0);
+        let mut tight = still_episode(&obs, &modes);
+        assert_eq!(mark_still_before_takeovers(&mut tight, 0.001), 0);
+    }
+
+    #[test]
+    fn the_walk_stops_at_a_slow_drift_a_human_step_a_demo_and_a_nan() {
+        // A drift of 0.003 a step stays within 0.01 of the window's first step for 3 steps.
+        let drift: Vec<f32> = (0..40).map(|t| t as f32 * 0.003).collect();
+        let mut modes = vec![R; 40];
+        modes[35..].fill(H);
+        let mut data = still_episode(&drift, &modes);
+        assert_eq!(mark_still_before_takeovers(&mut data, 0.01), 3);
+        // Still throughout, but step 9 is a human step (a one-step touch); then steps 0..=5 are
+        // demonstration steps, and then step 8 is NaN.
+        let still = vec![0.5_f32; 40];
+        let mut modes = vec![R; 40];
+        modes[35..].fill(H);
+        modes[9] = H;
+        let mut data = still_episode(&still, &modes);
+        assert_eq!(mark_still_before_takeovers(&mut data, 0.01), 10);
+        assert_eq!(data.episodes[0].classes[9], I);
+        let mut modes = vec![D; 40];
+        modes[6..].fill(R);
+        modes[35..].fill(H);
+        let mut data = still_episode(&still, &modes);
+        assert_eq!(mark_still_before_takeovers(&mut data, 0.01), 14);
+        assert!(data.episodes[0].classes[..6].iter().all(|&x| x == N));
+        let mut nan = still.clone();
+        nan[8] = f32::NAN;
+        let mut data = still_episode(&nan, &modes);
+        assert_eq!(mark_still_before_takeovers(&mut data, 0.01), 11);
+        assert_eq!(data.episodes[0].classes[8], N);
+        // An episode with no takeover is left alone.
+        let mut data = still_episode(&still, &[R; 40]);
+        assert_eq!(mark_still_before_takeovers(&mut data, 0.01), 0);
     }
 }

@@ -136,6 +136,9 @@ pub fn bench_sim(a: BenchSimArgs) -> Result<()> {
     plan.episodes = a.episodes.unwrap_or(plan.episodes);
     plan.demos = a.demos.unwrap_or(plan.demos);
     plan.raw_quaternions = a.raw_quaternions;
+    if a.sirius_labels {
+        plan.still_labels = None;
+    }
     plan.policy_trials = a.policy_trials.unwrap_or(plan.policy_trials);
     if plan.policy_trials > 0 && plan.train.policy.snapshot_every.is_none() {
         // Trials need candidates: snapshots at each quarter of the policy stage.

@@ -163,6 +163,10 @@ pub struct BenchSimArgs {
     /// The monitor deployed in rounds 2 and 3 (default: trees).
     #[arg(long, value_enum)]
     pub monitor: Option<MonitorArg>,
+    /// Train the monitor on the Sirius labels as they are (default: the robot's still steps
+    /// before a takeover are marked pre-intervention too; see README).
+    #[arg(long)]
+    pub sirius_labels: bool,
 }
 
 #[derive(Debug, Args)]

@@ -78,6 +78,9 @@ use crate::train::{self, ClassifierSelect, SampleWeights, TrainConfig, TrainOpti
 pub const ROUNDS_SAMPLE_WEIGHTS: SampleWeights =
     SampleWeights { demo: 1.0, robot: 0.0, intervention: 2.0, pre_intervention: 0.0, takeover_onset: 0 };
 
+/// The robosuite rounds' tolerance for a still step before a takeover ([`RoundsPlan::still_labels`]).
+pub const STILL_TOLERANCE: f32 = 0.01;
+
 /// Which robot the rounds deploy.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum RobotKind {
@@ -144,6 +147,11 @@ pub struct RoundsPlan {
     /// exported with the kept policy.
     pub policy_trials: usize,
     pub monitor: MonitorKind,
+    /// Mark the robot's still steps before each takeover pre-intervention in the union the
+    /// monitor learns from, within this tolerance of the takeover's state
+    /// ([`crate::labels::mark_still_before_takeovers`]); None keeps the Sirius labels. The
+    /// rounds' HDF5 files keep the Sirius labels either way.
+    pub still_labels: Option<f32>,
 }
 
 /// How rounds 2 and 3 fine-tune the previous round's model on the union (the world model, the
@@ -193,6 +201,7 @@ impl RoundsPlan {
             policy_trials: 0,
             // The built-in task's published rounds were measured with the paper's monitor.
             monitor: MonitorKind::Paper,
+            still_labels: None,
         }
         .with_world_model_batches(if quick { 500 } else { 2000 })
         .with_policy_epochs(if quick { 20 } else { 40 })
@@ -274,6 +283,14 @@ impl RoundsPlan {
         // The monitor `compare` found best on the Nut Assembly development data, calibrated by
         // its rule (5 % false alarms on nominal validation steps).
         plan.monitor = MonitorKind::TreeHead { rate: crate::baselines::thresholds::RULE_RATE };
+        // A stalled robot's steps before a takeover are the state the supervisor judged. In seed
+        // 8's run at 674c55e, round 2's monitor asked late into stalls, and their still steps
+        // before the takeovers entered round 3's union labelled nominal; round 3's monitor then
+        // scored failure 0 on every step of 4 episodes that stalled (280-336 of 400 steps with the
+        // hand moving under 1 mm) and failed with nobody asked. 0.01 is 1 cm of the hand or the
+        // nut and 0.01 of a rotation's component: the hand at rest in those stalls moved 0.1-2 mm
+        // in 30 steps.
+        plan.still_labels = Some(STILL_TOLERANCE);
         plan.with_world_model_batches(batches).with_policy_epochs(if quick { 20 } else { 80 })
     }
 }
@@ -559,7 +576,14 @@ pub fn run_rounds(task: &mut dyn Task, out: &Path, plan: &RoundsPlan) -> Result<
                 round + 1,
                 union.episodes.len()
             ));
-            let fed = feed.dataset(&union);
+            let mut fed = feed.dataset(&union);
+            if let Some(tolerance) = plan.still_labels {
+                let marked = crate::labels::mark_still_before_takeovers(&mut fed, tolerance);
+                choices.push(format!(
+                    "round {}'s labels: {marked} still robot steps before a takeover marked pre-intervention (tolerance {tolerance})",
+                    round + 1
+                ));
+            }
             let start = plan
                 .retrain
                 .and(last.take())
