@@ -136,8 +136,8 @@ pub fn bench_sim(a: BenchSimArgs) -> Result<()> {
     plan.episodes = a.episodes.unwrap_or(plan.episodes);
     plan.demos = a.demos.unwrap_or(plan.demos);
     plan.raw_quaternions = a.raw_quaternions;
-    if a.sirius_labels {
-        plan.still_labels = None;
+    if a.still_labels {
+        plan.still_labels = Some(crate::rounds::STILL_TOLERANCE);
     }
     plan.policy_trials = a.policy_trials.unwrap_or(plan.policy_trials);
     if plan.policy_trials > 0 && plan.train.policy.snapshot_every.is_none() {

@@ -163,10 +163,10 @@ pub struct BenchSimArgs {
     /// The monitor deployed in rounds 2 and 3 (default: trees).
     #[arg(long, value_enum)]
     pub monitor: Option<MonitorArg>,
-    /// Train the monitor on the Sirius labels as they are (default: the robot's still steps
-    /// before a takeover are marked pre-intervention too; see README).
+    /// Mark the robot's still steps before each takeover pre-intervention in the data the
+    /// monitor learns from (default: the Sirius labels as they are; see README).
     #[arg(long)]
-    pub sirius_labels: bool,
+    pub still_labels: bool,
 }
 
 #[derive(Debug, Args)]

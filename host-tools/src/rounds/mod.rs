@@ -78,7 +78,17 @@ use crate::train::{self, ClassifierSelect, SampleWeights, TrainConfig, TrainOpti
 pub const ROUNDS_SAMPLE_WEIGHTS: SampleWeights =
     SampleWeights { demo: 1.0, robot: 0.0, intervention: 2.0, pre_intervention: 0.0, takeover_onset: 0 };
 
-/// The robosuite rounds' tolerance for a still step before a takeover ([`RoundsPlan::still_labels`]).
+/// `bench-sim --still-labels`' tolerance for a still step before a takeover
+/// ([`RoundsPlan::still_labels`]): 1 cm of the hand or the nut, 0.01 of a rotation's component.
+/// In the stalls it was made for, the hand at rest moved 0.1-2 mm in 30 steps.
+///
+/// Off by default: in seed 8's run at 674c55e, round 2's monitor asked late into stalls, their
+/// still steps before the takeovers entered round 3's union labelled nominal, and round 3's
+/// monitor scored failure 0 on every step of 4 episodes that stalled (280-336 of 400 steps with
+/// the hand moving under 1 mm) and failed with nobody asked. With the marking the same seed's
+/// monitor asked less (800 watched steps in round 3 against 1,355) and solved fewer episodes in
+/// round 2 (22 of 30 against 26) and round 3 (23 against 24), below random requests of the same
+/// attention (25); README, "A stall labelled as the state it is".
 pub const STILL_TOLERANCE: f32 = 0.01;
 
 /// Which robot the rounds deploy.
@@ -150,7 +160,8 @@ pub struct RoundsPlan {
     /// Mark the robot's still steps before each takeover pre-intervention in the union the
     /// monitor learns from, within this tolerance of the takeover's state
     /// ([`crate::labels::mark_still_before_takeovers`]); None keeps the Sirius labels. The
-    /// rounds' HDF5 files keep the Sirius labels either way.
+    /// rounds' HDF5 files keep the Sirius labels either way. Off in both plans
+    /// ([`STILL_TOLERANCE`] says why).
     pub still_labels: Option<f32>,
 }
 
@@ -283,14 +294,6 @@ impl RoundsPlan {
         // The monitor `compare` found best on the Nut Assembly development data, calibrated by
         // its rule (5 % false alarms on nominal validation steps).
         plan.monitor = MonitorKind::TreeHead { rate: crate::baselines::thresholds::RULE_RATE };
-        // A stalled robot's steps before a takeover are the state the supervisor judged. In seed
-        // 8's run at 674c55e, round 2's monitor asked late into stalls, and their still steps
-        // before the takeovers entered round 3's union labelled nominal; round 3's monitor then
-        // scored failure 0 on every step of 4 episodes that stalled (280-336 of 400 steps with the
-        // hand moving under 1 mm) and failed with nobody asked. 0.01 is 1 cm of the hand or the
-        // nut and 0.01 of a rotation's component: the hand at rest in those stalls moved 0.1-2 mm
-        // in 30 steps.
-        plan.still_labels = Some(STILL_TOLERANCE);
         plan.with_world_model_batches(batches).with_policy_epochs(if quick { 20 } else { 80 })
     }
 }
