@@ -88,7 +88,8 @@ pub const ROUNDS_SAMPLE_WEIGHTS: SampleWeights =
 /// the hand moving under 1 mm) and failed with nobody asked. With the marking the same seed's
 /// monitor asked less (800 watched steps in round 3 against 1,355) and solved fewer episodes in
 /// round 2 (22 of 30 against 26) and round 3 (23 against 24), below random requests of the same
-/// attention (25); README, "A stall labelled as the state it is".
+/// attention (25), and the same 4 episodes stalled with failure 0 on every step again; README,
+/// "A stall labelled as the state it is".
 pub const STILL_TOLERANCE: f32 = 0.01;
 
 /// Which robot the rounds deploy.
