@@ -242,19 +242,14 @@ mod tests {
         assert_eq!(class_of_index(-1), None);
     }
 
-    /// An episode of one observation value per step, with its Sirius classes.
+    /// An episode of one observation value per step, with these action modes and their Sirius
+    /// classes.
     fn still_episode(obs: &[f32], modes: &[i8]) -> Dataset {
-        let mut ep = crate::data::Episode::default();
-        for (&o, &m) in obs.iter().zip(modes) {
-            ep.push(&[o], &[0.0], m, 0.0);
-        }
+        let mut data = crate::baselines::features::scalar_episode(obs.to_vec(), vec![0.0; obs.len()]);
+        let ep = &mut data.episodes[0];
+        ep.action_modes = modes.to_vec();
         ep.classes = classes_from_action_modes(modes);
-        Dataset {
-            obs_keys: vec![foresight_export::float_model::ObsKey { name: "x".into(), width: 1 }],
-            action_dim: 1,
-            episodes: vec![ep],
-            env_args: String::new(),
-        }
+        data
     }
 
     #[test]
