@@ -23,7 +23,7 @@
 //! labels at most 14 steps; and near the episode start `s - p` goes negative, which in Python
 //! wraps around to the end of the episode. We label the full 15 steps before `s` and clip at 0.
 
-use crate::data::{Dataset, StepClass, action_mode};
+use crate::data::{Dataset, Episode, StepClass, action_mode};
 
 /// Steps before an intervention start that are labelled pre-intervention.
 pub const PRE_INTERVENTION_LEN: usize = 15;
@@ -139,6 +139,87 @@ pub fn mark_still_before_takeovers(data: &mut Dataset, tolerance: f32) -> usize 
     marked
 }
 
+/// A stall that a takeover ended, continued as if nobody had stepped in: episode `episode`'s
+/// steps up to its pre-intervention window's end, then `steps` more in which the robot stays
+/// where it stalled, every one labelled pre-intervention ([`stalls_continued`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ContinuedStall {
+    /// The episode the stall was cut from.
+    pub episode: usize,
+    /// The real steps the continuation follows: the continued steps start here.
+    pub start: usize,
+    pub data: Episode,
+}
+
+/// The stalls of `episodes` continued `steps` past their takeovers ([`ContinuedStall`]).
+///
+/// The supervisor's no-progress rule ends every stall of its training episodes after 60 steps,
+/// so a failure head learns stalls of that length only. Deployed under a monitor, with nobody
+/// watching, a stall goes on for hundreds of steps, and every change over the head's longest lag
+/// reads 0, a view no training step had: on `bench-sim`'s robosuite runs the tree heads scored
+/// failure 0 on every step of such stalls (README, "A stall that outlasts the labels"). A state
+/// the supervisor judged a failure after 60 still steps is one after 61 too, so each window whose
+/// [`PRE_INTERVENTION_LEN`] robot steps all lie within `tolerance` of its first step's
+/// observation on every value (the robot stalled through it; a NaN is not still) is continued:
+/// the window's own steps, observations and actions, played back and forth (last, second last,
+/// ..., first, second, ...), so the continuation keeps the stall's own jitter, labelled
+/// pre-intervention, as robot steps. Windows cut short by an earlier takeover or the episode's
+/// start are left out.
+///
+/// Cost: one pass over each episode's classes and `O(obs_dim)` per window step compared, then a
+/// copy of each continued episode's steps.
+pub fn stalls_continued(
+    data: &Dataset,
+    episodes: &[usize],
+    tolerance: f32,
+    steps: usize,
+) -> Vec<ContinuedStall> {
+    let (d, a) = (data.obs_dim(), data.action_dim);
+    let mut out = Vec::new();
+    for &e in episodes {
+        let Some(ep) = data.episodes.get(e) else { continue };
+        let pre = |t: usize| {
+            ep.classes[t] == StepClass::PreIntervention && ep.action_modes[t] == action_mode::ROBOT
+        };
+        let mut t = 0;
+        while t < ep.len() {
+            if !pre(t) {
+                t += 1;
+                continue;
+            }
+            let first = t;
+            while t < ep.len() && pre(t) {
+                t += 1;
+            }
+            let window = first..t;
+            let anchor = &ep.obs[first * d..(first + 1) * d];
+            let still = window.clone().all(|s| {
+                ep.obs[s * d..(s + 1) * d].iter().zip(anchor).all(|(x, y)| (x - y).abs() < tolerance)
+            });
+            if window.len() < PRE_INTERVENTION_LEN || !still {
+                continue;
+            }
+            let mut c = Episode { name: format!("{}_stall{first}", ep.name), ..Episode::default() };
+            c.obs.extend_from_slice(&ep.obs[..t * d]);
+            c.actions.extend_from_slice(&ep.actions[..t * a]);
+            c.action_modes.extend_from_slice(&ep.action_modes[..t]);
+            c.classes.extend_from_slice(&ep.classes[..t]);
+            // A data set without rewards (0 where missing) still gets one per step.
+            c.rewards.extend((0..t).map(|s| ep.rewards.get(s).copied().unwrap_or(0.0)));
+            let w = window.len();
+            for j in 0..steps {
+                // Back and forth over the window: t - 2, ..., first, first + 1, ..., t - 1, t - 2, ...
+                let k = (j + 1) % (2 * (w - 1));
+                let s = if k < w { t - 1 - k } else { first + k - (w - 1) };
+                c.push(&ep.obs[s * d..(s + 1) * d], &ep.actions[s * a..(s + 1) * a], action_mode::ROBOT, 0.0);
+                c.classes.push(StepClass::PreIntervention);
+            }
+            out.push(ContinuedStall { episode: e, start: t, data: c });
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -252,13 +333,19 @@ mod tests {
         data
     }
 
-    #[test]
-    fn a_stall_before_a_takeover_is_marked_back_to_where_the_robot_moved() {
-        // The robot moves over steps 0..=9, then sits at 1.0 (within 0.004) to the takeover at 40.
+    /// 45 steps: the robot moves over steps 0..=9, then sits at 1.0 (within 0.004) until the
+    /// takeover at 40 (window 25..=39); the observations and the action modes.
+    fn stall_then_takeover() -> (Vec<f32>, Vec<i8>) {
         let mut obs: Vec<f32> = (0..10).map(|t| t as f32 * 0.1).collect();
         obs.extend((10..45).map(|t| 1.0 + 0.004 * ((t % 3) as f32 - 1.0)));
         let mut modes = vec![R; 45];
         modes[40..].fill(H);
+        (obs, modes)
+    }
+
+    #[test]
+    fn a_stall_before_a_takeover_is_marked_back_to_where_the_robot_moved() {
+        let (obs, modes) = stall_then_takeover();
         let mut data = still_episode(&obs, &modes);
         let before = data.episodes[0].classes.clone();
         // Window 25..=39; steps 10..=24 are still within 0.01 of step 25's value.
@@ -304,5 +391,38 @@ mod tests {
         // An episode with no takeover is left alone.
         let mut data = still_episode(&still, &[R; 40]);
         assert_eq!(mark_still_before_takeovers(&mut data, 0.01), 0);
+    }
+
+    #[test]
+    fn a_still_window_is_continued_back_and_forth_and_a_moving_one_is_not() {
+        // Episode 0: a stall through the window before a takeover (`stall_then_takeover`).
+        // Episode 1: the same takeover, but the robot drifts 0.003 a step through its window.
+        // Episode 2: a window cut to 5 steps by the episode's start.
+        let (obs, modes) = stall_then_takeover();
+        let mut data = still_episode(&obs, &modes);
+        data.episodes[0].actions = (0..45).map(|t| t as f32).collect();
+        let drift: Vec<f32> = (0..45).map(|t| t as f32 * 0.003).collect();
+        data.episodes.push(still_episode(&drift, &modes).episodes.remove(0));
+        let mut short = vec![R; 10];
+        short[5..].fill(H);
+        data.episodes.push(still_episode(&[0.5; 10], &short).episodes.remove(0));
+        let c = stalls_continued(&data, &[0, 1, 2], 0.01, 40);
+        assert_eq!(c.len(), 1);
+        let (ep, src) = (&c[0].data, &data.episodes[0]);
+        assert_eq!((c[0].episode, c[0].start, ep.len()), (0, 40, 80));
+        // The real steps up to the window's end, as they were.
+        assert_eq!(ep.obs[..40], src.obs[..40]);
+        assert_eq!(ep.classes[..40], src.classes[..40]);
+        // Then the window's steps back (38 ... 25), forth (26 ... 39), and back again (38 ... 27).
+        let played: Vec<usize> = ep.actions[40..].iter().map(|&x| x as usize).collect();
+        let want: Vec<usize> = (25..=38).rev().chain(26..=39).chain((27..=38).rev()).collect();
+        assert_eq!(played, want);
+        assert!(ep.obs[40..].iter().zip(&played).all(|(&o, &s)| o == src.obs[s]));
+        assert!(ep.classes[40..].iter().all(|&x| x == P));
+        assert!(ep.action_modes[40..].iter().all(|&m| m == R));
+        // A tighter tolerance than the stall's jitter continues nothing; nor does a NaN.
+        assert!(stalls_continued(&data, &[0], 0.003, 40).is_empty());
+        data.episodes[0].obs[30] = f32::NAN;
+        assert!(stalls_continued(&data, &[0], 0.01, 40).is_empty());
     }
 }

@@ -94,13 +94,79 @@ pub struct TreeHeadParams {
     pub depth: u32,
     /// Futures per step that become training rows (at most those collected).
     pub futures: usize,
+    /// Continue the training episodes' stalls past their takeovers within this tolerance
+    /// ([`continue_stalls`]); None fits on the episodes as they are.
+    pub stalls: Option<f32>,
 }
 
 impl Default for TreeHeadParams {
-    /// The lag trees' booster, 6 levels, 4 futures.
+    /// The lag trees' booster, 6 levels, 4 futures, the episodes as they are.
     fn default() -> Self {
-        Self { gbt: GbtParams::default(), depth: 6, futures: 4 }
+        Self { gbt: GbtParams::default(), depth: 6, futures: 4, stalls: None }
     }
+}
+
+/// Steps each continued stall adds ([`continue_stalls`]): as many as the view holds, so that
+/// its last steps read the stall at every lag.
+pub const STALL_STEPS: usize = VIEW_HISTORY as usize;
+
+/// The training rows with the stalls continued ([`continue_stalls`]).
+pub struct Continued {
+    pub data: Dataset,
+    pub features: Features,
+    pub train: Vec<usize>,
+    /// Stalls continued.
+    pub stalls: usize,
+}
+
+/// `data`'s features ([`collect_views`]'s of `q`) and its `train` episodes, with each training
+/// stall that a takeover ended continued [`STALL_STEPS`] steps as if nobody had stepped in
+/// ([`crate::labels::stalls_continued`] within `params.stalls`; nothing when None). Each
+/// continued stall becomes one more training episode of its continued steps only, their views
+/// read by the core that shadows the whole episode, so that the real steps before them, already
+/// rows of their own episode, are not counted twice. The validation episodes stay as they are:
+/// boosting stops early, and the thresholds are set, on real steps only.
+pub fn continue_stalls(
+    q: &QuantModel,
+    data: &Dataset,
+    features: &Features,
+    train: &[usize],
+    params: &TreeHeadParams,
+) -> Result<Continued> {
+    let (mut data, mut features, mut train) = (data.clone(), features.clone(), train.to_vec());
+    let Some(tolerance) = params.stalls else { return Ok(Continued { data, features, train, stalls: 0 }) };
+    let stalls = crate::labels::stalls_continued(&data, &train, tolerance, STALL_STEPS);
+    let whole = Dataset {
+        obs_keys: data.obs_keys.clone(),
+        action_dim: data.action_dim,
+        episodes: stalls.iter().map(|s| s.data.clone()).collect(),
+        env_args: data.env_args.clone(),
+    };
+    let (_, read) = collect_views(q, &whole, params.futures)?;
+    if read.width != features.width {
+        anyhow::bail!(
+            "the continued stalls' views have {} candidates, the episodes' {}",
+            read.width,
+            features.width
+        );
+    }
+    for (s, steps) in stalls.iter().zip(read.steps) {
+        let cut = |v: &[f32], w: usize| v[s.start * w..].to_vec();
+        let ep = &s.data;
+        let (d, a) = (data.obs_dim(), data.action_dim);
+        train.push(data.episodes.len());
+        data.episodes.push(crate::data::Episode {
+            name: ep.name.clone(),
+            obs: cut(&ep.obs, d),
+            actions: cut(&ep.actions, a),
+            action_modes: ep.action_modes[s.start..].to_vec(),
+            classes: ep.classes[s.start..].to_vec(),
+            rewards: cut(&ep.rewards, 1),
+            success: false,
+        });
+        features.steps.push(steps[s.start..].to_vec());
+    }
+    Ok(Continued { data, features, train, stalls: stalls.len() })
 }
 
 /// The tree view's shape: `real` pairs of `E + A` cells from the history, then `lookahead`
@@ -388,6 +454,66 @@ pub(crate) mod tests {
         assert!(apart, "every future's view is the same");
         // More futures than the bundle imagines: all of them.
         assert_eq!(read(collection_bundle(&q, 20).unwrap(), 3).0, 9);
+    }
+
+    #[test]
+    fn a_continued_stall_adds_its_continued_steps_only() {
+        let (mut data, q) = tiny_exported(3);
+        // The first supervised episode, given a takeover halfway and made to stall through
+        // the window before it: every window step shows the window's first observation.
+        use crate::data::action_mode::{HUMAN, ROBOT};
+        let d = data.obs_dim();
+        let w = crate::labels::PRE_INTERVENTION_LEN;
+        let e = data.episodes.iter().position(|ep| ep.action_modes.contains(&ROBOT)).unwrap();
+        let ep = &mut data.episodes[e];
+        let takeover = ep.len() / 2;
+        assert!(takeover > w + 10, "{} steps", ep.len());
+        ep.action_modes.fill(ROBOT);
+        ep.action_modes[takeover..takeover + 3].fill(HUMAN);
+        ep.classes = crate::labels::classes_from_action_modes(&ep.action_modes);
+        let first = takeover - w;
+        let anchor = ep.obs[first * d..(first + 1) * d].to_vec();
+        for t in first..takeover {
+            ep.obs[t * d..(t + 1) * d].copy_from_slice(&anchor);
+        }
+        let (_, features) = collect_views(&q, &data, 2).unwrap();
+        let train: Vec<usize> = (0..data.episodes.len()).collect();
+        let off = TreeHeadParams { futures: 2, ..Default::default() };
+        let same = continue_stalls(&q, &data, &features, &train, &off).unwrap();
+        assert_eq!((same.stalls, same.train, same.features), (0, train.clone(), features.clone()));
+        let on = TreeHeadParams { stalls: Some(1e-6), ..off };
+        let c = continue_stalls(&q, &data, &features, &train, &on).unwrap();
+        let n = data.episodes.len();
+        assert_eq!((c.stalls, c.data.episodes.len(), c.features.steps.len()), (1, n + 1, n + 1));
+        assert_eq!(c.train, (0..=n).collect::<Vec<_>>());
+        // The real episodes and their rows are as they were.
+        assert_eq!(c.data.episodes[..n], data.episodes[..]);
+        assert_eq!(c.features.steps[..n], features.steps[..]);
+        // The new episode: the continued steps only, every one pre-intervention and scored,
+        // showing the stall's observation.
+        let added = &c.data.episodes[n];
+        assert_eq!(added.len(), STALL_STEPS);
+        assert_eq!(c.features.steps[n].len(), STALL_STEPS);
+        assert!(added.classes.iter().all(|&x| x == StepClass::PreIntervention));
+        assert!(
+            c.features.steps[n].iter().all(|s| s.as_ref().is_some_and(|r| r.len() == 2 * features.width))
+        );
+        assert!(added.obs.chunks_exact(d).all(|o| o == anchor));
+        // Their views read the stall: at the last step every observation change at every lag is 0.
+        let shape = ViewShape::of(
+            &Bundle::load(foresight_export::AlignedBytes::new(&view_bundle(&q).unwrap()).as_slice()).unwrap(),
+        );
+        let cands = candidates(&shape, true);
+        let last = c.features.steps[n][STALL_STEPS - 1].as_ref().unwrap();
+        let obs0 = shape.pair_cells() as u32;
+        let changes: Vec<i16> = cands
+            .iter()
+            .zip(last)
+            .filter(|((a, b), _)| *a >= obs0 && *b != NO_CELL)
+            .map(|(_, &v)| v)
+            .collect();
+        assert_eq!(changes.len(), d * LAGS.len());
+        assert!(changes.iter().all(|&v| v == 0), "{changes:?}");
     }
 
     /// Three episodes of 400 steps, two futures a step, three integer features each; a step is

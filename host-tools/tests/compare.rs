@@ -37,6 +37,7 @@ fn the_monitor_keeps_the_rule_with_both_tests_and_its_bundle_carries_the_choice(
         float_episodes: Some(0),
         baseline_fit: Fit { epochs: 2, batches_per_epoch: 4, ..Fit::default() },
         pato_samples: 4,
+        stalls: None,
         progress: false,
     };
     let (text, c) = run_compare(&opts).expect("compare runs");

@@ -76,6 +76,9 @@ pub struct CompareOptions {
     pub baseline_fit: nets::Fit,
     /// Prior samples per step of PATO's goal variance.
     pub pato_samples: usize,
+    /// The tree heads' training stalls continued within this tolerance
+    /// ([`tree_head::continue_stalls`]); None fits on the episodes as they are.
+    pub stalls: Option<f32>,
     pub progress: bool,
 }
 
@@ -276,15 +279,16 @@ pub struct CalibratedMonitor {
 
 /// Calibrates the exported (uncalibrated) monitor of a model trained on `data` with `split` at
 /// the false-alarm `rate` of the rule: alpha, the failure logit's offset, beta and K of P on
-/// the `split.val` episodes. With `trees`, the tree head first replaces the classifier, fitted on
-/// the core's tree views of the `split.train` episodes (imagined cells included; boosting stops
-/// early on `split.val`). Both use the split's labelled episodes only ([`Split::labelled`]).
+/// the `split.val` episodes. With `trees`, a tree head fitted with these parameters first
+/// replaces the classifier, fitted on the core's tree views of the `split.train` episodes
+/// (imagined cells included; boosting stops early on `split.val`). Both use the split's labelled
+/// episodes only ([`Split::labelled`]).
 pub fn calibrated_monitor(
     exported: &foresight_export::ExportOutput,
     data: &Dataset,
     split: &Split,
     rate: f64,
-    trees: bool,
+    trees: Option<&tree_head::TreeHeadParams>,
     progress: bool,
 ) -> Result<CalibratedMonitor> {
     let (split, left_out) = split.labelled(data);
@@ -292,13 +296,17 @@ pub fn calibrated_monitor(
         bail!("the training split has no validation episodes to calibrate the monitor on");
     }
     let mut q = exported.quantized.clone();
-    let head = if trees {
-        let params = tree_head::TreeHeadParams::default();
+    let head = if let Some(params) = trees {
         let (shape, features) = tree_head::collect_views(&q, data, params.futures)?;
         let cands = tree_head::candidates(&shape, true);
-        let head = tree_head::fit(data, &features, &cands, &split.train, &split.val, &params, progress)?;
+        let c = tree_head::continue_stalls(&q, data, &features, &split.train, params)?;
+        let head = tree_head::fit(&c.data, &c.features, &cands, &c.train, &split.val, params, progress)?;
         q.failure_trees = head.frozen;
-        format!("tree head of {} trees", head.gbt.trees.len())
+        let continued = match params.stalls {
+            Some(t) => format!(", {} training stalls continued (tolerance {t})", c.stalls),
+            None => String::new(),
+        };
+        format!("tree head of {} trees{continued}", head.gbt.trees.len())
     } else {
         "BiLSTM classifier".to_string()
     };
@@ -601,8 +609,12 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
 
     stage("fitting the tree head on the int8 core's tree views of the training episodes", t0);
     // The views do not depend on the thresholds (`tree_head::collect`): the uncalibrated model's.
-    let params = tree_head::TreeHeadParams::default();
+    let params = tree_head::TreeHeadParams { stalls: o.stalls, ..Default::default() };
     let (shape, features) = tree_head::collect_views(&calibrated_on, &o.train_data, params.futures)?;
+    let c = tree_head::continue_stalls(&calibrated_on, &o.train_data, &features, &split.train, &params)?;
+    if let Some(t) = o.stalls {
+        stage(&format!("{} training stalls continued past their takeovers (tolerance {t})", c.stalls), t0);
+    }
     for (imagination, name) in
         [(true, "Foresight int8, tree head"), (false, "Foresight int8, tree head without imagination")]
     {
@@ -612,8 +624,7 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
             futures: if imagination { params.futures } else { 1 },
             ..params.clone()
         };
-        let head =
-            tree_head::fit(&o.train_data, &features, &cands, &split.train, &split.val, &p, o.progress)?;
+        let head = tree_head::fit(&c.data, &c.features, &cands, &c.train, &split.val, &p, o.progress)?;
         let mut q = calibrated_on.clone();
         q.failure_trees = head.frozen;
         stage(&format!("calibrating {name} on the validation episodes"), t0);

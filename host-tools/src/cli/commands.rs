@@ -117,6 +117,13 @@ fn monitor_at(m: MonitorArg, rate: f64) -> crate::rounds::MonitorKind {
 }
 
 /// Refuses a false-alarm rate outside (0, 1).
+fn check_tolerance(stalls: Option<f32>) -> Result<()> {
+    match stalls {
+        Some(t) if !(t.is_finite() && t > 0.0) => bail!("--continue-stalls {t} is not a positive tolerance"),
+        _ => Ok(()),
+    }
+}
+
 fn check_rate(rate: f64) -> Result<()> {
     if !(rate > 0.0 && rate < 1.0) {
         bail!("--rate {rate} is not in (0, 1)");
@@ -138,6 +145,9 @@ pub fn bench_sim(a: BenchSimArgs) -> Result<()> {
     plan.raw_quaternions = a.raw_quaternions;
     if a.still_labels {
         plan.still_labels = Some(crate::rounds::STILL_TOLERANCE);
+    }
+    if a.continue_stalls {
+        plan.stalls = Some(crate::rounds::STILL_TOLERANCE);
     }
     plan.policy_trials = a.policy_trials.unwrap_or(plan.policy_trials);
     if plan.policy_trials > 0 && plan.train.policy.snapshot_every.is_none() {
@@ -259,6 +269,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
 pub fn compare(a: CompareArgs) -> Result<()> {
     let cfg = train_config(a.config.as_deref(), &a.preset, a.seed)?;
     check_rate(a.rate)?;
+    check_tolerance(a.continue_stalls)?;
     let read = |k| crate::baselines::read(&a.train, k);
     let (train_data, keys) = match &a.model {
         // A trained model reads the keys it was trained on (sign-free quaternions included).
@@ -286,6 +297,7 @@ pub fn compare(a: CompareArgs) -> Result<()> {
         float_episodes: a.float_episodes,
         baseline_fit: crate::baselines::nets::Fit { epochs: a.baseline_epochs, ..Default::default() },
         pato_samples: a.pato_samples,
+        stalls: a.continue_stalls,
         progress: true,
     };
     let (text, _) = crate::baselines::run_compare(&opts)?;
@@ -304,6 +316,7 @@ pub fn export(a: ExportArgs) -> Result<()> {
     }
     // The rule's rate, the tree head or not, and the split to calibrate on; read before the long
     // export, so that a missing or mismatched report fails at once.
+    check_tolerance(a.continue_stalls)?;
     let by_rule = match monitor_at(a.monitor, a.rate).by_rule() {
         Some((rate, trees)) => {
             check_rate(rate)?;
@@ -332,7 +345,9 @@ pub fn export(a: ExportArgs) -> Result<()> {
     note.push(".calibration.txt");
     let note = std::path::PathBuf::from(note);
     if let Some((rate, trees, split)) = &by_rule {
-        let m = crate::baselines::calibrated_monitor(&out, &data, split, *rate, *trees, true)?;
+        let params = crate::tree_head::TreeHeadParams { stalls: a.continue_stalls, ..Default::default() };
+        let m =
+            crate::baselines::calibrated_monitor(&out, &data, split, *rate, trees.then_some(&params), true)?;
         let exported = out.quantized.header.config;
         let text = format!(
             "deployed: {}\nthe parity report ({}.parity.json) checks the int8 networks against the float ones as exported, before this calibration: the BiLSTM classifier's verdicts at alpha {:.4}, beta {} and K {} of P {}{}\n",

@@ -92,6 +92,10 @@ pub struct CompareArgs {
     pub pato_samples: usize,
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Continue the tree heads' training stalls within this tolerance, as `export
+    /// --continue-stalls` does (default: off).
+    #[arg(long, value_name = "TOLERANCE")]
+    pub continue_stalls: Option<f32>,
 }
 
 /// Which robot the built-in rounds deploy.
@@ -167,6 +171,10 @@ pub struct BenchSimArgs {
     /// monitor learns from (default: the Sirius labels as they are; see README).
     #[arg(long)]
     pub still_labels: bool,
+    /// Continue the tree head's training stalls past their takeovers, as if nobody had stepped
+    /// in (default: off; see README).
+    #[arg(long)]
+    pub continue_stalls: bool,
 }
 
 #[derive(Debug, Args)]
@@ -285,6 +293,11 @@ pub struct ExportArgs {
     /// The rule's false-alarm rate on nominal validation steps (`trees`, `calibrated`).
     #[arg(long, default_value_t = crate::baselines::thresholds::RULE_RATE)]
     pub rate: f64,
+    /// `trees`: continue each training stall that a takeover ended, as if nobody had stepped
+    /// in, where the robot stayed within this tolerance on every observation value (in the
+    /// data's units) through its pre-intervention window (default: off; see README).
+    #[arg(long, value_name = "TOLERANCE")]
+    pub continue_stalls: Option<f32>,
 }
 
 #[derive(Debug, Args)]

@@ -127,7 +127,14 @@ pub fn run_demo(out: &Path, plan: &DemoPlan) -> Result<String> {
     let fit_deployed = || -> Result<(String, Vec<EpisodeVerdicts>)> {
         let split = crate::baselines::training_split(&trained.report, &train_data)?;
         let rate = crate::baselines::thresholds::RULE_RATE;
-        let m = crate::baselines::calibrated_monitor(&exported, &train_data, &split, rate, true, true)?;
+        let m = crate::baselines::calibrated_monitor(
+            &exported,
+            &train_data,
+            &split,
+            rate,
+            Some(&Default::default()),
+            true,
+        )?;
         foresight_export::write_bundle_atomic(&out.join("monitor_trees.fsb"), &m.bundle)?;
         let v = shadow::run_int8(&m.bundle, &held_out)?;
         shadow::write_csv(&out.join("verdicts_int8_trees.csv"), &held_out, &v)?;

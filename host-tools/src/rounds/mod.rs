@@ -164,6 +164,10 @@ pub struct RoundsPlan {
     /// rounds' HDF5 files keep the Sirius labels either way. Off in both plans
     /// ([`STILL_TOLERANCE`] says why).
     pub still_labels: Option<f32>,
+    /// The tree head's training stalls continued past their takeovers within this tolerance
+    /// ([`crate::tree_head::continue_stalls`]); None fits on the union as it is. Off in both
+    /// plans until measured in the rounds (`bench-sim --continue-stalls`).
+    pub stalls: Option<f32>,
 }
 
 /// How rounds 2 and 3 fine-tune the previous round's model on the union (the world model, the
@@ -214,6 +218,7 @@ impl RoundsPlan {
             // The built-in task's published rounds were measured with the paper's monitor.
             monitor: MonitorKind::Paper,
             still_labels: None,
+            stalls: None,
         }
         .with_world_model_batches(if quick { 500 } else { 2000 })
         .with_policy_epochs(if quick { 20 } else { 40 })
@@ -499,7 +504,9 @@ fn export_monitor(
         return Ok((exported.bundle_bytes, None));
     };
     let split = crate::baselines::training_split(&trained.report, data)?;
-    let m = crate::baselines::calibrated_monitor(&exported, data, &split, rate, trees, true)?;
+    let params = crate::tree_head::TreeHeadParams { stalls: plan.stalls, ..Default::default() };
+    let m =
+        crate::baselines::calibrated_monitor(&exported, data, &split, rate, trees.then_some(&params), true)?;
     Ok((m.bundle, Some(m.summary)))
 }
 
@@ -868,7 +875,15 @@ mod tests {
         grown_split.val.push(union.episodes.len() + 1);
         let exported = export_from_dataset(&trained.model, &union, &default_export_options()).unwrap();
         let calibrated = |data: &Dataset, split: &train::Split| {
-            crate::baselines::calibrated_monitor(&exported, data, split, 0.05, true, false).unwrap()
+            crate::baselines::calibrated_monitor(
+                &exported,
+                data,
+                split,
+                0.05,
+                Some(&Default::default()),
+                false,
+            )
+            .unwrap()
         };
         let (before, after) = (calibrated(&union, &split), calibrated(&grown, &grown_split));
         assert!(before.bundle == after.bundle, "the stalled episodes moved the calibrated monitor");
