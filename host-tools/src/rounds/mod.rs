@@ -166,7 +166,10 @@ pub struct RoundsPlan {
     pub still_labels: Option<f32>,
     /// The tree head's training stalls continued past their takeovers within this tolerance
     /// ([`crate::tree_head::continue_stalls`]); None fits on the union as it is. Off in both
-    /// plans until measured in the rounds (`bench-sim --continue-stalls`).
+    /// plans: with `bench-sim --continue-stalls` on seeds 8 and 9 the monitor left 1 failed
+    /// episode unhelped in rounds 2 and 3 (7 without), but solved 100 of 120 (103 without), its
+    /// supervisor failing more of the recoveries it was asked into (README, "A stall that
+    /// outlasts the labels").
     pub stalls: Option<f32>,
 }
 
