@@ -126,8 +126,7 @@ pub fn mark_still_before_takeovers(data: &mut Dataset, tolerance: f32) -> usize 
         for s in starts {
             let anchor = &ep.obs[s * d..(s + 1) * d];
             for t in (0..s).rev() {
-                let obs = &ep.obs[t * d..(t + 1) * d];
-                let still = obs.iter().zip(anchor).all(|(a, b)| (a - b).abs() < tolerance);
+                let still = within(&ep.obs[t * d..(t + 1) * d], anchor, tolerance);
                 if ep.action_modes[t] != action_mode::ROBOT || ep.classes[t] != StepClass::Normal || !still {
                     break;
                 }
@@ -137,6 +136,12 @@ pub fn mark_still_before_takeovers(data: &mut Dataset, tolerance: f32) -> usize 
         }
     }
     marked
+}
+
+/// Whether `obs` lies within `tolerance` of `anchor` on every value (a NaN never does): the
+/// robot still, as [`mark_still_before_takeovers`] and [`stalls_continued`] read it.
+fn within(obs: &[f32], anchor: &[f32], tolerance: f32) -> bool {
+    obs.iter().zip(anchor).all(|(a, b)| (a - b).abs() < tolerance)
 }
 
 /// A stall that a takeover ended, continued as if nobody had stepped in: episode `episode`'s
@@ -193,9 +198,7 @@ pub fn stalls_continued(
             }
             let window = first..t;
             let anchor = &ep.obs[first * d..(first + 1) * d];
-            let still = window.clone().all(|s| {
-                ep.obs[s * d..(s + 1) * d].iter().zip(anchor).all(|(x, y)| (x - y).abs() < tolerance)
-            });
+            let still = window.clone().all(|s| within(&ep.obs[s * d..(s + 1) * d], anchor, tolerance));
             if window.len() < PRE_INTERVENTION_LEN || !still {
                 continue;
             }

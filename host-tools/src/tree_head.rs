@@ -32,6 +32,8 @@
 //! on the validation episodes' rows. Trees are grown at most [`TreeHeadParams::depth`] levels
 //! deep, the depth the core walks every tree to.
 
+use std::borrow::Cow;
+
 use anyhow::{Context, Result, anyhow};
 use foresight_core::bundle::Bundle;
 use foresight_core::format::NO_CELL;
@@ -110,9 +112,10 @@ impl Default for TreeHeadParams {
 /// its last steps read the stall at every lag.
 pub const STALL_STEPS: usize = VIEW_HISTORY as usize;
 
-/// The training rows with the stalls continued ([`continue_stalls`]).
-pub struct Continued {
-    pub data: Dataset,
+/// The training rows with the stalls continued ([`continue_stalls`]): the data as given when
+/// nothing was continued.
+pub struct Continued<'a> {
+    pub data: Cow<'a, Dataset>,
     pub features: Features,
     pub train: Vec<usize>,
     /// Stalls continued.
@@ -121,21 +124,23 @@ pub struct Continued {
 
 /// `data`'s features ([`collect_views`]'s of `q`) and its `train` episodes, with each training
 /// stall that a takeover ended continued [`STALL_STEPS`] steps as if nobody had stepped in
-/// ([`crate::labels::stalls_continued`] within `params.stalls`; nothing when None). Each
-/// continued stall becomes one more training episode of its continued steps only, their views
-/// read by the core that shadows the whole episode, so that the real steps before them, already
-/// rows of their own episode, are not counted twice. The validation episodes stay as they are:
-/// boosting stops early, and the thresholds are set, on real steps only.
-pub fn continue_stalls(
+/// ([`crate::labels::stalls_continued`] within `params.stalls`; nothing when None, and nothing
+/// copied). Each continued stall becomes one more training episode of its continued steps only,
+/// their views read by the core that shadows the whole episode, so that the real steps before
+/// them, already rows of their own episode, are not counted twice. The validation episodes stay
+/// as they are: boosting stops early, and the thresholds are set, on real steps only.
+pub fn continue_stalls<'a>(
     q: &QuantModel,
-    data: &Dataset,
-    features: &Features,
+    data: &'a Dataset,
+    mut features: Features,
     train: &[usize],
     params: &TreeHeadParams,
-) -> Result<Continued> {
-    let (mut data, mut features, mut train) = (data.clone(), features.clone(), train.to_vec());
-    let Some(tolerance) = params.stalls else { return Ok(Continued { data, features, train, stalls: 0 }) };
-    let stalls = crate::labels::stalls_continued(&data, &train, tolerance, STALL_STEPS);
+) -> Result<Continued<'a>> {
+    let mut train = train.to_vec();
+    let Some(tolerance) = params.stalls else {
+        return Ok(Continued { data: Cow::Borrowed(data), features, train, stalls: 0 });
+    };
+    let stalls = crate::labels::stalls_continued(data, &train, tolerance, STALL_STEPS);
     let whole = Dataset {
         obs_keys: data.obs_keys.clone(),
         action_dim: data.action_dim,
@@ -150,10 +155,11 @@ pub fn continue_stalls(
             features.width
         );
     }
+    let (d, a) = (data.obs_dim(), data.action_dim);
+    let mut data = data.clone();
     for (s, steps) in stalls.iter().zip(read.steps) {
         let cut = |v: &[f32], w: usize| v[s.start * w..].to_vec();
         let ep = &s.data;
-        let (d, a) = (data.obs_dim(), data.action_dim);
         train.push(data.episodes.len());
         data.episodes.push(crate::data::Episode {
             name: ep.name.clone(),
@@ -166,7 +172,7 @@ pub fn continue_stalls(
         });
         features.steps.push(steps[s.start..].to_vec());
     }
-    Ok(Continued { data, features, train, stalls: stalls.len() })
+    Ok(Continued { data: Cow::Owned(data), features, train, stalls: stalls.len() })
 }
 
 /// The tree view's shape: `real` pairs of `E + A` cells from the history, then `lookahead`
@@ -479,10 +485,11 @@ pub(crate) mod tests {
         let (_, features) = collect_views(&q, &data, 2).unwrap();
         let train: Vec<usize> = (0..data.episodes.len()).collect();
         let off = TreeHeadParams { futures: 2, ..Default::default() };
-        let same = continue_stalls(&q, &data, &features, &train, &off).unwrap();
+        let same = continue_stalls(&q, &data, features.clone(), &train, &off).unwrap();
+        assert!(matches!(same.data, Cow::Borrowed(_)), "nothing continued, nothing copied");
         assert_eq!((same.stalls, same.train, same.features), (0, train.clone(), features.clone()));
         let on = TreeHeadParams { stalls: Some(1e-6), ..off };
-        let c = continue_stalls(&q, &data, &features, &train, &on).unwrap();
+        let c = continue_stalls(&q, &data, features.clone(), &train, &on).unwrap();
         let n = data.episodes.len();
         assert_eq!((c.stalls, c.data.episodes.len(), c.features.steps.len()), (1, n + 1, n + 1));
         assert_eq!(c.train, (0..=n).collect::<Vec<_>>());

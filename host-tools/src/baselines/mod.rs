@@ -299,7 +299,7 @@ pub fn calibrated_monitor(
     let head = if let Some(params) = trees {
         let (shape, features) = tree_head::collect_views(&q, data, params.futures)?;
         let cands = tree_head::candidates(&shape, true);
-        let c = tree_head::continue_stalls(&q, data, &features, &split.train, params)?;
+        let c = tree_head::continue_stalls(&q, data, features, &split.train, params)?;
         let head = tree_head::fit(&c.data, &c.features, &cands, &c.train, &split.val, params, progress)?;
         q.failure_trees = head.frozen;
         let continued = match params.stalls {
@@ -611,7 +611,7 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
     // The views do not depend on the thresholds (`tree_head::collect`): the uncalibrated model's.
     let params = tree_head::TreeHeadParams { stalls: o.stalls, ..Default::default() };
     let (shape, features) = tree_head::collect_views(&calibrated_on, &o.train_data, params.futures)?;
-    let c = tree_head::continue_stalls(&calibrated_on, &o.train_data, &features, &split.train, &params)?;
+    let c = tree_head::continue_stalls(&calibrated_on, &o.train_data, features, &split.train, &params)?;
     if let Some(t) = o.stalls {
         stage(&format!("{} training stalls continued past their takeovers (tolerance {t})", c.stalls), t0);
     }

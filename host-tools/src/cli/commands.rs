@@ -116,7 +116,7 @@ fn monitor_at(m: MonitorArg, rate: f64) -> crate::rounds::MonitorKind {
     }
 }
 
-/// Refuses a false-alarm rate outside (0, 1).
+/// Refuses a `--continue-stalls` tolerance that is not a positive number.
 fn check_tolerance(stalls: Option<f32>) -> Result<()> {
     match stalls {
         Some(t) if !(t.is_finite() && t > 0.0) => bail!("--continue-stalls {t} is not a positive tolerance"),
@@ -124,6 +124,7 @@ fn check_tolerance(stalls: Option<f32>) -> Result<()> {
     }
 }
 
+/// Refuses a false-alarm rate outside (0, 1).
 fn check_rate(rate: f64) -> Result<()> {
     if !(rate > 0.0 && rate < 1.0) {
         bail!("--rate {rate} is not in (0, 1)");
