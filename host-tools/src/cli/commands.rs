@@ -264,6 +264,9 @@ pub fn train(a: TrainArgs) -> Result<()> {
         out.report.classifier.len(),
         plots.first().and_then(|p| p.parent()).map_or("-".into(), |p| p.display().to_string())
     );
+    if let Some(m) = &out.report.machine {
+        println!("trained on {m} (bit-reproducible on a machine like it; see the report's `machine`)");
+    }
     Ok(())
 }
 

@@ -18,8 +18,10 @@
 //! never used (it is process-wide, so parallel tests would race on it). The flex backend is built
 //! here without its `rayon` feature, so every kernel runs on one thread in a fixed order: two
 //! runs with the same seed on the same machine and build give bit-identical losses and weights
-//! (tested). Across CPUs or compiler versions, matmul kernels selected at run time (AVX2 vs
-//! AVX-512, FMA) can change the last bits, so bit-identity is promised only per machine and build.
+//! (tested). Across CPUs or compiler versions it is not: the matrix kernel sizes its blocks from
+//! the caches it finds at run time, so another CPU sums in another order and trains other last
+//! bits. Bit-identity is promised per machine and build, and the report records the machine
+//! ([`machine`]).
 //! A run resumed from a checkpoint ends with bit-identical weights (tested): f32 weights
 //! round-trip through JSON exactly, the optimizer state through burnpack bytes, parameter ids are
 //! assigned in construction order, and each epoch's random stream depends only on (seed, stage,
@@ -38,6 +40,7 @@ pub(crate) mod imagined;
 mod init;
 mod latents;
 pub(crate) mod losses;
+pub mod machine;
 pub mod nets;
 pub mod policy_stage;
 pub mod samples;
@@ -120,6 +123,10 @@ pub struct TrainReport {
     pub classifier_best_epoch: Option<usize>,
     /// Statistics of the trained encoder's latents over the training frames.
     pub latents: Option<LatentStats>,
+    /// The machine the run started on (`None` in reports written before it was kept): another
+    /// CPU may train other last bits from the same seed ([`machine`]).
+    #[serde(default)]
+    pub machine: Option<machine::Machine>,
 }
 
 impl TrainReport {
@@ -219,6 +226,15 @@ pub fn train_from(
             if c.model.obs_keys != data.obs_keys || c.model.action_dim != data.action_dim {
                 bail!("the checkpoint's observation keys or action width differ from the dataset's");
             }
+            if let Some(then) = &c.state.report.machine {
+                let changed = then.differences(&machine::Machine::this());
+                if !changed.is_empty() && opts.progress {
+                    eprintln!(
+                        "resuming on another machine ({}): the weights may differ in their last bits from a run that was not interrupted",
+                        changed.join("; ")
+                    );
+                }
+            }
             (c.state, c.model, c.posterior, c.optimizer, c.best)
         }
         None => {
@@ -256,6 +272,7 @@ pub fn train_from(
                 preset: cfg.preset.clone(),
                 seed: cfg.seed,
                 split: Some(split),
+                machine: Some(machine::Machine::this()),
                 ..TrainReport::default()
             };
             (
