@@ -40,6 +40,7 @@ class Scene:
         rot = np.array(sim.data.site_xmat[env.robots[0].eef_site_id["right"]]).reshape(3, 3)
         self.eef_yaw = np.arctan2(rot[1, 0], rot[0, 0])
         self.eef_tilt = np.arccos(np.clip(-rot[2, 2], -1.0, 1.0))
+        self.eef_axis = rot[:, 2]  # the fingers' pointing direction (down when upright)
         self.handle = np.array(sim.data.site_xpos[sim.model.site_name2id(nut.important_sites["handle"])])
         body = sim.model.body_name2id(nut.root_body)
         self.nut = np.array(sim.data.body_xpos[body])
@@ -116,9 +117,16 @@ class ScriptedExpert:
     still short of the peg while the joints swing. So once the hand, carrying, has moved less
     than ``STALL_MOVE`` in ``STALL_STEPS`` steps, the expert holds the wrist (no more levelling
     until ``reset``) and lowers without waiting for level, as it did before it levelled.
+
+    Reaching for the handle (approach and descend) it turns the hand to point straight down
+    when it points more than ``UPRIGHT_DEADBAND`` off. A robot, or the levelling before a nut
+    slipped, can hand the hand over pitched by half a radian or more, and a pitched hand over a
+    nut dropped near the peg, at the edge of the workspace, never reached the point above the
+    handle: in the replays of two ``bench-sim`` runs that was how most of the lost grasps ended.
     """
 
     CLOSE_STEPS = 12
+    UPRIGHT_DEADBAND = 0.05  # radians: a reaching hand closer to pointing down is left as it is
     LEVEL_TILT = 0.12  # radians: the nut is lowered onto the peg only this close to level
     LEVEL_DEADBAND = 0.06  # radians: closer to level than this, the wrist is left as it is
     PLACE_XY = 0.008  # metres: the nut's centre is lowered from this close above the peg
@@ -205,4 +213,9 @@ class ScriptedExpert:
                     a[6] = -1.0
         if carrying and not self.wrist_held and s.nut_tilt > self.LEVEL_DEADBAND:
             a[3], a[4] = (_turn(r) for r in level_rotation(s.nut_axis()))
+        elif self.phase in ("approach", "descend") and s.eef_tilt > self.UPRIGHT_DEADBAND:
+            # Reaching for the handle, the hand turns to point straight down: a robot (or the
+            # levelling) can hand it over pitched, and a pitched hand near the edge of the
+            # workspace cannot reach above the handle.
+            a[3], a[4] = (_turn(r) for r in level_rotation(-s.eef_axis))
         return a

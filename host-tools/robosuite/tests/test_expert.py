@@ -134,5 +134,54 @@ class Stalled(unittest.TestCase):
         self.assertFalse(e.wrist_held)
 
 
+def reaching(tilt, about=(0.0, 1.0, 0.0)):
+    """A scene: the nut on the table, the open hand 10 cm beside and above its handle, the
+    fingers pointing ``tilt`` radians off straight down, turned about the world axis ``about``."""
+    s = Scene.__new__(Scene)
+    s.peg = np.array([0.23, 0.10, 0.85])
+    s.nut = np.array([0.10, 0.10, 0.83])
+    s.handle = s.nut + np.array([0.054, 0.0, 0.0])
+    s.eef = s.handle + np.array([-0.10, 0.0, 0.12])
+    about = np.asarray(about, dtype=float) / np.linalg.norm(about)
+    s.eef_axis = rotate(np.array([0.0, 0.0, -1.0]), about * tilt)
+    s.eef_tilt = abs(tilt)
+    s.nut_quat = np.array([0.0, 0.0, 0.0, 1.0])
+    s.nut_yaw = 0.0
+    s.nut_tilt = 0.0
+    s.eef_yaw = np.pi / 2
+    s.finger_gap = 0.08
+    s.success = False
+    return s
+
+
+class Reaching(unittest.TestCase):
+    def act(self, scene, phase="approach"):
+        e = ScriptedExpert()
+        e.phase = phase
+        with mock.patch.object(expert, "Scene", lambda env: env):
+            return e.act(scene)
+
+    def test_a_pitched_hand_turns_to_point_down_as_it_reaches(self):
+        for phase in ("approach", "descend"):
+            for about in [(0.0, 1.0, 0.0), (1.0, 0.0, 0.0), (0.6, -0.8, 0.0)]:
+                scene = reaching(0.5, about)
+                a = self.act(scene, phase)
+                turn = np.array([a[3], a[4], 0.0]) * expert.ROT_UNIT
+                self.assertGreater(np.linalg.norm(turn), 0.0, (phase, about))
+                # Half the commanded turn already brings the fingers closer to straight down.
+                after = rotate(scene.eef_axis, turn * 0.5)
+                self.assertLess(after[2], scene.eef_axis[2], (phase, about))
+                self.assertEqual(a[6], -1.0)
+
+    def test_a_hand_pointing_down_is_left_as_it_is(self):
+        a = self.act(reaching(ScriptedExpert.UPRIGHT_DEADBAND / 2))
+        self.assertEqual((a[3], a[4]), (0.0, 0.0))
+        self.assertGreater(np.abs(a[:3]).sum(), 0.0)
+
+    def test_the_fingers_closing_on_the_handle_do_not_turn(self):
+        a = self.act(reaching(0.5), "close")
+        self.assertEqual((a[3], a[4]), (0.0, 0.0))
+
+
 if __name__ == "__main__":
     unittest.main()
