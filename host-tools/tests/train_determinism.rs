@@ -69,10 +69,10 @@ fn training_learns_and_reports_every_epoch() {
     assert!(r.classifier_train_counts.iter().all(|&n| n > 0), "{:?}", r.classifier_train_counts);
     // The latent anchor keeps the latents from collapsing.
     let lat = r.latents.unwrap();
-    // The report keeps the machine it ran on, since another CPU may train other last bits.
-    assert_eq!(r.machine.as_ref(), Some(&foresight_host::train::machine::Machine::this()));
     assert!(lat.min_std > 0.05, "latent collapse: {lat:?}");
     assert!(lat.max_abs < 50.0, "unbounded latents: {lat:?}");
+    // The report keeps the machine it ran on, since another CPU may train other last bits.
+    assert_eq!(r.machine.as_ref(), Some(&foresight_host::train::machine::Machine::this()));
     // The trained weights are not the initial ones.
     let mut zero = cfg.clone();
     zero.world_model.epochs = 0;
