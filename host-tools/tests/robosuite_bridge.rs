@@ -136,9 +136,9 @@ fn an_unknown_supervisor_fails_the_start_with_pythons_reason() {
 
 #[test]
 fn the_expert_s_own_tests_pass() {
-    // The scripted expert's decisions on hand-built scenes (host-tools/robosuite/tests), run in the
-    // bridge's interpreter: the expert is the supervisor's hands, and a regression in it changes
-    // every bench-sim round.
+    // The scripted expert's and supervisor's decisions on hand-built scenes
+    // (host-tools/robosuite/tests), run in the bridge's interpreter: the expert is the
+    // supervisor's hands, and a regression in either changes every bench-sim round.
     let Some(setup) = real_setup() else { return };
     let out = std::process::Command::new(&setup.python)
         .args(["-m", "unittest", "discover", "-s", "tests"])

@@ -118,6 +118,13 @@ class ScriptedExpert:
     than ``STALL_MOVE`` in ``STALL_STEPS`` steps, the expert holds the wrist (no more levelling
     until ``reset``) and lowers without waiting for level, as it did before it levelled.
 
+    A nut lowered tilted can jam on the peg with its hole already around it, a few millimetres
+    above the height at which the expert lets go: on the takeovers of a ``bench-sim`` run the
+    expert pushed down on such nuts for 120-180 steps, some to the horizon. So once the nut,
+    lowering, sits within ``AROUND_PEG`` of the peg's base and has moved less than
+    ``STALL_MOVE`` in ``STALL_STEPS`` steps, the expert lets go there and the nut drops the rest of
+    the way.
+
     Reaching for the handle (approach and descend) it turns the hand to point straight down
     when it points more than ``UPRIGHT_DEADBAND`` off. A robot, or the levelling before a nut
     slipped, can hand the hand over pitched by half a radian or more, and a pitched hand over a
@@ -132,12 +139,15 @@ class ScriptedExpert:
     PLACE_XY = 0.008  # metres: the nut's centre is lowered from this close above the peg
     STALL_STEPS = 8  # steps over which a carrying hand that does not move has stalled
     STALL_MOVE = 0.001  # metres: what "does not move" means over those steps
+    RELEASE_Z = 0.03  # metres above the peg's base: a lowering nut is let go below this
+    AROUND_PEG = 0.06  # metres above the peg's base: a nut this low is around the peg (top ~0.10)
 
     def __init__(self, speed=1.0):
         self.speed = speed
         self.phase = "approach"
         self.timer = 0
-        self.carried = []  # the carrying hand's last positions (the stall window)
+        self.carried = []  # the carrying hand's or lowered nut's last positions (the stall window)
+        self.letting_go = False
         self.wrist_held = False
 
     def reset(self, env=None):
@@ -150,10 +160,12 @@ class ScriptedExpert:
     def _to(self, phase):
         self.phase, self.timer = phase, 0
         self.carried = []
+        self.letting_go = False
 
-    def _stalled(self, eef):
-        """Records the carrying hand; true once it has moved less than STALL_MOVE in STALL_STEPS."""
-        self.carried = self.carried[-self.STALL_STEPS :] + [eef]
+    def _stalled(self, p):
+        """Records ``p`` (the carrying hand, or the lowered nut); true once it has moved less than
+        STALL_MOVE in STALL_STEPS steps of this phase."""
+        self.carried = self.carried[-self.STALL_STEPS :] + [p]
         moved = np.linalg.norm(self.carried[-1] - self.carried[0])
         return len(self.carried) > self.STALL_STEPS and moved < self.STALL_MOVE
 
@@ -207,10 +219,14 @@ class ScriptedExpert:
                     self._to("lower")
             else:
                 a[:3] = _move([xy[0], xy[1], -0.025], 2.0 * self.speed)
-                if np.linalg.norm(xy) > 0.012:
-                    self._to("carry")
-                elif s.nut[2] < s.peg[2] + 0.03:
+                low = s.nut[2] < s.peg[2] + self.RELEASE_Z
+                # Jammed around the peg: let it drop the rest of the way.
+                jammed = self._stalled(s.nut) and s.nut[2] < s.peg[2] + self.AROUND_PEG
+                if self.letting_go or low or jammed:
+                    self.letting_go = True  # until the fingers have opened (then approach)
                     a[6] = -1.0
+                elif np.linalg.norm(xy) > 0.012:
+                    self._to("carry")
         if carrying and not self.wrist_held and s.nut_tilt > self.LEVEL_DEADBAND:
             a[3], a[4] = (_turn(r) for r in level_rotation(s.nut_axis()))
         elif self.phase in ("approach", "descend") and s.eef_tilt > self.UPRIGHT_DEADBAND:

@@ -9,8 +9,10 @@ largest distance from the recorded one, success, steps, the expert's last phase)
 The replay checks itself: a distance above a millimetre means the simulator did not repeat the
 recorded episode (another machine or another MuJoCo build) and the line says so.
 
-This measures the expert's hands, not the loop: in a round the supervisor hands back once the nut
-is held level at carrying height, and the robot goes on.
+This measures the expert's hands, not the loop: in a round the supervisor hands back once it
+has recovered (``ScriptedSupervisor.hand_back``), and the robot goes on. ``--hand-back`` stops
+each replay where the supervisor would hand back and says so on its line (``handed back``, the
+success column then False): what is left to the robot.
 """
 
 import argparse
@@ -19,8 +21,8 @@ import json
 import h5py
 import numpy as np
 
-from .expert import ScriptedExpert
 from .server import Session
+from .supervisor import ScriptedSupervisor
 
 MASK = (1 << 64) - 1
 
@@ -50,10 +52,11 @@ def main():
     parser.add_argument("files", nargs="+")
     parser.add_argument("--all", action="store_true", help="also the episodes that succeeded")
     parser.add_argument("--horizon", type=int, default=400)
+    parser.add_argument("--hand-back", action="store_true", help="stop where the supervisor hands back")
     args = parser.parse_args()
     session = Session("foresight_sim.supervisor:ScriptedSupervisor", args.horizon)
     env = session.env
-    recovered = total = 0
+    recovered = handed_back = total = 0
     for path in args.files:
         for name, seed, actions, t0, hand in takeovers(path, args.all):
             session.reset({"seed": seed})
@@ -61,18 +64,23 @@ def main():
             for a in actions[:t0]:
                 obs, _, _, _ = env.step(np.clip(a, -1.0, 1.0))
             drift = float(np.abs(np.asarray(obs["robot0_eef_pos"]) - hand).max())
-            expert = ScriptedExpert()
-            expert.reset(env)
-            steps, success = t0, False
-            while steps < args.horizon and not success:
-                env.step(np.clip(expert.act(env), -1.0, 1.0))
+            supervisor = ScriptedSupervisor()
+            supervisor.reset(env)
+            supervisor.expert.reset(env)
+            steps, success, back = t0, False, False
+            while steps < args.horizon and not success and not back:
+                obs, _, _, _ = env.step(np.clip(supervisor.act(env, obs), -1.0, 1.0))
                 steps += 1
                 success = bool(env._check_success())
+                back = args.hand_back and not success and supervisor.hand_back(env, obs)
             recovered += success
+            handed_back += back
             total += 1
-            note = "" if drift < 1e-3 else "  (the replay did not repeat the recording)"
-            print(f"{path} {name} {t0} {drift:.1e} {success} {steps} {expert.phase}{note}", flush=True)
-    print(f"the expert recovered {recovered} of {total} takeover states")
+            note = " handed back" if back else ""
+            note += "" if drift < 1e-3 else "  (the replay did not repeat the recording)"
+            print(f"{path} {name} {t0} {drift:.1e} {success} {steps} {supervisor.expert.phase}{note}", flush=True)
+    back = f", handed back {handed_back}" if args.hand_back else ""
+    print(f"the expert recovered {recovered} of {total} takeover states{back}")
 
 
 if __name__ == "__main__":

@@ -40,8 +40,13 @@ class ScriptedSupervisor:
        wandered more than 30 cm from both handle and peg.
 
     Taking over, it resets the expert from the current state and acts with it; it hands control
-    back once it has recovered (the nut held level at carrying height, or placed) and it has been
-    in control for at least ``min_takeover`` (10) steps, or after ``max_takeover`` (150) steps.
+    back once it has recovered and it has been in control for at least ``min_takeover`` (10)
+    steps, or after ``max_takeover`` (150) steps. Recovered is the nut placed, or held level at
+    carrying height more than ``near_peg`` (5 cm) from the peg; over the peg, only placed. A
+    person who has stepped in over the peg puts the nut on it. In round 2 of a ``bench-sim`` run,
+    in 12 of the 30 failed episodes the supervisor had stepped into (every method's), it had
+    handed back the nut held level within 5 cm of the peg, and the robot then misaligned it
+    again (taken over again, up to 13 times) or held it there to the horizon.
     """
 
     miss_xy = 0.012
@@ -52,6 +57,7 @@ class ScriptedSupervisor:
     stall_steps = 60
     min_takeover = 10
     max_takeover = 150
+    near_peg = 0.05
 
     def __init__(self):
         self.expert = ScriptedExpert()
@@ -117,7 +123,8 @@ class ScriptedSupervisor:
     def hand_back(self, env, obs):
         s = Scene(env)
         carried = self.expert.phase == "carry" and s.holding() and s.eef[2] > CLEAR_Z - 0.04
-        recovered = s.success or (carried and s.nut_tilt < self.expert.LEVEL_TILT)
+        away = s.nut_to_peg_xy() > self.near_peg  # over the peg, the nut is put on it
+        recovered = s.success or (carried and away and s.nut_tilt < self.expert.LEVEL_TILT)
         if (recovered and self.controlled >= self.min_takeover) or self.controlled >= self.max_takeover:
             self.history = []
             self.was_lifted = s.holding()

@@ -134,6 +134,54 @@ class Stalled(unittest.TestCase):
         self.assertFalse(e.wrist_held)
 
 
+def lowered(heights, tilt=0.4):
+    """Scenes of a tilted nut held over the peg, its centre at each of ``heights`` above the
+    peg's base in turn (the hand above it as it holds it)."""
+    scenes = []
+    for h in heights:
+        s = held_over_peg(tilt)
+        drop = np.array([0.0, 0.0, s.peg[2] + h - s.nut[2]])
+        s.nut, s.eef, s.handle = s.nut + drop, s.eef + drop, s.handle + drop
+        scenes.append(s)
+    return scenes
+
+
+def lower(scenes):
+    """The expert's grip commands on ``scenes`` in turn, from the lower phase."""
+    e = ScriptedExpert()
+    e.phase = "lower"
+    with mock.patch.object(expert, "Scene", lambda env: env):
+        return e, [e.act(s)[6] for s in scenes]
+
+
+class Jammed(unittest.TestCase):
+    """A tilted nut lowered onto the peg can stick with its hole around the peg."""
+
+    steps = ScriptedExpert.STALL_STEPS + 1
+
+    def test_a_nut_stuck_around_the_peg_is_let_go(self):
+        e, grips = lower(lowered([0.036] * self.steps))
+        self.assertTrue(all(g == 1.0 for g in grips[:-1]), grips)
+        self.assertEqual(grips[-1], -1.0)
+        # Letting go holds while the fingers open, even as the freed nut moves.
+        with mock.patch.object(expert, "Scene", lambda env: env):
+            (moved,) = lowered([0.045])
+            moved.nut = moved.nut + np.array([0.02, 0.0, 0.0])
+            self.assertEqual(e.act(moved)[6], -1.0)
+
+    def test_a_nut_still_sliding_down_is_held(self):
+        heights = [0.058 - 0.002 * i for i in range(self.steps)]
+        self.assertTrue(all(g == 1.0 for g in lower(lowered(heights))[1]))
+
+    def test_a_nut_stuck_on_the_peg_s_top_is_held(self):
+        heights = [ScriptedExpert.AROUND_PEG + 0.02] * self.steps
+        self.assertTrue(all(g == 1.0 for g in lower(lowered(heights))[1]))
+
+    def test_a_nut_down_the_peg_is_let_go_at_once(self):
+        _, (grip,) = lower(lowered([ScriptedExpert.RELEASE_Z - 0.005]))
+        self.assertEqual(grip, -1.0)
+
+
 def reaching(tilt, about=(0.0, 1.0, 0.0)):
     """A scene: the nut on the table, the open hand 10 cm beside and above its handle, the
     fingers pointing ``tilt`` radians off straight down, turned about the world axis ``about``."""
