@@ -120,7 +120,7 @@ class ScriptedExpert:
 
     A nut lowered tilted can jam on the peg with its hole already around it, a few millimetres
     above the height at which the expert lets go: on the takeovers of a ``bench-sim`` run the
-    expert pushed down on such nuts for 120-180 steps, some to the horizon. So once the nut,
+    expert pushed down on such nuts for 120-183 steps, some to the horizon. So once the nut,
     lowering, sits within ``AROUND_PEG`` of the peg's base and has moved less than
     ``STALL_MOVE`` in ``STALL_STEPS`` steps, the expert lets go there and the nut drops the rest of
     the way.
@@ -137,7 +137,7 @@ class ScriptedExpert:
     LEVEL_TILT = 0.12  # radians: the nut is lowered onto the peg only this close to level
     LEVEL_DEADBAND = 0.06  # radians: closer to level than this, the wrist is left as it is
     PLACE_XY = 0.008  # metres: the nut's centre is lowered from this close above the peg
-    STALL_STEPS = 8  # steps over which a carrying hand that does not move has stalled
+    STALL_STEPS = 8  # steps over which a carrying hand or a lowered nut that does not move stalls
     STALL_MOVE = 0.001  # metres: what "does not move" means over those steps
     RELEASE_Z = 0.03  # metres above the peg's base: a lowering nut is let go below this
     AROUND_PEG = 0.06  # metres above the peg's base: a nut this low is around the peg (top ~0.10)
@@ -146,7 +146,7 @@ class ScriptedExpert:
         self.speed = speed
         self.phase = "approach"
         self.timer = 0
-        self.carried = []  # the carrying hand's or lowered nut's last positions (the stall window)
+        self.stall_window = []  # the carrying hand's or lowered nut's last positions
         self.letting_go = False
         self.wrist_held = False
 
@@ -159,15 +159,15 @@ class ScriptedExpert:
 
     def _to(self, phase):
         self.phase, self.timer = phase, 0
-        self.carried = []
+        self.stall_window = []
         self.letting_go = False
 
     def _stalled(self, p):
         """Records ``p`` (the carrying hand, or the lowered nut); true once it has moved less than
         STALL_MOVE in STALL_STEPS steps of this phase."""
-        self.carried = self.carried[-self.STALL_STEPS :] + [p]
-        moved = np.linalg.norm(self.carried[-1] - self.carried[0])
-        return len(self.carried) > self.STALL_STEPS and moved < self.STALL_MOVE
+        self.stall_window = self.stall_window[-self.STALL_STEPS :] + [p]
+        moved = np.linalg.norm(self.stall_window[-1] - self.stall_window[0])
+        return len(self.stall_window) > self.STALL_STEPS and moved < self.STALL_MOVE
 
     def act(self, env):
         s = Scene(env)

@@ -79,8 +79,8 @@ def main():
             note = " handed back" if back else ""
             note += "" if drift < 1e-3 else "  (the replay did not repeat the recording)"
             print(f"{path} {name} {t0} {drift:.1e} {success} {steps} {supervisor.expert.phase}{note}", flush=True)
-    back = f", handed back {handed_back}" if args.hand_back else ""
-    print(f"the expert recovered {recovered} of {total} takeover states{back}")
+    tail = f", handed back {handed_back}" if args.hand_back else ""
+    print(f"the expert recovered {recovered} of {total} takeover states{tail}")
 
 
 if __name__ == "__main__":

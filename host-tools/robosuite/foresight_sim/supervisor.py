@@ -44,7 +44,7 @@ class ScriptedSupervisor:
     steps, or after ``max_takeover`` (150) steps. Recovered is the nut placed, or held level at
     carrying height more than ``near_peg`` (5 cm) from the peg; over the peg, only placed. A
     person who has stepped in over the peg puts the nut on it. In round 2 of a ``bench-sim`` run,
-    in 12 of the 30 failed episodes the supervisor had stepped into (every method's), it had
+    in 12 of the 30 failed episodes the supervisor had stepped into (in every method's file), it had
     handed back the nut held level within 5 cm of the peg, and the robot then misaligned it
     again (taken over again, up to 13 times) or held it there to the horizon.
     """

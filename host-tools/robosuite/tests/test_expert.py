@@ -147,7 +147,7 @@ def lowered(heights, tilt=0.4):
 
 
 def lower(scenes):
-    """The expert's grip commands on ``scenes`` in turn, from the lower phase."""
+    """The expert and its grip commands on ``scenes`` in turn, from the lower phase."""
     e = ScriptedExpert()
     e.phase = "lower"
     with mock.patch.object(expert, "Scene", lambda env: env):
@@ -173,9 +173,22 @@ class Jammed(unittest.TestCase):
         heights = [0.058 - 0.002 * i for i in range(self.steps)]
         self.assertTrue(all(g == 1.0 for g in lower(lowered(heights))[1]))
 
-    def test_a_nut_stuck_on_the_peg_s_top_is_held(self):
-        heights = [ScriptedExpert.AROUND_PEG + 0.02] * self.steps
-        self.assertTrue(all(g == 1.0 for g in lower(lowered(heights))[1]))
+    def test_a_nut_stuck_higher_up_or_on_the_peg_s_top_is_held(self):
+        # Just above the band around the peg, and resting on the top (about 10 cm up).
+        for h in (ScriptedExpert.AROUND_PEG + 0.005, 0.105):
+            self.assertTrue(all(g == 1.0 for g in lower(lowered([h] * self.steps))[1]), h)
+
+    def test_letting_go_ends_with_the_phase(self):
+        e, grips = lower(lowered([0.036] * self.steps))
+        self.assertEqual(grips[-1], -1.0)
+        # The fingers open (the nut is no longer held): back to the approach, the latch cleared.
+        (opened,) = lowered([0.02])
+        opened.finger_gap = 0.08
+        with mock.patch.object(expert, "Scene", lambda env: env):
+            for _ in range(4):
+                e.act(opened)
+        self.assertEqual(e.phase, "approach")
+        self.assertFalse(e.letting_go)
 
     def test_a_nut_down_the_peg_is_let_go_at_once(self):
         _, (grip,) = lower(lowered([ScriptedExpert.RELEASE_Z - 0.005]))

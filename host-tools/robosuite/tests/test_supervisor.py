@@ -3,6 +3,8 @@
 Run from ``host-tools/robosuite``: ``python -m unittest discover -s tests``.
 """
 
+import os
+import sys
 import unittest
 from unittest import mock
 
@@ -10,7 +12,9 @@ import numpy as np
 
 from foresight_sim import supervisor
 from foresight_sim.supervisor import ScriptedSupervisor
-from test_expert import held_over_peg
+
+sys.path.insert(0, os.path.dirname(__file__))  # the expert's scenes, however the tests are run
+from test_expert import held_over_peg  # noqa: E402
 
 
 def hand_back(scene, controlled, phase="carry"):
