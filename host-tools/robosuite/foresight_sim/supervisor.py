@@ -57,7 +57,7 @@ class ScriptedSupervisor:
     stall_steps = 60
     min_takeover = 10
     max_takeover = 150
-    near_peg = 0.05
+    near_peg = 0.05  # metres: a nut this close to the peg (horizontally) is over it
 
     def __init__(self):
         self.expert = ScriptedExpert()
@@ -89,9 +89,9 @@ class ScriptedSupervisor:
         if self.was_lifted and not s.success:
             if (s.hand_to_handle() > 0.03 and not on_table) or s.nut_tilt > self.tilt:
                 return "nut slipping or dropped"
-            if on_table and s.nut_to_peg_xy() > 0.05:
+            if on_table and s.nut_to_peg_xy() > self.near_peg:
                 return "nut dropped"
-        if s.holding() and s.nut_to_peg_xy() < 0.05 and s.eef[2] < CLEAR_Z - 0.05:
+        if s.holding() and s.nut_to_peg_xy() < self.near_peg and s.eef[2] < CLEAR_Z - 0.05:
             if s.nut_to_peg_xy() > self.peg_xy or abs(s.nut_square_error()) > self.peg_yaw:
                 return "nut misaligned over the peg"
         if len(self.history) > self.stall_steps:

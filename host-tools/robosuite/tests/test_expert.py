@@ -23,6 +23,12 @@ def rotate(v, rotvec):
     return v * np.cos(angle) + np.cross(k, v) * np.sin(angle) + k * np.dot(k, v) * (1 - np.cos(angle))
 
 
+def shifted(s, delta):
+    """``s`` with the nut, the hand and the handle moved together by ``delta``."""
+    s.nut, s.eef, s.handle = s.nut + delta, s.eef + delta, s.handle + delta
+    return s
+
+
 def held_over_peg(tilt, about=(0.0, 1.0, 0.0)):
     """A scene: the nut held at carrying height, centred above the peg, square to it, its axis
     ``tilt`` radians off vertical about the world axis ``about``."""
@@ -101,10 +107,7 @@ class Stalled(unittest.TestCase):
         """A tilted nut held 14 mm short of the peg, the hand moving ``hand_step`` a step."""
         scenes = []
         for i in range(steps):
-            s = held_over_peg(0.3)
-            shift = np.array([-0.014 + i * hand_step, 0.0, 0.0])
-            s.nut, s.eef, s.handle = s.nut + shift, s.eef + shift, s.handle + shift
-            scenes.append(s)
+            scenes.append(shifted(held_over_peg(0.3), np.array([-0.014 + i * hand_step, 0.0, 0.0])))
         return scenes
 
     def test_a_hand_that_stops_short_has_its_wrist_held_and_then_lowers_a_tilted_nut(self):
@@ -140,9 +143,7 @@ def lowered(heights, tilt=0.4):
     scenes = []
     for h in heights:
         s = held_over_peg(tilt)
-        drop = np.array([0.0, 0.0, s.peg[2] + h - s.nut[2]])
-        s.nut, s.eef, s.handle = s.nut + drop, s.eef + drop, s.handle + drop
-        scenes.append(s)
+        scenes.append(shifted(s, np.array([0.0, 0.0, s.peg[2] + h - s.nut[2]])))
     return scenes
 
 

@@ -14,7 +14,7 @@ from foresight_sim import supervisor
 from foresight_sim.supervisor import ScriptedSupervisor
 
 sys.path.insert(0, os.path.dirname(__file__))  # the expert's scenes, however the tests are run
-from test_expert import held_over_peg  # noqa: E402
+from test_expert import held_over_peg, shifted  # noqa: E402
 
 
 def hand_back(scene, controlled, phase="carry"):
@@ -29,9 +29,7 @@ def hand_back(scene, controlled, phase="carry"):
 
 
 def away_from_the_peg(scene, metres):
-    shift = np.array([metres, 0.0, 0.0])
-    scene.nut, scene.eef, scene.handle = scene.nut + shift, scene.eef + shift, scene.handle + shift
-    return scene
+    return shifted(scene, np.array([metres, 0.0, 0.0]))
 
 
 class HandBack(unittest.TestCase):
