@@ -4,9 +4,10 @@
 //! The monitor is a two-test method, so it splits the rate: for each share of
 //! [`FIRST_TEST_SHARES`] its OOD test gets, alpha is the exporter's (from held-out
 //! demonstrations), raised where needed so that the test alone alarms on at most that share of
-//! the rate of nominal validation steps ([`ood_by_rule`]; at a share of 0, above every nominal
-//! validation step's score, so the test still guards states farther from the demonstrations
-//! than any of them). Then the gate is calibrated for the verdict the monitor deploys (OOD or
+//! the rate of nominal validation steps ([`ood_by_rule`]). At a share of 0 the test is a guard:
+//! alpha is above every nominal step's score of the training and the validation episodes
+//! ([`ood_guard`]), so it alarms only on a state farther from the demonstrations than any the
+//! supervisor let the robot through. Then the gate is calibrated for the verdict the monitor deploys (OOD or
 //! gated failure), which must keep the whole rate, and the share whose verdict has the best
 //! validation IOU is kept, as for every two-test method.
 //!
@@ -61,6 +62,8 @@ pub(super) struct MonitorCalibration {
     pub alpha: f32,
     /// The share of the rate the OOD test was given ([`FIRST_TEST_SHARES`]).
     pub ood_share: f64,
+    /// The training episodes' highest nominal OOD score ([`ood_guard`]).
+    pub guard: Option<f32>,
     /// The OOD alarms on the validation episodes at `alpha`.
     pub val_ood: Vec<Vec<bool>>,
     /// The gate of the verdict the monitor deploys.
@@ -76,8 +79,47 @@ pub(super) fn failure_scores(v: &[EpisodeVerdicts]) -> Vec<Vec<Option<f32>>> {
     v.iter().map(|e| e.steps.iter().map(|s| s.failure_score).collect()).collect()
 }
 
+/// The OOD test's guard, for a share of 0 of the rate: the highest OOD score `q`'s core gives a
+/// nominal step ([`thresholds::is_nominal`]) of `train` (the training episodes), `None` without
+/// one. The validation episodes alone are too few for a maximum to hold: a new episode's highest
+/// nominal score passes the highest of `n` episodes' with odds 1 in `n + 1`, and the Nut Assembly
+/// development files have 9 validation episodes with robot steps against 51 training ones
+/// (README, "The OOD test as a guard"). The score does not depend on the failure head, so one
+/// pass serves every head of a model. Only episodes with a nominal step are run
+/// (demonstrations have none). With `progress`, says what it found.
+pub(super) fn ood_guard(q: &QuantModel, train: &Dataset, progress: bool) -> Result<Option<f32>> {
+    let with_nominal: Vec<usize> = (0..train.episodes.len())
+        .filter(|&e| {
+            let ep = &train.episodes[e];
+            (0..ep.len()).any(|t| thresholds::is_nominal(ep, t))
+        })
+        .collect();
+    let run = super::subset(train, &with_nominal);
+    if run.episodes.is_empty() {
+        return Ok(None);
+    }
+    let verdicts = shadow::run_int8(&q.to_bundle()?, &run)?;
+    let eps: Vec<&Episode> = run.episodes.iter().collect();
+    let nominal = thresholds::nominal_scores(&eps, &ood_scores(&verdicts));
+    let guard = nominal.iter().copied().reduce(f32::max);
+    if progress && let Some(g) = guard {
+        eprintln!(
+            "  OOD guard: {g:.4}, the highest OOD score of {} nominal steps of {} training episodes",
+            nominal.len(),
+            run.episodes.len()
+        );
+    }
+    Ok(guard)
+}
+
+/// Per-tick OOD scores of shadowed episodes, NaN where the tick was not scored.
+fn ood_scores(verdicts: &[EpisodeVerdicts]) -> Scores {
+    verdicts.iter().map(|e| e.steps.iter().map(|s| s.ood_score.unwrap_or(f32::NAN)).collect()).collect()
+}
+
 /// The monitor's OOD test under the rule, as a two-test method's: alpha is `alpha0` (the
-/// exporter's, from held-out demonstrations), raised where needed so that the test alone alarms
+/// exporter's, from held-out demonstrations, or at a share of 0 the higher of it and
+/// [`ood_guard`]), raised where needed so that the test alone alarms
 /// on at most `rate` of the nominal validation steps. Without a scored nominal step there is
 /// nothing to raise it on and `alpha0` stays (an infinite alpha would make the bundle invalid).
 /// Returns alpha and the validation alarms it gives (`ood_score > alpha`, as the core decides).
@@ -87,8 +129,7 @@ pub(super) fn ood_by_rule(
     alpha0: f32,
     rate: f64,
 ) -> (f32, Vec<Vec<bool>>) {
-    let scores: Scores =
-        verdicts.iter().map(|e| e.steps.iter().map(|s| s.ood_score.unwrap_or(f32::NAN)).collect()).collect();
+    let scores = ood_scores(verdicts);
     let at_rate = thresholds::threshold_at_rate(&thresholds::nominal_scores(val, &scores), rate);
     let alpha = if at_rate.is_finite() { alpha0.max(at_rate) } else { alpha0 };
     (alpha, thresholds::flags_above(&scores, alpha))
@@ -362,10 +403,12 @@ fn offset_index(offset: f32) -> Result<usize> {
     FAILURE_LOGIT_OFFSETS.iter().position(|&o| o == offset).context("a failure logit offset not tried")
 }
 
-/// Calibrates the monitor of `q` on the validation episodes `val` ([the module](self)).
+/// Calibrates the monitor of `q` on the validation episodes `val` ([the module](self)), with
+/// the training episodes' [`ood_guard`].
 pub(super) fn calibrate_monitor(
     q: &QuantModel,
     val: &Dataset,
+    guard: Option<f32>,
     rate: f64,
     progress: bool,
 ) -> Result<MonitorCalibration> {
@@ -378,8 +421,9 @@ pub(super) fn calibrate_monitor(
     let mut alphas_tried = Vec::new();
     for &share in &FIRST_TEST_SHARES {
         // The OOD score does not depend on the classifier: any pass gives alpha.
-        let (alpha, val_ood) =
-            ood_by_rule(&val_eps, passes.verdicts(0.0)?, q.header.config.ood_threshold, share * rate);
+        let alpha0 = q.header.config.ood_threshold;
+        let floor = if share == 0.0 { guard.map_or(alpha0, |g| alpha0.max(g)) } else { alpha0 };
+        let (alpha, val_ood) = ood_by_rule(&val_eps, passes.verdicts(0.0)?, floor, share * rate);
         if alphas_tried.contains(&alpha) {
             continue; // the demonstrations' alpha for several shares: the same verdict
         }
@@ -392,7 +436,7 @@ pub(super) fn calibrate_monitor(
     }
     let (alpha, ood_share, val_ood, verdict) = best.context("no OOD share to try")?;
     let val_verdicts = passes.confirmed(verdict.gate.logit_offset)?;
-    Ok(MonitorCalibration { alpha, ood_share, val_ood, verdict, val_verdicts, failure_alone })
+    Ok(MonitorCalibration { alpha, ood_share, guard, val_ood, verdict, val_verdicts, failure_alone })
 }
 
 #[cfg(test)]
@@ -435,6 +479,48 @@ mod tests {
         let (alpha, flags) = ood_by_rule(&[&ep], &v, 0.1, 0.05);
         assert_eq!(alpha, 0.1);
         assert_eq!(flags[0].iter().filter(|f| **f).count(), 29, "scores 0.11 to 0.39 exceed it");
+    }
+
+    #[test]
+    fn the_guard_is_the_highest_nominal_score_of_the_training_episodes_and_only_share_0_takes_it() {
+        let (data, q) = two_tree_head();
+        let scores = ood_scores(&shadow::run_int8(&q.to_bundle().unwrap(), &data).unwrap());
+        let eps: Vec<&Episode> = data.episodes.iter().collect();
+        let highest = |eps: &[&Episode], scores: &Scores| {
+            thresholds::nominal_scores(eps, scores).into_iter().reduce(f32::max)
+        };
+        let guard = ood_guard(&q, &data, false).unwrap();
+        assert!(guard.is_some());
+        assert_eq!(guard, highest(&eps, &scores));
+        // The step holding it, handed to the human, no longer counts; demonstrations alone give none.
+        let mut handed = data.clone();
+        let (e, t) = (0..eps.len())
+            .flat_map(|e| (0..eps[e].len()).map(move |t| (e, t)))
+            .find(|&(e, t)| thresholds::is_nominal(eps[e], t) && Some(scores[e][t]) == guard)
+            .unwrap();
+        handed.episodes[e].action_modes[t] = action_mode::HUMAN;
+        let lower = ood_guard(&q, &handed, false).unwrap();
+        let handed_eps: Vec<&Episode> = handed.episodes.iter().collect();
+        assert_eq!(lower, highest(&handed_eps, &scores));
+        assert!(lower.unwrap() <= guard.unwrap());
+        let demos: Vec<usize> =
+            (0..eps.len()).filter(|&e| eps[e].action_modes.iter().all(|&m| m == action_mode::DEMO)).collect();
+        assert!(!demos.is_empty());
+        assert_eq!(ood_guard(&q, &super::super::subset(&data, &demos), false).unwrap(), None);
+        // A guard above every score: at a share of 0 alpha is the guard; at any other the guard
+        // changes nothing.
+        let far = 3.9;
+        let with = calibrate_monitor(&q, &data, Some(far), 0.2, false).unwrap();
+        let without = calibrate_monitor(&q, &data, None, 0.2, false).unwrap();
+        let share_0 = ood_by_rule(&eps, &shadow::run_int8(&q.to_bundle().unwrap(), &data).unwrap(), far, 0.0);
+        assert_eq!(share_0.0, far);
+        assert!(share_0.1.iter().flatten().all(|f| !f), "the guard alone alarms on no step");
+        if with.ood_share == 0.0 {
+            assert_eq!(with.alpha, far);
+        } else {
+            assert_eq!((with.alpha, with.ood_share), (without.alpha, without.ood_share));
+        }
+        assert_eq!(with.guard, Some(far));
     }
 
     #[test]

@@ -310,15 +310,17 @@ pub fn calibrated_monitor(
     } else {
         "BiLSTM classifier".to_string()
     };
-    let cal = calibrate::calibrate_monitor(&q, &subset(data, &split.val), rate, progress)?;
+    let guard = calibrate::ood_guard(&q, &subset(data, &split.train), progress)?;
+    let cal = calibrate::calibrate_monitor(&q, &subset(data, &split.val), guard, rate, progress)?;
     let model = calibrate::deployed(&q, &cal);
     let g = cal.verdict.gate;
     let summary = format!(
-        "{head}; alpha {:.4} (OOD share {:.0} %), {}, beta {:.3}, K {} of P {}: \
+        "{head}; alpha {:.4} (OOD share {:.0} %{}), {}, beta {:.3}, K {} of P {}: \
          {:.1} % alarms on nominal validation steps, validation IOU {}; {left_out} failed episodes \
          nobody stepped into left out",
         cal.alpha,
         100.0 * cal.ood_share,
+        guard_text(&cal),
         thresholds::logit_offset_text(g.logit_offset),
         g.beta,
         g.k,
@@ -369,6 +371,15 @@ pub fn training_split(report: &TrainReport, data: &Dataset) -> Result<Split> {
         );
     }
     Ok(split)
+}
+
+/// The OOD guard's part in the alpha's description: the training episodes' highest nominal
+/// score, where the OOD test was given none of the rate.
+fn guard_text(cal: &calibrate::MonitorCalibration) -> String {
+    match cal.guard {
+        Some(g) if cal.ood_share == 0.0 => format!("; the training episodes' highest nominal score {g:.4}"),
+        _ => String::new(),
+    }
 }
 
 fn subset(data: &Dataset, idx: &[usize]) -> Dataset {
@@ -486,10 +497,11 @@ impl Int8Monitor {
         name: &str,
         q: &QuantModel,
         val: &Dataset,
+        guard: Option<f32>,
         test: &Dataset,
         o: &CompareOptions,
     ) -> Result<Self> {
-        let cal = calibrate::calibrate_monitor(q, val, o.rate, o.progress)?;
+        let cal = calibrate::calibrate_monitor(q, val, guard, o.rate, o.progress)?;
         let gate = cal.verdict.gate;
         let deployed = calibrate::deployed(q, &cal);
         let bundle = deployed.to_bundle()?;
@@ -509,7 +521,8 @@ impl Int8Monitor {
             format!("{offset}, beta {:.3}, K {} of P {}", g.beta, g.k, g.p)
         };
         let gate_text = describe(&gate);
-        let alpha_text = format!("alpha {:.4} (rate {:.0} %)", cal.alpha, 100.0 * cal.ood_share);
+        let alpha_text =
+            format!("alpha {:.4} (rate {:.0} %{})", cal.alpha, 100.0 * cal.ood_share, guard_text(&cal));
         let val_eps: Vec<&Episode> = val.episodes.iter().collect();
         let val_gated =
             thresholds::gated_flags(&failure_scores(&cal.val_verdicts), gate.beta, gate.k, gate.p);
@@ -574,7 +587,9 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
     );
     let calibrated_on = exported.quantized.clone();
     let test = &o.test_data;
-    let lstm = Int8Monitor::calibrate("Foresight int8", &calibrated_on, &val_data, test, o)?;
+    // The OOD score does not depend on the failure head: one guard for every head.
+    let guard = calibrate::ood_guard(&calibrated_on, &subset(&o.train_data, &split.train), o.progress)?;
+    let lstm = Int8Monitor::calibrate("Foresight int8", &calibrated_on, &val_data, guard, test, o)?;
     let (cal, gate) = (&lstm.cal, lstm.cal.verdict.gate);
     let gate_candidates = cal.verdict.candidates.clone();
     exported.quantized = lstm.deployed.clone();
@@ -628,7 +643,7 @@ pub fn run_compare(o: &CompareOptions) -> Result<(String, Comparison)> {
         let mut q = calibrated_on.clone();
         q.failure_trees = head.frozen;
         stage(&format!("calibrating {name} on the validation episodes"), t0);
-        let m = Int8Monitor::calibrate(name, &q, &val_data, test, o)?;
+        let m = Int8Monitor::calibrate(name, &q, &val_data, guard, test, o)?;
         if imagination {
             foresight_export::write_bundle_atomic(&o.out.join("monitor_trees.fsb"), &m.bundle)?;
             shadow::write_csv(&o.out.join("verdicts_int8_trees.csv"), test, &m.test)?;

@@ -11,9 +11,10 @@
 //! gets the rest, and the split whose alarms have the highest pooled IOU on the validation
 //! episodes is kept (ties: the earlier share, so half and half when nothing tells them apart).
 //! A test given none of the rate is not switched off: its threshold is the highest score of any
-//! nominal validation step, so it still alarms on a step beyond every nominal one (for the
-//! monitor's OOD test, a state farther from the demonstrations than any the validation episodes
-//! went through without trouble). A test that alarms on nominal steps without finding failures
+//! nominal validation step, so it still alarms on a step beyond every nominal one. The monitor's
+//! OOD test reads the training episodes' nominal steps too (`calibrate::ood_guard`): at a share
+//! of 0 it alarms only on a state farther from the demonstrations than any the supervisor let
+//! the robot through in the training or the validation episodes. A test that alarms on nominal steps without finding failures
 //! would otherwise spend a share of the budget: on the Nut Assembly development data the
 //! monitor's OOD test took half and scored IOU 0.04-0.05, and with a tenth it still cost the
 //! monitor 0.10 of test IOU (README, "The OOD test's share").
