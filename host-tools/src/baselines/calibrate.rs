@@ -7,9 +7,9 @@
 //! the rate of nominal validation steps ([`ood_by_rule`]). At a share of 0 the test is a guard:
 //! alpha is above every nominal step's score of the training and the validation episodes
 //! ([`ood_guard`]), so it alarms only on a state farther from the demonstrations than any the
-//! supervisor let the robot through. Then the gate is calibrated for the verdict the monitor deploys (OOD or
-//! gated failure), which must keep the whole rate, and the share whose verdict has the best
-//! validation IOU is kept, as for every two-test method.
+//! supervisor let the robot through. Then the gate is calibrated for the verdict the monitor
+//! deploys (OOD or gated failure), which must keep the whole rate, and the share whose verdict
+//! has the best validation IOU is kept, as for every two-test method.
 //!
 //! - **A tree head** ([`Passes::tree_pick`]): the failure logit's offset is the failure test's
 //!   threshold. For each (K, P) candidate at beta [`TREE_BETA`], it is the smallest offset, to
@@ -96,18 +96,24 @@ pub(super) fn ood_guard(q: &QuantModel, train: &Dataset, progress: bool) -> Resu
         .collect();
     let run = super::subset(train, &with_nominal);
     if run.episodes.is_empty() {
+        if progress {
+            eprintln!("  OOD guard: none (no training episode has a nominal robot step)");
+        }
         return Ok(None);
     }
     let verdicts = shadow::run_int8(&q.to_bundle()?, &run)?;
     let eps: Vec<&Episode> = run.episodes.iter().collect();
     let nominal = thresholds::nominal_scores(&eps, &ood_scores(&verdicts));
     let guard = nominal.iter().copied().reduce(f32::max);
-    if progress && let Some(g) = guard {
-        eprintln!(
-            "  OOD guard: {g:.4}, the highest OOD score of {} nominal steps of {} training episodes",
-            nominal.len(),
-            run.episodes.len()
-        );
+    if progress {
+        match guard {
+            Some(g) => eprintln!(
+                "  OOD guard: {g:.4}, the highest OOD score of {} nominal steps of {} training episodes",
+                nominal.len(),
+                run.episodes.len()
+            ),
+            None => eprintln!("  OOD guard: none (no scored nominal step in the training episodes)"),
+        }
     }
     Ok(guard)
 }
@@ -403,6 +409,15 @@ fn offset_index(offset: f32) -> Result<usize> {
     FAILURE_LOGIT_OFFSETS.iter().position(|&o| o == offset).context("a failure logit offset not tried")
 }
 
+/// The lowest alpha the OOD test may have at `share` of the rate: the exporter's `alpha0`, and
+/// at a share of 0 the training episodes' [`ood_guard`] where that is higher.
+fn alpha_floor(share: f64, alpha0: f32, guard: Option<f32>) -> f32 {
+    match guard {
+        Some(g) if share == 0.0 => alpha0.max(g),
+        _ => alpha0,
+    }
+}
+
 /// Calibrates the monitor of `q` on the validation episodes `val` ([the module](self)), with
 /// the training episodes' [`ood_guard`].
 pub(super) fn calibrate_monitor(
@@ -419,10 +434,10 @@ pub(super) fn calibrate_monitor(
     // (alpha, its share, its validation alarms, the verdict's pick)
     let mut best: Option<(f32, f64, Vec<Vec<bool>>, Pick)> = None;
     let mut alphas_tried = Vec::new();
+    let alpha0 = q.header.config.ood_threshold;
     for &share in &FIRST_TEST_SHARES {
         // The OOD score does not depend on the classifier: any pass gives alpha.
-        let alpha0 = q.header.config.ood_threshold;
-        let floor = if share == 0.0 { guard.map_or(alpha0, |g| alpha0.max(g)) } else { alpha0 };
+        let floor = alpha_floor(share, alpha0, guard);
         let (alpha, val_ood) = ood_by_rule(&val_eps, passes.verdicts(0.0)?, floor, share * rate);
         if alphas_tried.contains(&alpha) {
             continue; // the demonstrations' alpha for several shares: the same verdict
@@ -507,20 +522,31 @@ mod tests {
             (0..eps.len()).filter(|&e| eps[e].action_modes.iter().all(|&m| m == action_mode::DEMO)).collect();
         assert!(!demos.is_empty());
         assert_eq!(ood_guard(&q, &super::super::subset(&data, &demos), false).unwrap(), None);
-        // A guard above every score: at a share of 0 alpha is the guard; at any other the guard
-        // changes nothing.
-        let far = 3.9;
-        let with = calibrate_monitor(&q, &data, Some(far), 0.2, false).unwrap();
-        let without = calibrate_monitor(&q, &data, None, 0.2, false).unwrap();
-        let share_0 = ood_by_rule(&eps, &shadow::run_int8(&q.to_bundle().unwrap(), &data).unwrap(), far, 0.0);
+        // A guard above every score: at a share of 0 alpha is the guard and the test alone is
+        // silent; whichever share is kept, its alpha is the rule's from its floor.
+        let top = scores.iter().flatten().copied().filter(|s| s.is_finite()).fold(f32::MIN, f32::max);
+        let far = top + 1.0;
+        let verdicts = shadow::run_int8(&q.to_bundle().unwrap(), &data).unwrap();
+        let share_0 = ood_by_rule(&eps, &verdicts, far, 0.0);
         assert_eq!(share_0.0, far);
         assert!(share_0.1.iter().flatten().all(|f| !f), "the guard alone alarms on no step");
-        if with.ood_share == 0.0 {
-            assert_eq!(with.alpha, far);
-        } else {
-            assert_eq!((with.alpha, with.ood_share), (without.alpha, without.ood_share));
+        let alpha0 = q.header.config.ood_threshold;
+        for guard in [None, Some(far)] {
+            let cal = calibrate_monitor(&q, &data, guard, 0.2, false).unwrap();
+            assert_eq!(cal.guard, guard);
+            let floor = alpha_floor(cal.ood_share, alpha0, guard);
+            assert_eq!(cal.alpha, ood_by_rule(&eps, &verdicts, floor, cal.ood_share * 0.2).0);
         }
-        assert_eq!(with.guard, Some(far));
+    }
+
+    #[test]
+    fn only_a_share_of_0_raises_alpha_to_the_guard_and_only_where_it_is_higher() {
+        assert_eq!(alpha_floor(0.0, 0.3, None), 0.3);
+        assert_eq!(alpha_floor(0.0, 0.3, Some(0.9)), 0.9);
+        assert_eq!(alpha_floor(0.0, 0.3, Some(0.1)), 0.3);
+        for share in FIRST_TEST_SHARES.into_iter().filter(|&s| s > 0.0) {
+            assert_eq!(alpha_floor(share, 0.3, Some(0.9)), 0.3);
+        }
     }
 
     #[test]

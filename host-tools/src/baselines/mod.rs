@@ -377,7 +377,12 @@ pub fn training_split(report: &TrainReport, data: &Dataset) -> Result<Split> {
 /// score, where the OOD test was given none of the rate.
 fn guard_text(cal: &calibrate::MonitorCalibration) -> String {
     match cal.guard {
-        Some(g) if cal.ood_share == 0.0 => format!("; the training episodes' highest nominal score {g:.4}"),
+        Some(g) if cal.ood_share == 0.0 && cal.alpha == g => {
+            "; the training episodes' highest nominal score".into()
+        }
+        Some(g) if cal.ood_share == 0.0 => {
+            format!("; above the training episodes' highest nominal score {g:.4}")
+        }
         _ => String::new(),
     }
 }

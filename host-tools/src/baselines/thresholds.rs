@@ -14,10 +14,10 @@
 //! nominal validation step, so it still alarms on a step beyond every nominal one. The monitor's
 //! OOD test reads the training episodes' nominal steps too (`calibrate::ood_guard`): at a share
 //! of 0 it alarms only on a state farther from the demonstrations than any the supervisor let
-//! the robot through in the training or the validation episodes. A test that alarms on nominal steps without finding failures
-//! would otherwise spend a share of the budget: on the Nut Assembly development data the
-//! monitor's OOD test took half and scored IOU 0.04-0.05, and with a tenth it still cost the
-//! monitor 0.10 of test IOU (README, "The OOD test's share").
+//! the robot through in the training or the validation episodes. A test that alarms on nominal
+//! steps without finding failures would otherwise spend a share of the budget: on the Nut
+//! Assembly development data the monitor's OOD test took half and scored IOU 0.04-0.05, and with
+//! a tenth it still cost the monitor 0.10 of test IOU (README, "The OOD test's share").
 //! No test episode and no test label is ever read here.
 //!
 //! **The monitor's gate.** The failure score is the fraction of imagined futures the classifier
