@@ -207,8 +207,11 @@ pub const FAILURE_LOGIT_OFFSETS: [f32; 12] = [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1
 
 /// `failure logit -0.25` for an offset that lowers the failure logit by 0.25, `failure logit
 /// +0.5` for one that raises it (a tree head's offset may be negative), with the shortest
-/// decimal that reads back as the same `f32`.
+/// decimal that reads back as the same `f32`; `failure logit 0` for none.
 pub fn logit_offset_text(offset: f32) -> String {
+    if offset == 0.0 {
+        return "failure logit 0".into();
+    }
     let sign = if offset < 0.0 { '+' } else { '-' };
     format!("failure logit {sign}{}", offset.abs())
 }
@@ -351,6 +354,14 @@ mod tests {
     fn episode(modes: Vec<i8>) -> Episode {
         let classes = labels::classes_from_action_modes(&modes);
         Episode { name: "e".into(), action_modes: modes, classes, ..Default::default() }
+    }
+
+    #[test]
+    fn a_logit_offset_reads_as_the_way_it_moves_the_logit() {
+        assert_eq!(logit_offset_text(0.25), "failure logit -0.25");
+        assert_eq!(logit_offset_text(-0.5), "failure logit +0.5");
+        assert_eq!(logit_offset_text(0.0), "failure logit 0");
+        assert_eq!(logit_offset_text(-0.0), "failure logit 0");
     }
 
     #[test]
