@@ -95,15 +95,13 @@ pub(super) fn ood_guard(q: &QuantModel, train: &Dataset, progress: bool) -> Resu
         })
         .collect();
     let run = super::subset(train, &with_nominal);
-    if run.episodes.is_empty() {
-        if progress {
-            eprintln!("  OOD guard: none (no training episode has a nominal robot step)");
-        }
-        return Ok(None);
-    }
-    let verdicts = shadow::run_int8(&q.to_bundle()?, &run)?;
-    let eps: Vec<&Episode> = run.episodes.iter().collect();
-    let nominal = thresholds::nominal_scores(&eps, &ood_scores(&verdicts));
+    let nominal = if run.episodes.is_empty() {
+        Vec::new()
+    } else {
+        let verdicts = shadow::run_int8(&q.to_bundle()?, &run)?;
+        let eps: Vec<&Episode> = run.episodes.iter().collect();
+        thresholds::nominal_scores(&eps, &ood_scores(&verdicts))
+    };
     let guard = nominal.iter().copied().reduce(f32::max);
     if progress {
         match guard {
@@ -112,7 +110,7 @@ pub(super) fn ood_guard(q: &QuantModel, train: &Dataset, progress: bool) -> Resu
                 nominal.len(),
                 run.episodes.len()
             ),
-            None => eprintln!("  OOD guard: none (no scored nominal step in the training episodes)"),
+            None => eprintln!("  OOD guard: none (no scored nominal robot step in the training episodes)"),
         }
     }
     Ok(guard)
@@ -499,7 +497,8 @@ mod tests {
     #[test]
     fn the_guard_is_the_highest_nominal_score_of_the_training_episodes_and_only_share_0_takes_it() {
         let (data, q) = two_tree_head();
-        let scores = ood_scores(&shadow::run_int8(&q.to_bundle().unwrap(), &data).unwrap());
+        let verdicts = shadow::run_int8(&q.to_bundle().unwrap(), &data).unwrap();
+        let scores = ood_scores(&verdicts);
         let eps: Vec<&Episode> = data.episodes.iter().collect();
         let highest = |eps: &[&Episode], scores: &Scores| {
             thresholds::nominal_scores(eps, scores).into_iter().reduce(f32::max)
@@ -507,6 +506,9 @@ mod tests {
         let guard = ood_guard(&q, &data, false).unwrap();
         assert!(guard.is_some());
         assert_eq!(guard, highest(&eps, &scores));
+        // The failure head does not enter the OOD score: the model without its trees gives it too.
+        let bare = QuantModel { failure_trees: Default::default(), ..q.clone() };
+        assert_eq!(ood_guard(&bare, &data, false).unwrap(), guard);
         // The step holding it, handed to the human, no longer counts; demonstrations alone give none.
         let mut handed = data.clone();
         let (e, t) = (0..eps.len())
@@ -526,7 +528,6 @@ mod tests {
         // silent; whichever share is kept, its alpha is the rule's from its floor.
         let top = scores.iter().flatten().copied().filter(|s| s.is_finite()).fold(f32::MIN, f32::max);
         let far = top + 1.0;
-        let verdicts = shadow::run_int8(&q.to_bundle().unwrap(), &data).unwrap();
         let share_0 = ood_by_rule(&eps, &verdicts, far, 0.0);
         assert_eq!(share_0.0, far);
         assert!(share_0.1.iter().flatten().all(|f| !f), "the guard alone alarms on no step");

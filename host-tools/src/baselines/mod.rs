@@ -310,7 +310,8 @@ pub fn calibrated_monitor(
     } else {
         "BiLSTM classifier".to_string()
     };
-    let guard = calibrate::ood_guard(&q, &subset(data, &split.train), progress)?;
+    // The OOD score does not depend on the failure head: the guard's pass skips the trees.
+    let guard = calibrate::ood_guard(&exported.quantized, &subset(data, &split.train), progress)?;
     let cal = calibrate::calibrate_monitor(&q, &subset(data, &split.val), guard, rate, progress)?;
     let model = calibrate::deployed(&q, &cal);
     let g = cal.verdict.gate;
